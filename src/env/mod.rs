@@ -1,0 +1,162 @@
+//! env: the first stage of the flow (env → replay → learner → train/eval → report → cli).
+//! The `Env` trait, the goal view hindsight replay relabels through, the time limit, and the
+//! environments themselves. Nothing here knows of networks or files.
+//!
+//! Actions are 0-based indices inside the crate (`index = lesson action − 1`); the lesson's
+//! 1-based numbering is used at every outside edge (CLI, files, protocol).
+
+pub mod check;
+pub mod pick_place;
+
+pub use pick_place::{Action, Encoding, PickPlace, RewardKind, State, Task};
+
+use std::fmt::Debug;
+
+/// What one step returns, Gymnasium-style: `terminated` (the task is solved; do not bootstrap)
+/// and `truncated` (cut by a time limit; the value of `state` still counts) are kept apart.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Step<S> {
+    /// The state after the action.
+    pub state: S,
+    /// The reward for (state before, action, `state`).
+    pub reward: f64,
+    /// The episode ended because the goal was reached.
+    pub terminated: bool,
+    /// The episode was cut by a time limit without reaching the goal.
+    pub truncated: bool,
+}
+
+/// An episodic environment with a finite set of actions `0..num_actions()`.
+pub trait Env {
+    /// The full, copyable state (the observation is an encoding of it).
+    type State: Copy + PartialEq + Debug;
+
+    /// Number of actions; valid indices are `0..num_actions()`.
+    fn num_actions(&self) -> usize;
+
+    /// Length of the encoded observation written by [`Env::encode`].
+    fn obs_len(&self) -> usize;
+
+    /// Starts an episode. `Some(seed)` reseeds the environment's generator first, so the same
+    /// seed always gives the same start; `None` draws the next start from the current generator.
+    fn reset(&mut self, seed: Option<u64>) -> Self::State;
+
+    /// Applies action index `action` (`< num_actions()`, else panics: edges validate first).
+    fn step(&mut self, action: usize) -> Step<Self::State>;
+
+    /// The current state.
+    fn state(&self) -> Self::State;
+
+    /// Writes into `mask` (length `num_actions()`) which actions change `state`; an action marked
+    /// invalid leaves the state unchanged.
+    fn valid_actions(&self, state: &Self::State, mask: &mut [bool]);
+
+    /// Writes the network observation of `state` into `out` (length `obs_len()`).
+    fn encode(&self, state: &Self::State, out: &mut [f32]);
+}
+
+/// The goal view hindsight replay needs (MATLAB's `GoalConditionInfo` plus the reward and
+/// is-done functions), all pure functions of their arguments.
+pub trait GoalEnv: Env {
+    /// An achieved or desired goal.
+    type Goal: Copy + PartialEq + Debug;
+
+    /// The goal `state` has achieved (PickPlace: `objects_pos`).
+    fn achieved_goal(&self, state: &Self::State) -> Self::Goal;
+
+    /// The goal `state` asks for (PickPlace: `target_pos`).
+    fn desired_goal(&self, state: &Self::State) -> Self::Goal;
+
+    /// `state` with its desired goal replaced by `goal`.
+    fn with_desired_goal(&self, state: &Self::State, goal: Self::Goal) -> Self::State;
+
+    /// The reward of (state, action, next) — the same function `step` uses.
+    fn reward(&self, state: &Self::State, action: usize, next: &Self::State) -> f64;
+
+    /// Whether `next` solves the task — the same function `step` uses for `terminated`.
+    fn is_done(&self, state: &Self::State, action: usize, next: &Self::State) -> bool;
+}
+
+/// Gymnasium's `TimeLimit`: truncates an episode after `max_steps` steps. A step that reaches
+/// the goal is `terminated`, never also `truncated`; one that reaches the limit without the goal
+/// is `truncated`, never `terminated`. Stepping past the limit is allowed and stays truncated.
+#[derive(Clone, Debug)]
+pub struct TimeLimit<E> {
+    /// The wrapped environment.
+    pub env: E,
+    /// Steps after which an episode is truncated.
+    pub max_steps: u32,
+    elapsed: u32,
+}
+
+impl<E: Env> TimeLimit<E> {
+    /// Wraps `env`; an episode is truncated after `max_steps` steps.
+    pub fn new(env: E, max_steps: u32) -> Self {
+        TimeLimit {
+            env,
+            max_steps,
+            elapsed: 0,
+        }
+    }
+
+    /// Steps taken since the last reset.
+    pub fn elapsed(&self) -> u32 {
+        self.elapsed
+    }
+}
+
+impl<E: Env> Env for TimeLimit<E> {
+    type State = E::State;
+
+    fn num_actions(&self) -> usize {
+        self.env.num_actions()
+    }
+    fn obs_len(&self) -> usize {
+        self.env.obs_len()
+    }
+    fn reset(&mut self, seed: Option<u64>) -> Self::State {
+        self.elapsed = 0;
+        self.env.reset(seed)
+    }
+    fn step(&mut self, action: usize) -> Step<Self::State> {
+        let mut step = self.env.step(action);
+        self.elapsed = self.elapsed.saturating_add(1);
+        step.truncated = !step.terminated && self.elapsed >= self.max_steps;
+        step
+    }
+    fn state(&self) -> Self::State {
+        self.env.state()
+    }
+    fn valid_actions(&self, state: &Self::State, mask: &mut [bool]) {
+        self.env.valid_actions(state, mask)
+    }
+    fn encode(&self, state: &Self::State, out: &mut [f32]) {
+        self.env.encode(state, out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn time_limit_truncates_and_never_terminates_on_the_cut() {
+        let task = Task::new(2, 6).unwrap();
+        let mut env = TimeLimit::new(PickPlace::new(task, RewardKind::Shaped, Encoding::Raw), 3);
+        let start = env.reset(Some(5));
+        // Moving to the arm's own location is always a no-op, never solving the task.
+        let stay = Action::MoveTo(start.arm_pos).index();
+        let flags: Vec<(bool, bool)> = (0..4)
+            .map(|_| {
+                let s = env.step(stay);
+                (s.terminated, s.truncated)
+            })
+            .collect();
+        assert_eq!(
+            flags,
+            [(false, false), (false, false), (false, true), (false, true)]
+        );
+        env.reset(None);
+        assert_eq!(env.elapsed(), 0);
+    }
+}
