@@ -42,3 +42,45 @@ pub enum EnvError {
     #[error("arm_state = {arm_state} disagrees with objects_pos: {detail}")]
     CarryMismatch { arm_state: u8, detail: String },
 }
+
+/// Why a training configuration was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config field {field} = {value} is invalid: expected {expected}")]
+    Invalid {
+        field: &'static str,
+        value: String,
+        expected: String,
+    },
+    #[error("config: {0}")]
+    Env(#[from] EnvError),
+    #[error("cannot parse the config: {0}")]
+    Parse(String),
+    #[error("unknown preset {name:?}: expected one of {known}")]
+    UnknownPreset { name: String, known: String },
+}
+
+/// Why an agent checkpoint could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("cannot read {path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(
+        "{path} is not a valid agent checkpoint (truncated or not a safetensors file): {detail}"
+    )]
+    Corrupt { path: String, detail: String },
+    #[error(
+        "{path} was written by pickplace-rl {found}, this is {expected}: retrain or use that version"
+    )]
+    Version {
+        path: String,
+        found: String,
+        expected: String,
+    },
+    #[error("{path}: {detail}")]
+    Mismatch { path: String, detail: String },
+}

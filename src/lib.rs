@@ -25,7 +25,13 @@
 //! # Ok::<(), pickplace_rl::error::EnvError>(())
 //! ```
 
+pub mod config;
 pub mod env;
 pub mod error;
+pub mod eval;
+pub mod learner;
+pub mod policy;
 pub mod protocol;
+pub mod replay;
 pub mod seed;
+pub mod train;

@@ -1,0 +1,416 @@
+//! learner › dqn: MATLAB's `rlDQNAgent` update — (double) DQN targets with optional action
+//! masking, half-MSE or Huber loss, L2 regularisation, gradient clipping, Adam, and target
+//! smoothing. It consumes replay [`Batch`]es and knows nothing of environments or files.
+
+use serde::{Deserialize, Serialize};
+
+use super::qnet::{Adam, Mlp, Segment, Workspace};
+use crate::replay::Batch;
+use crate::seed;
+
+/// The critic's loss.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Loss {
+    /// MATLAB's `mse`: half mean squared error, ½·mean((Q − y)²).
+    #[default]
+    Mse,
+    /// Huber with δ = 1 (quadratic inside ±1, linear outside), averaged over the batch.
+    Huber,
+}
+
+/// How `gradient_threshold` clips (MATLAB's `GradientThresholdMethod`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ThresholdMethod {
+    /// Scale each learnable tensor (each weight matrix, each bias) whose L2 norm exceeds the
+    /// threshold down to norm = threshold.
+    #[default]
+    L2norm,
+    /// Scale all gradients together when their joint L2 norm exceeds the threshold.
+    GlobalL2norm,
+}
+
+/// Everything a DQN update needs to know (MATLAB's `rlDQNAgentOptions` and
+/// `rlOptimizerOptions`, resolved from the config).
+#[derive(Clone, Debug, PartialEq)]
+pub struct DqnSettings {
+    /// Layer widths: observation length, hidden widths…, number of actions.
+    pub sizes: Vec<usize>,
+    /// Use the online network to choose the next action and the target to value it.
+    pub use_double_dqn: bool,
+    /// γ.
+    pub discount_factor: f32,
+    /// τ of target ← τ·θ + (1 − τ)·target.
+    pub target_smooth_factor: f32,
+    /// Move the target every this many updates.
+    pub target_update_frequency: u64,
+    /// Loss of the critic.
+    pub loss: Loss,
+    /// Adam's step size.
+    pub learn_rate: f32,
+    /// Adam's β1.
+    pub beta1: f32,
+    /// Adam's β2.
+    pub beta2: f32,
+    /// Adam's ε.
+    pub adam_epsilon: f32,
+    /// λ of the L2 penalty ½·λ·‖W‖² on weights (not biases, as MATLAB's default
+    /// `BiasL2Factor` 0).
+    pub l2_regularization_factor: f32,
+    /// Clip gradients whose norm exceeds this (∞: never).
+    pub gradient_threshold: f32,
+    /// How the threshold applies.
+    pub gradient_threshold_method: ThresholdMethod,
+    /// Exclude invalid actions from the target's max over next actions.
+    pub mask_invalid_actions: bool,
+}
+
+/// Figures of one update.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UpdateStats {
+    /// The batch loss (before the step).
+    pub loss: f32,
+}
+
+/// The DQN learner: online and target critics, Adam state and preallocated buffers.
+#[derive(Clone, Debug)]
+pub struct Dqn {
+    /// The settings it was made with.
+    pub settings: DqnSettings,
+    /// The critic that acts and learns.
+    pub online: Mlp,
+    /// The slowly moving critic the targets are computed with.
+    pub target: Mlp,
+    /// The optimiser state.
+    pub adam: Adam,
+    /// Updates done.
+    pub updates: u64,
+    grads: Vec<f32>,
+    ws_online: Workspace,
+    ws_target: Workspace,
+    d_out: Vec<f32>,
+    targets: Vec<f32>,
+    scratch: [Vec<f32>; 2],
+    segments: Vec<Segment>,
+    max_batch: usize,
+}
+
+impl Dqn {
+    /// A learner with freshly initialised critics (the target starts as a copy) for batches of
+    /// up to `max_batch` transitions.
+    pub fn new(settings: DqnSettings, max_batch: usize, rng: &mut seed::Rng) -> Dqn {
+        let online = Mlp::new(&settings.sizes, rng);
+        Dqn::from_network(settings, online, max_batch)
+    }
+
+    /// A learner around a given online network (e.g. loaded from a checkpoint).
+    pub fn from_network(settings: DqnSettings, online: Mlp, max_batch: usize) -> Dqn {
+        let n = online.params.len();
+        let adam = Adam::new(
+            n,
+            settings.learn_rate,
+            settings.beta1,
+            settings.beta2,
+            settings.adam_epsilon,
+        );
+        let outputs = online.outputs();
+        Dqn {
+            ws_online: Workspace::new(&online, 2 * max_batch),
+            ws_target: Workspace::new(&online, max_batch),
+            target: online.clone(),
+            grads: vec![0.0; n],
+            d_out: vec![0.0; max_batch * outputs],
+            targets: vec![0.0; max_batch],
+            scratch: [Vec::new(), Vec::new()],
+            segments: Vec::new(),
+            settings,
+            online,
+            adam,
+            updates: 0,
+            max_batch,
+        }
+    }
+
+    /// Number of actions (outputs of the critic).
+    pub fn num_actions(&self) -> usize {
+        self.online.outputs()
+    }
+
+    /// Q(obs, ·) of the online critic into `out`.
+    pub fn q_values(&mut self, obs: &[f32], out: &mut [f32]) {
+        self.online.forward_one(obs, &mut self.scratch, out);
+    }
+
+    /// One gradient step on `batch`.
+    pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        let b = batch.size;
+        assert!(
+            b <= self.max_batch,
+            "batch {b} > max batch {}",
+            self.max_batch
+        );
+        let a = self.num_actions();
+        let s = &self.settings;
+        let masked = s.mask_invalid_actions && !batch.next_valid.is_empty();
+
+        // Online Q on s (and on s' for double DQN) in one pass; target Q on s'.
+        let online_rows = if s.use_double_dqn { 2 * b } else { b };
+        self.online.forward(
+            &batch.x[..online_rows * self.online.inputs()],
+            online_rows,
+            &mut self.ws_online,
+        );
+        self.target
+            .forward(batch.next_obs(), b, &mut self.ws_target);
+        let q_all = self.ws_online.output(online_rows);
+        let q_next_target = self.ws_target.output(b);
+
+        for k in 0..b {
+            let valid = |j: usize| !masked || batch.next_valid[k * a + j];
+            let chooser = if s.use_double_dqn {
+                &q_all[(b + k) * a..(b + k + 1) * a]
+            } else {
+                &q_next_target[k * a..(k + 1) * a]
+            };
+            let best = argmax_where(chooser, valid)
+                .unwrap_or_else(|| argmax_where(chooser, |_| true).unwrap());
+            let bootstrap = if batch.terminated[k] {
+                0.0
+            } else {
+                s.discount_factor * q_next_target[k * a + best]
+            };
+            self.targets[k] = batch.rewards[k] + bootstrap;
+        }
+
+        // ∂loss/∂Q is non-zero only at the action taken.
+        let d_out = &mut self.d_out[..b * a];
+        d_out.fill(0.0);
+        let mut loss = 0.0f32;
+        let inv_b = 1.0 / b as f32;
+        for k in 0..b {
+            let act = batch.actions[k];
+            let e = q_all[k * a + act] - self.targets[k];
+            let (l, g) = match s.loss {
+                Loss::Mse => (0.5 * e * e, e),
+                Loss::Huber if e.abs() <= 1.0 => (0.5 * e * e, e),
+                Loss::Huber => (e.abs() - 0.5, e.signum()),
+            };
+            loss += l * inv_b;
+            d_out[k * a + act] = g * inv_b;
+        }
+        let obs = &batch.x[..b * self.online.inputs()];
+        self.online
+            .backward(obs, b, &mut self.ws_online, d_out, &mut self.grads);
+        clip_segments(&self.online, &self.grads, s, &mut self.segments);
+
+        self.updates += 1;
+        let move_target = self.updates % s.target_update_frequency.max(1) == 0;
+        let tau = s.target_smooth_factor;
+        let target = move_target.then_some((&mut self.target.params[..], tau));
+        self.adam
+            .step(&mut self.online.params, &self.grads, &self.segments, target);
+        UpdateStats { loss }
+    }
+}
+
+/// The parameter segments of `net` (each weight matrix, each bias) with their L2 factor
+/// (weights only) and clipping scale, written into `segments`. Norms are taken of the
+/// regularised gradient, so clipping sees what Adam will use.
+fn clip_segments(net: &Mlp, grads: &[f32], s: &DqnSettings, segments: &mut Vec<Segment>) {
+    segments.clear();
+    for layer in net.layers() {
+        let l2 = s.l2_regularization_factor;
+        segments.push(Segment {
+            range: layer.weight.clone(),
+            l2,
+            scale: 1.0,
+        });
+        segments.push(Segment {
+            range: layer.bias.clone(),
+            l2: 0.0,
+            scale: 1.0,
+        });
+    }
+    let threshold = s.gradient_threshold;
+    if !threshold.is_finite() {
+        return;
+    }
+    let sq_norm = |seg: &Segment| -> f32 {
+        grads[seg.range.clone()]
+            .iter()
+            .zip(&net.params[seg.range.clone()])
+            .map(|(g, p)| {
+                let g = g + seg.l2 * p;
+                g * g
+            })
+            .sum()
+    };
+    match s.gradient_threshold_method {
+        ThresholdMethod::L2norm => {
+            for seg in segments.iter_mut() {
+                let n = sq_norm(seg).sqrt();
+                if n > threshold {
+                    seg.scale = threshold / n;
+                }
+            }
+        }
+        ThresholdMethod::GlobalL2norm => {
+            let n = segments.iter().map(sq_norm).sum::<f32>().sqrt();
+            if n > threshold {
+                segments
+                    .iter_mut()
+                    .for_each(|seg| seg.scale = threshold / n);
+            }
+        }
+    }
+}
+
+/// Index of the largest value among those `keep` accepts; the first on ties (MATLAB's `max`).
+#[inline]
+pub fn argmax_where(values: &[f32], keep: impl Fn(usize) -> bool) -> Option<usize> {
+    let mut best: Option<(usize, f32)> = None;
+    for (i, &v) in values.iter().enumerate() {
+        if keep(i) && best.is_none_or(|(_, b)| v > b) {
+            best = Some((i, v));
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::{ReplayBuffer, TransitionRef};
+
+    fn settings(sizes: Vec<usize>) -> DqnSettings {
+        DqnSettings {
+            sizes,
+            use_double_dqn: true,
+            discount_factor: 0.99,
+            target_smooth_factor: 1e-3,
+            target_update_frequency: 1,
+            loss: Loss::Mse,
+            learn_rate: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            adam_epsilon: 1e-8,
+            l2_regularization_factor: 1e-4,
+            gradient_threshold: f32::INFINITY,
+            gradient_threshold_method: ThresholdMethod::L2norm,
+            mask_invalid_actions: false,
+        }
+    }
+
+    #[test]
+    fn argmax_takes_the_first_of_ties_and_respects_the_mask() {
+        assert_eq!(argmax_where(&[1.0, 3.0, 3.0, 2.0], |_| true), Some(1));
+        assert_eq!(
+            argmax_where(&[1.0, 3.0, 3.0, 2.0], |i| i != 1 && i != 2),
+            Some(3)
+        );
+        assert_eq!(argmax_where(&[1.0], |_| false), None);
+    }
+
+    /// With a zero network (Q ≡ 0) the targets are the rewards, so for one transition with
+    /// reward r the half-MSE loss is ½·r² — here ½·2² = 2 — whatever γ and termination are.
+    #[test]
+    fn loss_of_a_zero_network_is_half_the_squared_reward() {
+        let net = Mlp::zeros(&[2, 4, 3]);
+        let mut dqn = Dqn::from_network(settings(vec![2, 4, 3]), net, 1);
+        let batch = Batch {
+            size: 1,
+            x: vec![1.0, 1.0, 0.5, 0.5],
+            actions: vec![2],
+            rewards: vec![2.0],
+            terminated: vec![false],
+            next_valid: vec![],
+        };
+        assert_eq!(dqn.update(&batch).loss, 2.0);
+    }
+
+    /// Terminated transitions do not bootstrap; truncated ones (stored as not terminated) do.
+    /// A one-state, one-action chain with reward 1: the bootstrapped fixed point is
+    /// Q = 1 / (1 − γ) = 2 for γ = 0.5, the terminated one Q = 1.
+    #[test]
+    fn termination_stops_bootstrapping_and_truncation_does_not() {
+        for (terminated, fixed_point) in [(true, 1.0), (false, 2.0)] {
+            let mut s = settings(vec![1, 8, 1]);
+            s.discount_factor = 0.5;
+            s.learn_rate = 1e-2;
+            s.l2_regularization_factor = 0.0;
+            s.target_smooth_factor = 0.05;
+            let mut dqn = Dqn::new(s, 4, &mut seed::stream(1, seed::Stream::Init));
+            let mut buf = ReplayBuffer::new(4, 1, 1, false);
+            buf.push(TransitionRef {
+                obs: &[1.0],
+                action: 0,
+                reward: 1.0,
+                next_obs: &[1.0],
+                terminated,
+                next_valid: None,
+            });
+            let mut batch = Batch::default();
+            let mut rng = seed::stream(1, seed::Stream::Replay);
+            for _ in 0..4000 {
+                buf.sample(4, &mut rng, &mut batch);
+                dqn.update(&batch);
+            }
+            let mut q = [0.0];
+            dqn.q_values(&[1.0], &mut q);
+            assert!(
+                (q[0] - fixed_point).abs() < 0.05,
+                "terminated={terminated}: Q = {}",
+                q[0]
+            );
+        }
+    }
+
+    /// Masking: when the only valid next action has a low value, the target uses it, not the
+    /// larger value of an invalid action.
+    #[test]
+    fn masked_targets_ignore_invalid_next_actions() {
+        let mut s = settings(vec![1, 2]);
+        s.mask_invalid_actions = true;
+        s.use_double_dqn = false;
+        s.l2_regularization_factor = 0.0;
+        // A linear critic Q(x) = W x + b with W = [1, 5]ᵀ, b = 0: Q(1) = (1, 5).
+        let mut net = Mlp::zeros(&[1, 2]);
+        net.params[..2].copy_from_slice(&[1.0, 5.0]);
+        let batch = |valid: Vec<bool>| Batch {
+            size: 1,
+            x: vec![0.0, 1.0],
+            actions: vec![0],
+            rewards: vec![0.0],
+            terminated: vec![false],
+            next_valid: valid,
+        };
+        // Q(s=0, a=0) = 0; target = 0.99 · Q(s'=1, best valid).
+        let mut dqn = Dqn::from_network(s.clone(), net.clone(), 1);
+        let loss_masked = dqn.update(&batch(vec![true, false])).loss;
+        assert!((loss_masked - 0.5 * 0.99f32.powi(2)).abs() < 1e-6);
+        let mut dqn = Dqn::from_network(s, net, 1);
+        let loss_all = dqn.update(&batch(vec![true, true])).loss;
+        assert!((loss_all - 0.5 * (0.99f32 * 5.0).powi(2)).abs() < 1e-4);
+    }
+
+    #[test]
+    fn l2norm_clips_each_tensor_and_global_clips_all() {
+        let net = Mlp::zeros(&[1, 2]); // W: 2 values, b: 2 values
+        let mut s = settings(vec![1, 2]);
+        s.gradient_threshold = 1.0;
+        let mut segs = Vec::new();
+        // ‖gW‖ = 5 → scale 1/5; ‖gb‖ = 0.5 stays. Zero weights: L2 adds nothing.
+        clip_segments(&net, &[3.0, 4.0, 0.3, 0.4], &s, &mut segs);
+        let scales: Vec<f32> = segs.iter().map(|g| g.scale).collect();
+        assert_eq!(scales, [0.2, 1.0]);
+        assert_eq!((segs[0].l2, segs[1].l2), (1e-4, 0.0), "L2 on weights only");
+        s.gradient_threshold_method = ThresholdMethod::GlobalL2norm;
+        // Joint norm √(9 + 16 + 0 + 0) = 5 → every scale 1/5.
+        clip_segments(&net, &[3.0, 4.0, 0.0, 0.0], &s, &mut segs);
+        assert!(segs.iter().all(|g| (g.scale - 0.2).abs() < 1e-7));
+        s.gradient_threshold = f32::INFINITY;
+        clip_segments(&net, &[3.0, 4.0, 0.0, 0.0], &s, &mut segs);
+        assert!(segs.iter().all(|g| g.scale == 1.0));
+    }
+}
