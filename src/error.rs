@@ -52,7 +52,7 @@ pub enum ConfigError {
         value: String,
         expected: String,
     },
-    #[error("config: {0}")]
+    #[error(transparent)]
     Env(#[from] EnvError),
     #[error("cannot parse the config: {0}")]
     Parse(String),
@@ -63,7 +63,7 @@ pub enum ConfigError {
 /// Why an agent checkpoint could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}")]
     Io {
         path: String,
         #[source]
@@ -83,4 +83,13 @@ pub enum CheckpointError {
     },
     #[error("{path}: {detail}")]
     Mismatch { path: String, detail: String },
+}
+
+/// A file of a run that could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot write {path}")]
+pub struct WriteError {
+    pub path: String,
+    #[source]
+    pub source: std::io::Error,
 }

@@ -33,5 +33,6 @@ pub mod learner;
 pub mod policy;
 pub mod protocol;
 pub mod replay;
+pub mod run;
 pub mod seed;
 pub mod train;

@@ -67,7 +67,12 @@ pub enum Event<'a> {
     /// An episode ended.
     Episode(&'a EpisodeRecord),
     /// An evaluation ended.
-    Evaluation(&'a EvaluationRecord),
+    Evaluation {
+        /// Its figures.
+        record: &'a EvaluationRecord,
+        /// The online critic it evaluated.
+        agent: &'a Mlp,
+    },
     /// `save_agent_criteria` was met after `episode`: save this critic.
     SaveAgent {
         /// The episode that met the criterion.
@@ -245,7 +250,10 @@ pub fn train_env<E: Env + Clone, Err>(
                 &summary,
                 summary.statistic(ev.evaluation_statistic_type),
             );
-            on(Event::Evaluation(&rec))?;
+            on(Event::Evaluation {
+                record: &rec,
+                agent: &dqn.online,
+            })?;
             evaluated = Some(rec.clone());
             last_evaluation = Some(rec);
         }
@@ -366,7 +374,7 @@ mod tests {
         let out = train::<ConfigError>(&c, |e| {
             match e {
                 Event::Episode(_) => episodes += 1,
-                Event::Evaluation(r) => evals.push(r.episode),
+                Event::Evaluation { record, .. } => evals.push(record.episode),
                 Event::SaveAgent { episode, .. } => saves.push(episode),
             }
             Ok(())

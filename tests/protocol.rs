@@ -196,7 +196,7 @@ fn sim_prints_frames_rewards_and_a_summary() {
     assert!(text.contains("| reward "), "{text}");
     assert!(text.contains("Arm at Location"), "{text}");
     assert!(
-        text.lines().last().unwrap().starts_with("3 episodes: "),
+        text.lines().last().unwrap().starts_with("3 episode(s): "),
         "{text}"
     );
 }

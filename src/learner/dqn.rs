@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::qnet::{Adam, Mlp, Segment, Workspace};
+use super::qnet::{Adam, FlushSubnormals, Mlp, Segment, Workspace, regularized_sq_norm};
 use crate::replay::Batch;
 use crate::seed;
 
@@ -144,6 +144,7 @@ impl Dqn {
 
     /// One gradient step on `batch`.
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        let _flush = FlushSubnormals::new();
         let b = batch.size;
         assert!(
             b <= self.max_batch,
@@ -236,15 +237,9 @@ fn clip_segments(net: &Mlp, grads: &[f32], s: &DqnSettings, segments: &mut Vec<S
     if !threshold.is_finite() {
         return;
     }
-    let sq_norm = |seg: &Segment| -> f32 {
-        grads[seg.range.clone()]
-            .iter()
-            .zip(&net.params[seg.range.clone()])
-            .map(|(g, p)| {
-                let g = g + seg.l2 * p;
-                g * g
-            })
-            .sum()
+    let sq_norm = |seg: &Segment| {
+        let r = seg.range.clone();
+        regularized_sq_norm(&grads[r.clone()], &net.params[r], seg.l2)
     };
     match s.gradient_threshold_method {
         ThresholdMethod::L2norm => {

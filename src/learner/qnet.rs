@@ -23,17 +23,20 @@ use crate::seed;
 /// multiply and an add into an FMA on its own, and `sqrt` and `/` are exact in every width, so
 /// every version gives bit-identical results.
 macro_rules! simd_dispatch {
-    ($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $generic:ident) => {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $generic:ident) => {
+        simd_dispatch! { $(#[$meta])* $vis fn $name($($arg: $ty),*) -> () => $generic }
+    };
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty => $generic:ident) => {
         $(#[$meta])*
-        fn $name($($arg: $ty),*) {
+        $vis fn $name($($arg: $ty),*) -> $ret {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f")]
-                fn avx512($($arg: $ty),*) {
+                fn avx512($($arg: $ty),*) -> $ret {
                     $generic($($arg),*)
                 }
                 #[target_feature(enable = "avx2,fma")]
-                fn avx2($($arg: $ty),*) {
+                fn avx2($($arg: $ty),*) -> $ret {
                     $generic($($arg),*)
                 }
                 if std::arch::is_x86_feature_detected!("avx512f") {
@@ -294,6 +297,32 @@ fn column_sums_generic(m: &[f32], sums: &mut [f32]) {
     }
 }
 
+simd_dispatch! {
+    /// Σ (g + l2 · p)², the squared norm of a regularised gradient.
+    pub(crate) fn regularized_sq_norm(g: &[f32], p: &[f32], l2: f32) -> f32 => regularized_sq_norm_generic
+}
+
+/// Sixteen independent partial sums, so the reduction vectorises (a single running sum is one
+/// long chain of dependent adds, which measured ~100 µs for the 256-wide critic).
+#[inline(always)]
+fn regularized_sq_norm_generic(g: &[f32], p: &[f32], l2: f32) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let (gc, pc) = (g.chunks_exact(16), p.chunks_exact(16));
+    let (gr, pr) = (gc.remainder(), pc.remainder());
+    for (g, p) in gc.zip(pc) {
+        for i in 0..16 {
+            let x = g[i] + l2 * p[i];
+            acc[i] += x * x;
+        }
+    }
+    let mut total = 0.0;
+    for (g, p) in gr.iter().zip(pr) {
+        let x = g + l2 * p;
+        total += x * x;
+    }
+    total + acc.iter().sum::<f32>()
+}
+
 /// out = input · W + b for `batch` rows.
 fn affine(params: &[f32], layer: &Layer, input: &[f32], batch: usize, out: &mut [f32]) {
     let bias = &params[layer.bias.clone()];
@@ -332,6 +361,47 @@ fn gemm(
         matrixmultiply::sgemm(
             m, k, n, 1.0, a.0, a.1, a.2, b.0, b.1, b.2, beta, c.0, c.1, c.2,
         );
+    }
+}
+
+/// While alive, the current thread flushes subnormal floats to zero (x86's FTZ and DAZ bits of
+/// MXCSR); dropping it restores the previous mode. Near-zero activations, gradients and Adam
+/// moments of dead ReLU units otherwise turn subnormal a few hundred updates into training and
+/// slow every product that touches them: measured 280 → 490 µs per 256-wide update. The result
+/// stays deterministic: every update of a run runs in the same mode.
+pub struct FlushSubnormals {
+    #[cfg(target_arch = "x86_64")]
+    saved: u32,
+}
+
+impl FlushSubnormals {
+    /// Turns flushing on for this thread.
+    #[allow(clippy::new_without_default)]
+    pub fn new() -> FlushSubnormals {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let mut saved: u32 = 0;
+            // SAFETY: stmxcsr/ldmxcsr read and write the SSE control register of this thread
+            // only; FTZ (bit 15) and DAZ (bit 6) change no other behaviour.
+            unsafe {
+                std::arch::asm!("stmxcsr [{}]", in(reg) &mut saved, options(nostack));
+                let flushing = saved | 0x8040;
+                std::arch::asm!("ldmxcsr [{}]", in(reg) &flushing, options(nostack));
+            }
+            FlushSubnormals { saved }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        FlushSubnormals {}
+    }
+}
+
+impl Drop for FlushSubnormals {
+    fn drop(&mut self) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: restores the value read in `new`.
+        unsafe {
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &self.saved, options(nostack));
+        }
     }
 }
 

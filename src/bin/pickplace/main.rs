@@ -2,7 +2,9 @@
 //! Errors print as `error: ...` with their causes; bad input exits with code 2.
 
 mod env_cmd;
+mod eval_cmd;
 mod sim;
+mod train_cmd;
 
 use std::process::ExitCode;
 
@@ -24,7 +26,11 @@ enum Command {
     /// Drive the environment over JSON lines on stdin/stdout.
     #[command(subcommand)]
     Env(env_cmd::EnvCommand),
-    /// Run a policy in the environment and print ASCII frames with each step's reward.
+    /// Train a DQN agent (MATLAB's train with rlTrainingOptions and rlEvaluator).
+    Train(train_cmd::TrainArgs),
+    /// Evaluate a trained agent greedily on held-out starts.
+    Eval(eval_cmd::EvalArgs),
+    /// Run a random or trained policy and print ASCII frames with each step's reward.
     Sim(sim::SimArgs),
 }
 
@@ -42,6 +48,8 @@ fn main() -> ExitCode {
     };
     let result = match cli.command {
         Command::Env(cmd) => env_cmd::run(cmd),
+        Command::Train(args) => train_cmd::run(args),
+        Command::Eval(args) => eval_cmd::run(args),
         Command::Sim(args) => sim::run(args),
     };
     match result {
@@ -50,16 +58,24 @@ fn main() -> ExitCode {
     }
 }
 
-/// Bad input (a flag, a file, a value) exits with 2; a failing output stream with 1, except a
-/// closed pipe (`pickplace sim | head`), which is a normal way to stop reading.
+/// A failure to write a run's files exits with 1; a closed pipe (`pickplace sim | head`) is a
+/// normal way to stop reading and exits with 0; everything else is bad input (a flag, a config,
+/// a checkpoint, a value) and exits with 2.
 fn exit_for(err: &anyhow::Error) -> ExitCode {
-    if let Some(io) = err.chain().find_map(|e| e.downcast_ref::<std::io::Error>()) {
-        if io.kind() == std::io::ErrorKind::BrokenPipe {
-            return ExitCode::SUCCESS;
-        }
-        eprintln!("error: {err:#}");
-        return ExitCode::from(1);
+    let broken_pipe = err
+        .chain()
+        .filter_map(|e| e.downcast_ref::<std::io::Error>())
+        .any(|io| io.kind() == std::io::ErrorKind::BrokenPipe);
+    if broken_pipe {
+        return ExitCode::SUCCESS;
     }
     eprintln!("error: {err:#}");
-    ExitCode::from(2)
+    if err
+        .chain()
+        .any(|e| e.is::<pickplace_rl::error::WriteError>())
+    {
+        ExitCode::from(1)
+    } else {
+        ExitCode::from(2)
+    }
 }

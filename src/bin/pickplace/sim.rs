@@ -1,23 +1,31 @@
 //! cli › sim: `pickplace sim`, the lesson's simulation loop in the terminal — episodes of a
-//! policy with an ASCII frame and the reward of every step.
+//! random or trained policy with an ASCII frame and the reward of every step.
 
+use std::fmt::Write as _;
 use std::io::{self, BufWriter, Write};
+use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result, bail};
 use clap::Args;
-use pickplace_rl::env::{Encoding, Env, PickPlace, RewardKind, Task, TimeLimit};
+use pickplace_rl::env::{Action, Encoding, PickPlace, RewardKind, Task};
+use pickplace_rl::eval::{StepInfo, run_episode};
+use pickplace_rl::policy::{Greedy, Policy, Random};
+use pickplace_rl::run::{Agent, write_atomic};
 use pickplace_rl::seed;
-use rand::Rng as _;
 
 #[derive(Args)]
 pub struct SimArgs {
-    /// Number of objects N (>= 1).
-    #[arg(long, default_value_t = 1)]
-    objects: usize,
-    /// Number of locations M (>= N + 1).
-    #[arg(long, default_value_t = 3)]
-    locations: usize,
-    /// Episode i (from 0) starts from reset seed SEED + i; the random policy is seeded by SEED.
+    /// A trained agent (a run folder, its agent/ folder, or agent.safetensors); without one the
+    /// policy is random.
+    #[arg(long)]
+    agent: Option<PathBuf>,
+    /// Number of objects N (>= 1; default 1, or the agent's).
+    #[arg(long)]
+    objects: Option<usize>,
+    /// Number of locations M (>= N + 1; default 3, or the agent's).
+    #[arg(long)]
+    locations: Option<usize>,
+    /// Episode i (from 0) starts from reset seed SEED + i; a random policy is seeded by SEED.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Number of episodes (the lesson's sim loop runs 10).
@@ -26,100 +34,152 @@ pub struct SimArgs {
     /// Steps per episode before truncation (the lesson's rlSimulationOptions(MaxSteps=15)).
     #[arg(long, default_value_t = 15, value_parser = clap::value_parser!(u32).range(1..))]
     max_steps: u32,
-    /// Reward function: shaped (the lesson's RewardFunc) or sparse.
-    #[arg(long, default_value = "shaped")]
-    reward: RewardKind,
-    /// Draw random actions among the valid ones only (default: among all M + 2 actions).
+    /// Reward function: shaped (the lesson's RewardFunc) or sparse (default: shaped, or the
+    /// agent's).
+    #[arg(long)]
+    reward: Option<RewardKind>,
+    /// Random policy only: draw among the valid actions (default: among all M + 2 actions).
     #[arg(long)]
     valid_only: bool,
+    /// Also write every step as a JSON line to this file.
+    #[arg(long)]
+    trajectories: Option<PathBuf>,
 }
 
 pub fn run(args: SimArgs) -> Result<()> {
-    let task = Task::new(args.objects, args.locations)?;
-    let base = PickPlace::new(task, args.reward, Encoding::Raw);
-    let mut env = TimeLimit::new(base, args.max_steps);
-    let mut policy_rng = seed::stream(args.seed, seed::Stream::Policy);
-    let mut out = BufWriter::new(io::stdout().lock());
-    let policy = if args.valid_only {
-        "random valid actions"
-    } else {
-        "random actions"
+    let agent = args.agent.as_deref().map(Agent::load).transpose()?;
+    let env = match &agent {
+        Some(agent) => {
+            let task = agent.task();
+            for (flag, given, own) in [
+                ("--objects", args.objects, task.objects()),
+                ("--locations", args.locations, task.locations()),
+            ] {
+                if given.is_some_and(|g| g != own) {
+                    bail!(
+                        "{flag} {} does not match the agent, which was trained with {own}",
+                        given.unwrap()
+                    );
+                }
+            }
+            let mut env = agent.env();
+            env.reward = args.reward.unwrap_or(env.reward);
+            env
+        }
+        None => {
+            let task = Task::new(args.objects.unwrap_or(1), args.locations.unwrap_or(3))?;
+            PickPlace::new(task, args.reward.unwrap_or_default(), Encoding::Raw)
+        }
     };
+    let policy_name = match (&agent, args.valid_only) {
+        (Some(_), _) => format!("greedy agent {}", args.agent.as_ref().unwrap().display()),
+        (None, true) => "random valid actions".into(),
+        (None, false) => "random actions".into(),
+    };
+    match &agent {
+        Some(agent) => {
+            let mut policy = Greedy::new(&agent.net, agent.meta.mask_invalid_actions);
+            simulate(&args, env, &mut policy, &policy_name)
+        }
+        None => {
+            let mut policy = Random::new(
+                seed::stream(args.seed, seed::Stream::Policy),
+                args.valid_only,
+            );
+            simulate(&args, env, &mut policy, &policy_name)
+        }
+    }
+}
+
+fn simulate(
+    args: &SimArgs,
+    mut env: PickPlace,
+    policy: &mut impl Policy<PickPlace>,
+    name: &str,
+) -> Result<()> {
+    let task = env.task;
+    let mut out = BufWriter::new(io::stdout().lock());
+    let mut lines = String::new();
     writeln!(
         out,
-        "{} object(s) on {} locations, {policy}, reward {}, at most {} steps\n",
+        "{} object(s) on {} locations, {name}, reward {}, at most {} steps\n",
         task.objects(),
         task.locations(),
-        args.reward,
+        env.reward,
         args.max_steps
     )?;
-
     let (mut solved, mut total_return, mut total_steps) = (0u64, 0.0f64, 0u64);
     for i in 0..args.episodes {
         let reset_seed = args.seed.wrapping_add(i);
-        let start = env.reset(Some(reset_seed));
         writeln!(
             out,
             "== Episode {}/{} (reset seed {reset_seed}) ==",
             i + 1,
             args.episodes
         )?;
-        write!(out, "{}", task.render(&start))?;
         let mut episode_return = 0.0;
-        loop {
-            let action = if args.valid_only {
-                let k = policy_rng.random_range(0..env.env.valid_action_count());
-                env.env.nth_valid_action(k)
-            } else {
-                pickplace_rl::env::Action::from_index(
-                    policy_rng.random_range(0..task.num_actions()),
-                )
-            };
-            let step = env.step(action.index());
-            episode_return += step.reward;
-            writeln!(
-                out,
-                "\nstep {}: action {} ({action}) | reward {} | return {}",
-                env.elapsed(),
-                action.number(),
-                step.reward,
-                round(episode_return)
-            )?;
-            write!(out, "{}", task.render(&step.state))?;
-            if step.terminated || step.truncated {
-                let end = if step.terminated {
-                    "solved"
-                } else {
-                    "truncated"
-                };
-                writeln!(
-                    out,
-                    "-> {end} after {} steps, return {}\n",
-                    env.elapsed(),
-                    round(episode_return)
-                )?;
-                solved += step.terminated as u64;
-                break;
+        let mut text = String::new();
+        let mut on_step = |info: StepInfo<'_, _>| {
+            if info.t == 1 {
+                text.push_str(&task.render(info.state));
             }
-        }
-        total_return += episode_return;
-        total_steps += env.elapsed() as u64;
+            episode_return += info.step.reward;
+            let action = Action::from_index(info.action);
+            let _ = writeln!(
+                text,
+                "\nstep {}: action {} ({action}) | reward {} | return {}",
+                info.t,
+                action.number(),
+                info.step.reward,
+                round(episode_return)
+            );
+            text.push_str(&task.render(&info.step.state));
+            if args.trajectories.is_some() {
+                let line = serde_json::json!({
+                    "episode": i + 1, "seed": reset_seed, "t": info.t,
+                    "state": task.state_vec(info.state), "action": action.number(),
+                    "reward": info.step.reward, "next_state": task.state_vec(&info.step.state),
+                    "terminated": info.step.terminated, "truncated": info.step.truncated,
+                });
+                lines.push_str(&line.to_string());
+                lines.push('\n');
+            }
+        };
+        let result = run_episode(&mut env, policy, reset_seed, args.max_steps, &mut on_step);
+        out.write_all(text.as_bytes())?;
+        let end = if result.success {
+            "solved"
+        } else {
+            "truncated"
+        };
+        writeln!(
+            out,
+            "-> {end} after {} steps, return {}\n",
+            result.steps,
+            round(result.reward)
+        )?;
+        solved += result.success as u64;
+        total_return += result.reward;
+        total_steps += result.steps as u64;
     }
     let n = args.episodes as f64;
     writeln!(
         out,
-        "{} episodes: {solved} solved ({:.0} %), mean return {:.3}, mean steps {:.2}",
+        "{} episode(s): {solved} solved ({:.0} %), mean return {:.3}, mean steps {:.2}",
         args.episodes,
         100.0 * solved as f64 / n,
         total_return / n,
         total_steps as f64 / n
     )?;
     out.flush()?;
+    if let Some(path) = &args.trajectories {
+        write_atomic(path, lines.as_bytes()).context("writing the trajectories")?;
+    }
     Ok(())
 }
 
 /// A return shown to 6 decimals without trailing zeros (sums of −0.01 terms pick up f64 noise).
-fn round(x: f64) -> String {
+pub fn round(x: f64) -> String {
     let s = format!("{x:.6}");
     let s = s.trim_end_matches('0').trim_end_matches('.');
     if s == "-0" { "0".into() } else { s.into() }

@@ -1,0 +1,226 @@
+//! cli › train: `pickplace train`, MATLAB's `train(agent, env, trainOpts, Evaluator=...)` with a
+//! run folder, a progress bar or MATLAB's verbose lines, and a held-out evaluation at the end.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use pickplace_rl::config::TrainConfig;
+use pickplace_rl::eval::{EvalSummary, HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
+use pickplace_rl::policy::Greedy;
+use pickplace_rl::run::{Agent, RunDir};
+use pickplace_rl::train::{Event, StopReason, TrainOutcome, train};
+use serde::Serialize;
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// A named preset (lesson-1obj-dqn, fast-1obj).
+    #[arg(long, conflicts_with = "config", required_unless_present = "config")]
+    preset: Option<String>,
+    /// A TOML config file (see configs/reference.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override the run seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Override training.max_episodes.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    episodes: Option<u64>,
+    /// Run folder (default: runs/<name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Held-out greedy evaluation episodes after training (0: none).
+    #[arg(long, default_value_t = 1000)]
+    holdout: usize,
+    /// No progress bar or per-evaluation lines; only the final summary.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// `summary.json`.
+#[derive(Serialize)]
+struct Summary<'a> {
+    name: &'a str,
+    seed: u64,
+    episodes: u64,
+    total_steps: u64,
+    updates: u64,
+    stop: &'a StopReason,
+    wall_seconds: f64,
+    update_seconds: f64,
+    mean_update_us: f64,
+    /// Wall time ÷ time inside updates: the overhead outside the network.
+    wall_over_update_time: f64,
+    last_evaluation: &'a Option<pickplace_rl::train::EvaluationRecord>,
+    holdout: Option<Holdout<'a>>,
+}
+
+#[derive(Serialize)]
+struct Holdout<'a> {
+    first_seed: u64,
+    max_steps: u32,
+    #[serde(flatten)]
+    summary: &'a EvalSummary,
+}
+
+pub fn load_config(preset: Option<&str>, file: Option<&PathBuf>) -> Result<TrainConfig> {
+    Ok(match (preset, file) {
+        (Some(name), _) => TrainConfig::preset(name)?,
+        (None, Some(path)) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read config {}", path.display()))?;
+            TrainConfig::from_toml(&text)
+                .with_context(|| format!("in config {}", path.display()))?
+        }
+        (None, None) => unreachable!("clap requires --preset or --config"),
+    })
+}
+
+pub fn run(args: TrainArgs) -> Result<()> {
+    let mut config = load_config(args.preset.as_deref(), args.config.as_ref())?;
+    if let Some(seed) = args.seed {
+        config.seed = seed;
+    }
+    if let Some(episodes) = args.episodes {
+        config.training.max_episodes = episodes;
+    }
+    config.validate()?;
+    let root = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(&config.name));
+    let mut dir = RunDir::create(&root, &config)?;
+    let verbose = config.training.verbose && !args.quiet;
+    let bar = (!args.quiet && !verbose && std::io::stderr().is_terminal()).then(|| {
+        let bar = ProgressBar::new(config.training.max_episodes);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} episodes [{elapsed_precise} < {eta_precise}] {msg}",
+            )
+            .expect("a valid template"),
+        );
+        bar
+    });
+    let max = config.training.max_episodes;
+    let mut last_eval = String::new();
+    let outcome: TrainOutcome = train::<anyhow::Error>(&config, |event| {
+        match event {
+            Event::Episode(r) => {
+                dir.record_episode(r);
+                if verbose {
+                    println!(
+                        "Episode: {:>3}/{max} | Episode reward: {:>7.2} | Episode steps: {:>4} | Average reward: {:>7.2} | Step Count: {:>6} | Episode Q0: {:>7.2}",
+                        r.episode, r.reward, r.steps, r.average_reward, r.total_steps, r.q0
+                    );
+                }
+                if let Some(bar) = &bar {
+                    bar.set_position(r.episode);
+                    bar.set_message(format!(
+                        "avg reward {:.2} | eps {:.3}{last_eval}",
+                        r.average_reward, r.epsilon
+                    ));
+                }
+                if r.episode % 100 == 0 {
+                    dir.flush()?;
+                }
+            }
+            Event::Evaluation { record: r, agent } => {
+                dir.record_evaluation(r);
+                dir.flush()?;
+                // The last good checkpoint, refreshed at every evaluation.
+                Agent::new(&config, agent.clone(), r.episode).save(&dir.root.join("agent"))?;
+                last_eval = format!(" | eval success {:.0} %", 100.0 * r.success_rate);
+                let line = format!(
+                    "Evaluation after episode {}: statistic {:.3}, success {:.0} %, mean steps {:.2}",
+                    r.episode,
+                    r.statistic,
+                    100.0 * r.success_rate,
+                    r.mean_steps
+                );
+                match &bar {
+                    Some(bar) => bar.println(line),
+                    None if !args.quiet => eprintln!("{line}"),
+                    None => {}
+                }
+            }
+            Event::SaveAgent { episode, agent } => {
+                Agent::new(&config, agent.clone(), episode)
+                    .save(&dir.root.join("saved").join(format!("episode-{episode:06}")))?;
+            }
+        }
+        Ok(())
+    })?;
+    if let Some(bar) = &bar {
+        bar.finish_and_clear();
+    }
+    dir.flush()?;
+    let agent = Agent::new(&config, outcome.agent.clone(), outcome.episodes);
+    agent.save(&dir.root.join("agent"))?;
+
+    let holdout = (args.holdout > 0).then(|| {
+        let mut env = agent.env();
+        let max_steps = config.training.max_steps_per_episode;
+        let mut policy = Greedy::new(&agent.net, agent.meta.mask_invalid_actions);
+        evaluate(
+            &mut env,
+            &mut policy,
+            &holdout_seeds(None, args.holdout),
+            max_steps,
+        )
+    });
+    let update_s = outcome.update_time.as_secs_f64();
+    let summary = Summary {
+        name: &config.name,
+        seed: config.seed,
+        episodes: outcome.episodes,
+        total_steps: outcome.total_steps,
+        updates: outcome.updates,
+        stop: &outcome.stop,
+        wall_seconds: outcome.wall.as_secs_f64(),
+        update_seconds: update_s,
+        mean_update_us: 1e6 * update_s / outcome.updates.max(1) as f64,
+        wall_over_update_time: outcome.wall.as_secs_f64() / update_s.max(1e-12),
+        last_evaluation: &outcome.last_evaluation,
+        holdout: holdout.as_ref().map(|summary| Holdout {
+            first_seed: HOLDOUT_SEED_BASE,
+            max_steps: config.training.max_steps_per_episode,
+            summary,
+        }),
+    };
+    dir.write_summary(&summary)?;
+
+    let stop = match &outcome.stop {
+        StopReason::MaxEpisodes => "max_episodes reached".to_string(),
+        StopReason::Criterion { criterion, value } => format!("{criterion:?} reached {value:.3}"),
+    };
+    println!("run folder:   {}", dir.root.display());
+    println!("episodes:     {} ({stop})", outcome.episodes);
+    println!(
+        "steps:        {} ({} updates, {:.1} µs each)",
+        outcome.total_steps, outcome.updates, summary.mean_update_us
+    );
+    println!(
+        "wall time:    {:.2} s ({:.2} × the time inside updates)",
+        summary.wall_seconds, summary.wall_over_update_time
+    );
+    if let Some(e) = &outcome.last_evaluation {
+        println!(
+            "last eval:    statistic {:.3}, success {:.0} % (after episode {})",
+            e.statistic,
+            100.0 * e.success_rate,
+            e.episode
+        );
+    }
+    if let Some(h) = &holdout {
+        println!(
+            "held-out:     success {:.1} %, mean return {:.3}, mean steps {:.2} ({} starts, seeds {HOLDOUT_SEED_BASE}..)",
+            100.0 * h.success_rate,
+            h.mean_return,
+            h.mean_steps,
+            h.episodes
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,183 @@
+//! Integration tests of `pickplace train`, `eval` and `sim --agent` through the built binary:
+//! run folders, determinism, checkpoints and bad input.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn pickplace(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pickplace"))
+        .args(args)
+        .output()
+        .expect("the binary starts")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("pickplace-cli-{name}-{}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    dir
+}
+
+fn train(out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "train",
+        "--preset",
+        "fast-1obj",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ];
+    args.extend_from_slice(extra);
+    let o = pickplace(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
+/// episodes.csv without its last column (wall time).
+fn episodes_without_wall_time(dir: &Path) -> String {
+    fs::read_to_string(dir.join("episodes.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn a_run_writes_its_folder_and_repeats_bit_for_bit() {
+    let (a, b) = (tmp("a"), tmp("b"));
+    let out = train(&a, &["--seed", "3"]);
+    train(&b, &["--seed", "3"]);
+    for f in [
+        "config.toml",
+        "episodes.csv",
+        "evaluations.csv",
+        "summary.json",
+        "agent/agent.safetensors",
+        "agent/agent.json",
+    ] {
+        assert!(a.join(f).is_file(), "{f} missing");
+    }
+    assert_eq!(
+        episodes_without_wall_time(&a),
+        episodes_without_wall_time(&b)
+    );
+    assert_eq!(
+        fs::read(a.join("agent/agent.safetensors")).unwrap(),
+        fs::read(b.join("agent/agent.safetensors")).unwrap()
+    );
+    let config = fs::read_to_string(a.join("config.toml")).unwrap();
+    assert!(
+        config.contains("seed = 3") && config.contains("[agent.optimizer]"),
+        "{config}"
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("held-out:     success"), "{text}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(a.join("summary.json")).unwrap()).unwrap();
+    assert!(summary["holdout"]["success_rate"].as_f64().unwrap() >= 0.95);
+
+    let c = tmp("c");
+    train(&c, &["--seed", "4"]);
+    assert_ne!(
+        episodes_without_wall_time(&a),
+        episodes_without_wall_time(&c)
+    );
+
+    // eval --json on the saved agent.
+    let e = pickplace(&[
+        "eval",
+        "--agent",
+        a.to_str().unwrap(),
+        "--episodes",
+        "200",
+        "--json",
+    ]);
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&e.stdout).unwrap();
+    for key in ["success_rate", "mean_return", "mean_steps", "episodes"] {
+        assert!(v.get(key).is_some(), "{key} missing in {v}");
+    }
+    assert_eq!(v["episodes"], 200);
+    assert!(v["success_rate"].as_f64().unwrap() >= 0.95);
+
+    // sim with the agent, trajectories as JSON lines.
+    let traj = a.join("traj.jsonl");
+    let s = pickplace(&[
+        "sim",
+        "--agent",
+        a.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--trajectories",
+        traj.to_str().unwrap(),
+    ]);
+    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+    let text = String::from_utf8(s.stdout).unwrap();
+    assert!(
+        text.contains("greedy agent") && text.contains("-> solved after 4 steps"),
+        "{text}"
+    );
+    let lines: Vec<serde_json::Value> = fs::read_to_string(&traj)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 8);
+    assert_eq!(lines[3]["terminated"], true);
+    assert_eq!(lines[3]["reward"], 2.0);
+
+    let wrong = pickplace(&["sim", "--agent", a.to_str().unwrap(), "--objects", "2"]);
+    assert_eq!(wrong.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&wrong.stderr).contains("--objects 2 does not match the agent")
+    );
+    for d in [a, b, c] {
+        fs::remove_dir_all(d).unwrap();
+    }
+}
+
+#[test]
+fn bad_configs_and_checkpoints_exit_2_naming_the_problem() {
+    let dir = tmp("bad");
+    fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("bad.toml");
+    fs::write(&cfg, "[agent]\nmini_batch_size = 0\n").unwrap();
+    let garbage = dir.join("agent.safetensors");
+    fs::write(&garbage, b"not a checkpoint").unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["train", "--config", cfg.to_str().unwrap()],
+            "agent.mini_batch_size = 0",
+        ),
+        (
+            vec!["train", "--config", "/nonexistent.toml"],
+            "cannot read config /nonexistent.toml",
+        ),
+        (
+            vec!["train", "--preset", "nope"],
+            "unknown preset \"nope\": expected one of lesson-1obj-dqn, fast-1obj",
+        ),
+        (vec!["train"], "--preset"),
+        (
+            vec!["eval", "--agent", garbage.to_str().unwrap()],
+            "not a valid agent checkpoint",
+        ),
+        (
+            vec!["eval", "--agent", "/nonexistent"],
+            "cannot read /nonexistent: No such file",
+        ),
+        (
+            vec!["eval", "--agent", dir.to_str().unwrap(), "--episodes", "0"],
+            "0",
+        ),
+    ];
+    for (args, needle) in cases {
+        let o = pickplace(&args);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+    }
+    fs::remove_dir_all(dir).unwrap();
+}
