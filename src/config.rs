@@ -586,8 +586,8 @@ fn fast_1obj() -> TrainConfig {
     };
     c.evaluator = Some(EvaluatorConfig {
         evaluation_frequency: 10,
-        num_episodes: 12,
-        random_seeds: (101..=112).collect(),
+        num_episodes: 30,
+        random_seeds: vec![101],
         evaluation_statistic_type: Statistic::Mean,
     });
     c

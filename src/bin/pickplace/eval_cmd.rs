@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+use std::io::Write as _;
+
 use anyhow::Result;
 use clap::Args;
 use pickplace_rl::eval::{HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
@@ -38,33 +40,47 @@ pub fn run(args: EvalArgs) -> Result<()> {
         let mut v = serde_json::to_value(&s)?;
         v["first_seed"] = args.seed.unwrap_or(HOLDOUT_SEED_BASE).into();
         v["max_steps"] = max_steps.into();
-        println!("{v}");
+        writeln!(std::io::stdout(), "{v}")?;
     } else {
         let task = agent.task();
-        println!(
+        writeln!(
+            std::io::stdout(),
             "agent:               {} ({} object(s), {} locations, episode {})",
             args.agent.display(),
             task.objects(),
             task.locations(),
             agent.meta.episode
-        );
-        println!(
+        )?;
+        writeln!(
+            std::io::stdout(),
             "held-out starts:     {} (reset seeds {}..), at most {max_steps} steps",
-            s.episodes, seeds[0]
-        );
-        println!("success rate:        {:.1} %", 100.0 * s.success_rate);
-        println!(
+            s.episodes,
+            seeds[0]
+        )?;
+        writeln!(
+            std::io::stdout(),
+            "success rate:        {:.1} %",
+            100.0 * s.success_rate
+        )?;
+        writeln!(
+            std::io::stdout(),
             "mean return:         {:.3} (median {:.3}, min {:.3}, max {:.3})",
-            s.mean_return, s.median_return, s.min_return, s.max_return
-        );
-        println!(
+            s.mean_return,
+            s.median_return,
+            s.min_return,
+            s.max_return
+        )?;
+        writeln!(
+            std::io::stdout(),
             "mean steps:          {:.2} (successful episodes: {:.2})",
-            s.mean_steps, s.mean_steps_success
-        );
-        println!(
+            s.mean_steps,
+            s.mean_steps_success
+        )?;
+        writeln!(
+            std::io::stdout(),
             "invalid-action rate: {:.2} %",
             100.0 * s.invalid_action_rate
-        );
+        )?;
     }
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! cli: the last stage of the flow — `pickplace`'s argument parsing and wiring, nothing else.
 //! Errors print as `error: ...` with their causes; bad input exits with code 2.
 
+mod bench_cmd;
 mod env_cmd;
 mod eval_cmd;
 mod sim;
@@ -32,6 +33,8 @@ enum Command {
     Eval(eval_cmd::EvalArgs),
     /// Run a random or trained policy and print ASCII frames with each step's reward.
     Sim(sim::SimArgs),
+    /// Measure the hot path on this machine (env steps/s, update µs, greedy-action µs).
+    Bench(bench_cmd::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -51,6 +54,7 @@ fn main() -> ExitCode {
         Command::Train(args) => train_cmd::run(args),
         Command::Eval(args) => eval_cmd::run(args),
         Command::Sim(args) => sim::run(args),
+        Command::Bench(args) => bench_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -4,6 +4,8 @@
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
+use std::io::Write as _;
+
 use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -37,6 +39,9 @@ pub struct TrainArgs {
     /// No progress bar or per-evaluation lines; only the final summary.
     #[arg(long)]
     quiet: bool,
+    /// Print MATLAB's line for every episode (training.verbose = true).
+    #[arg(long)]
+    verbose: bool,
 }
 
 /// `summary.json`.
@@ -86,6 +91,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(episodes) = args.episodes {
         config.training.max_episodes = episodes;
     }
+    config.training.verbose |= args.verbose;
     config.validate()?;
     let root = args
         .out
@@ -110,10 +116,16 @@ pub fn run(args: TrainArgs) -> Result<()> {
             Event::Episode(r) => {
                 dir.record_episode(r);
                 if verbose {
-                    println!(
+                    writeln!(
+                        std::io::stdout(),
                         "Episode: {:>3}/{max} | Episode reward: {:>7.2} | Episode steps: {:>4} | Average reward: {:>7.2} | Step Count: {:>6} | Episode Q0: {:>7.2}",
-                        r.episode, r.reward, r.steps, r.average_reward, r.total_steps, r.q0
-                    );
+                        r.episode,
+                        r.reward,
+                        r.steps,
+                        r.average_reward,
+                        r.total_steps,
+                        r.q0
+                    )?;
                 }
                 if let Some(bar) = &bar {
                     bar.set_position(r.episode);
@@ -195,32 +207,43 @@ pub fn run(args: TrainArgs) -> Result<()> {
         StopReason::MaxEpisodes => "max_episodes reached".to_string(),
         StopReason::Criterion { criterion, value } => format!("{criterion:?} reached {value:.3}"),
     };
-    println!("run folder:   {}", dir.root.display());
-    println!("episodes:     {} ({stop})", outcome.episodes);
-    println!(
+    writeln!(std::io::stdout(), "run folder:   {}", dir.root.display())?;
+    writeln!(
+        std::io::stdout(),
+        "episodes:     {} ({stop})",
+        outcome.episodes
+    )?;
+    writeln!(
+        std::io::stdout(),
         "steps:        {} ({} updates, {:.1} µs each)",
-        outcome.total_steps, outcome.updates, summary.mean_update_us
-    );
-    println!(
+        outcome.total_steps,
+        outcome.updates,
+        summary.mean_update_us
+    )?;
+    writeln!(
+        std::io::stdout(),
         "wall time:    {:.2} s ({:.2} × the time inside updates)",
-        summary.wall_seconds, summary.wall_over_update_time
-    );
+        summary.wall_seconds,
+        summary.wall_over_update_time
+    )?;
     if let Some(e) = &outcome.last_evaluation {
-        println!(
+        writeln!(
+            std::io::stdout(),
             "last eval:    statistic {:.3}, success {:.0} % (after episode {})",
             e.statistic,
             100.0 * e.success_rate,
             e.episode
-        );
+        )?;
     }
     if let Some(h) = &holdout {
-        println!(
+        writeln!(
+            std::io::stdout(),
             "held-out:     success {:.1} %, mean return {:.3}, mean steps {:.2} ({} starts, seeds {HOLDOUT_SEED_BASE}..)",
             100.0 * h.success_rate,
             h.mean_return,
             h.mean_steps,
             h.episodes
-        );
+        )?;
     }
     Ok(())
 }
