@@ -181,3 +181,123 @@ fn bad_configs_and_checkpoints_exit_2_naming_the_problem() {
     }
     fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn plan_and_planner_evaluation_match_the_reference() {
+    // The (2,6) swap start: 12 steps, return −26.51 (the lesson's code gives the same).
+    let o = pickplace(&[
+        "plan",
+        "--objects",
+        "2",
+        "--locations",
+        "6",
+        "--state",
+        "1,0,2,3,3,2",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["steps"], 12);
+    assert!((v["return"].as_f64().unwrap() + 26.51).abs() < 1e-9);
+    assert_eq!(v["actions"].as_array().unwrap().len(), 12);
+    assert!(
+        String::from_utf8(o.stdout)
+            .unwrap()
+            .starts_with(r#"{"actions":["#)
+    );
+
+    let o = pickplace(&[
+        "eval",
+        "--planner",
+        "--objects",
+        "2",
+        "--locations",
+        "6",
+        "--all-starts",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["success_rate"], 1.0);
+    assert_eq!(v["episodes"], 2520);
+    assert!((v["mean_steps"].as_f64().unwrap() - 8.16).abs() < 1e-9);
+    assert!((v["optimality_gap"].as_f64().unwrap() - 1.0).abs() < 1e-12);
+    assert!((v["optimal_share"].as_f64().unwrap() - 1.0).abs() < 1e-12);
+    assert_eq!(v["invalid_action_rate"], 0.0);
+
+    let bad = pickplace(&[
+        "plan",
+        "--objects",
+        "2",
+        "--locations",
+        "6",
+        "--state",
+        "1,0,2,9,3,2",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("objects_pos(2) = 9"));
+}
+
+#[test]
+fn the_lessons_unreachable_stop_value_is_warned_about() {
+    let out = tmp("warn");
+    let o = pickplace(&[
+        "train",
+        "--preset",
+        "lesson-1obj-dqn",
+        "--episodes",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--holdout",
+        "0",
+    ]);
+    assert!(o.status.success());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains("warning: stop_training_value 1.9") && stderr.contains("exactly -1.0000"),
+        "{stderr}"
+    );
+    let o = pickplace(&[
+        "train",
+        "--preset",
+        "fast-1obj",
+        "--episodes",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--holdout",
+        "0",
+    ]);
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("warning"));
+    fs::remove_dir_all(out).unwrap();
+}
+
+#[test]
+fn a_closed_stdout_ends_quietly() {
+    use std::process::Stdio;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pickplace"))
+        .args([
+            "sim",
+            "--objects",
+            "2",
+            "--locations",
+            "6",
+            "--episodes",
+            "200",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0));
+    assert!(
+        o.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}

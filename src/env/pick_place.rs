@@ -212,6 +212,61 @@ impl Task {
         state
     }
 
+    /// Every start [`Task::sample_start`] can draw, with its probability under the lesson's
+    /// reset law (they sum to 1): the arm 1/M; the ordered object tuple
+    /// 1/((M−1)(M−2)…(M−N)); target i 1/|locations other than object i's start and earlier
+    /// targets|. `None` when there would be more than `limit` starts.
+    pub fn starts(self, limit: usize) -> Option<Vec<(State, f64)>> {
+        let (n, m) = (self.objects(), self.locations());
+        // Upper bound on the count: M · (M−1)!/(M−1−N)! · (M−1)^N.
+        let mut bound = m as f64;
+        for i in 0..n {
+            bound *= ((m - 1 - i) * (m - 1)) as f64;
+        }
+        if bound > limit as f64 * 4.0 {
+            return None;
+        }
+        let mut out = Vec::new();
+        for arm in 1..=m as u8 {
+            let base = State {
+                arm_pos: arm,
+                ..State::default()
+            };
+            self.place_objects(base, 0, 1.0 / m as f64, &mut out);
+        }
+        (out.len() <= limit).then_some(out)
+    }
+
+    fn place_objects(self, s: State, i: usize, p: f64, out: &mut Vec<(State, f64)>) {
+        let (n, m) = (self.objects(), self.locations() as u8);
+        if i == n {
+            return self.place_targets(s, 0, p, out);
+        }
+        let free: Vec<u8> = (1..=m)
+            .filter(|&l| l != s.arm_pos && !s.objects_pos[..i].contains(&l))
+            .collect();
+        for &loc in &free {
+            let mut next = s;
+            next.objects_pos[i] = loc;
+            self.place_objects(next, i + 1, p / free.len() as f64, out);
+        }
+    }
+
+    fn place_targets(self, s: State, i: usize, p: f64, out: &mut Vec<(State, f64)>) {
+        if i == self.objects() {
+            out.push((s, p));
+            return;
+        }
+        let valid: Vec<u8> = (1..=self.locations() as u8)
+            .filter(|&l| l != s.objects_pos[i] && !s.target_pos[..i].contains(&l))
+            .collect();
+        for &loc in &valid {
+            let mut next = s;
+            next.target_pos[i] = loc;
+            self.place_targets(next, i + 1, p / valid.len() as f64, out);
+        }
+    }
+
     /// The lesson's state vector of `s` (length 2 + 2N).
     pub fn state_vec(self, s: &State) -> Vec<i64> {
         let n = self.objects();
@@ -827,6 +882,38 @@ mod tests {
                 (s.target_pos[0] == s.objects_pos[1] || s.target_pos[1] == s.objects_pos[0]) as u32;
         }
         assert!(on_arm > 0 && on_other > 0);
+    }
+
+    #[test]
+    fn starts_enumerate_the_reset_law() {
+        // (1,3): 3 arms · 2 objects · 2 targets; (2,6): 6 · 20 · 21 (t1 = o2 leaves 5 targets
+        // for object 2, otherwise 4).
+        for (n, m, count) in [(1, 3, Some(12)), (2, 6, Some(2520)), (3, 5, None)] {
+            let task = Task::new(n, m).unwrap();
+            let starts = task.starts(100_000).unwrap();
+            if let Some(count) = count {
+                assert_eq!(starts.len(), count);
+            }
+            let total: f64 = starts.iter().map(|s| s.1).sum();
+            assert!((total - 1.0).abs() < 1e-12, "{total}");
+            let mut rng = seed::episode(11);
+            let set: std::collections::HashSet<State> = starts.iter().map(|s| s.0).collect();
+            for _ in 0..2000 {
+                assert!(set.contains(&task.sample_start(&mut rng)));
+            }
+        }
+        // The swap start of (2,6) has probability 1/6 · 1/20 · 1/5 · 1/5.
+        let task = two();
+        let swap = st(task, &[1, 0, 2, 3, 3, 2]);
+        let p = task
+            .starts(10_000)
+            .unwrap()
+            .into_iter()
+            .find(|s| s.0 == swap)
+            .unwrap()
+            .1;
+        assert!((p - 1.0 / 3000.0).abs() < 1e-15);
+        assert!(Task::new(4, 12).unwrap().starts(100_000).is_none());
     }
 
     // ---- The lesson's TestStepFuncPickPlaceEnv ----

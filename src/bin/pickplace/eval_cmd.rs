@@ -1,85 +1,183 @@
-//! cli › eval: `pickplace eval`, greedy evaluation of a saved agent on held-out starts.
-
-use std::path::PathBuf;
+//! cli › eval: `pickplace eval`, greedy evaluation of a saved agent (or of the optimal planner)
+//! on held-out or all starts, measured against the optimum.
 
 use std::io::Write as _;
+use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use clap::Args;
-use pickplace_rl::eval::{HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
+use pickplace_rl::env::{Encoding, PickPlace, RewardKind, Task};
+use pickplace_rl::eval::{
+    HOLDOUT_SEED_BASE, all_starts, evaluate_against_optimum, holdout_seeds, seeded_starts,
+};
+use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
 use pickplace_rl::policy::Greedy;
 use pickplace_rl::run::Agent;
+use serde_json::json;
 
 #[derive(Args)]
 pub struct EvalArgs {
     /// The agent: a run folder, its agent/ folder, or agent.safetensors.
+    #[arg(long, required_unless_present = "planner", conflicts_with = "planner")]
+    agent: Option<PathBuf>,
+    /// Evaluate the optimal planner instead of an agent (needs --objects and --locations).
+    #[arg(long, requires_all = ["objects", "locations"])]
+    planner: bool,
+    /// Planner only: number of objects.
     #[arg(long)]
-    agent: PathBuf,
+    objects: Option<usize>,
+    /// Planner only: number of locations.
+    #[arg(long)]
+    locations: Option<usize>,
+    /// Planner only: what it optimises, steps or return.
+    #[arg(long, default_value = "steps")]
+    objective: Objective,
+    /// Planner only: reward function (shaped or sparse).
+    #[arg(long, default_value = "shaped")]
+    reward: RewardKind,
     /// Number of held-out starts.
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..))]
     episodes: u64,
     /// First reset seed; start i uses SEED + i (default 1000000000, never used in training).
     #[arg(long)]
     seed: Option<u64>,
-    /// Step limit per episode (default: the agent's max_steps_per_episode).
+    /// Run every start the reset can draw once, weighted by its probability: the exact
+    /// success rate, with no sampling error ((1,3): 12 starts, (2,6): 2,520).
+    #[arg(long, conflicts_with_all = ["episodes", "seed"])]
+    all_starts: bool,
+    /// Step limit per episode (default: the agent's max_steps_per_episode; planner: 10·N + 10).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     max_steps: Option<u32>,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
+    /// With --json: also list every start (state, steps, optimum, Q0, V*).
+    #[arg(long, requires = "json")]
+    per_start: bool,
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
-    let agent = Agent::load(&args.agent)?;
-    let max_steps = args.max_steps.unwrap_or(agent.meta.max_steps_per_episode);
-    let mut env = agent.env();
-    let mut policy = Greedy::new(&agent.net, agent.meta.mask_invalid_actions);
-    let seeds = holdout_seeds(args.seed, args.episodes as usize);
-    let s = evaluate(&mut env, &mut policy, &seeds, max_steps);
+    let agent = args.agent.as_deref().map(Agent::load).transpose()?;
+    let (task, reward, encoding) = match &agent {
+        Some(a) => (a.task(), a.meta.reward, a.meta.encoding),
+        None => {
+            let (n, m) = (args.objects.unwrap_or(1), args.locations.unwrap_or(3));
+            (Task::new(n, m)?, args.reward, Encoding::Raw)
+        }
+    };
+    let max_steps = args.max_steps.unwrap_or(match &agent {
+        Some(a) => a.meta.max_steps_per_episode,
+        None => 10 * task.objects() as u32 + 10,
+    });
+    let mut env = PickPlace::new(task, reward, encoding);
+    let planner = Planner::new(task, reward);
+    let (starts, first_seed) = if args.all_starts {
+        match all_starts(task, 200_000) {
+            Some(s) => (s, None),
+            None => bail!(
+                "--all-starts: {} objects on {} locations have more than 200000 starts; sample \
+                 them with --episodes instead",
+                task.objects(),
+                task.locations()
+            ),
+        }
+    } else {
+        let first = args.seed.unwrap_or(HOLDOUT_SEED_BASE);
+        (
+            seeded_starts(
+                &mut env,
+                &holdout_seeds(Some(first), args.episodes as usize),
+            ),
+            Some(first),
+        )
+    };
+    let (s, opt, reports) = match &agent {
+        Some(a) => {
+            let discount = pickplace_rl::config::TrainConfig::from_toml(&a.meta.config)
+                .map(|c| c.agent.discount_factor)
+                .unwrap_or(0.99);
+            let mut policy = Greedy::new(&a.net, a.meta.mask_invalid_actions);
+            let critic = Some((&a.net, a.meta.mask_invalid_actions, discount));
+            evaluate_against_optimum(&mut env, &mut policy, &starts, max_steps, &planner, critic)?
+        }
+        None => {
+            let mut policy = PlannerPolicy::new(planner.clone(), args.objective);
+            evaluate_against_optimum(&mut env, &mut policy, &starts, max_steps, &planner, None)?
+        }
+    };
+    let mut out = std::io::stdout().lock();
     if args.json {
         let mut v = serde_json::to_value(&s)?;
-        v["first_seed"] = args.seed.unwrap_or(HOLDOUT_SEED_BASE).into();
+        let o = serde_json::to_value(&opt)?;
+        for (k, x) in o.as_object().into_iter().flatten() {
+            v[k] = x.clone();
+        }
         v["max_steps"] = max_steps.into();
-        writeln!(std::io::stdout(), "{v}")?;
-    } else {
-        let task = agent.task();
+        v["all_starts"] = args.all_starts.into();
+        v["first_seed"] = first_seed.map_or(serde_json::Value::Null, Into::into);
+        if args.per_start {
+            v["starts"] = json!(reports);
+        }
+        writeln!(out, "{v}")?;
+        return Ok(());
+    }
+    let who = match &args.agent {
+        Some(p) => format!(
+            "agent {} (episode {})",
+            p.display(),
+            agent.as_ref().unwrap().meta.episode
+        ),
+        None => format!("optimal planner ({:?})", args.objective),
+    };
+    writeln!(
+        out,
+        "policy:              {who}, {} object(s) on {} locations",
+        task.objects(),
+        task.locations()
+    )?;
+    match first_seed {
+        Some(first) => writeln!(
+            out,
+            "starts:              {} held-out (reset seeds {first}..), at most {max_steps} steps",
+            s.episodes
+        )?,
+        None => writeln!(
+            out,
+            "starts:              all {} possible, weighted by reset probability, at most {max_steps} steps",
+            s.episodes
+        )?,
+    }
+    writeln!(out, "success rate:        {:.2} %", 100.0 * s.success_rate)?;
+    writeln!(
+        out,
+        "mean return:         {:.3} (optimal {:.3}; median {:.3}, min {:.3}, max {:.3})",
+        s.mean_return, opt.optimal_mean_return, s.median_return, s.min_return, s.max_return
+    )?;
+    writeln!(
+        out,
+        "mean steps:          {:.3} (successful: {:.3}; optimal {:.3})",
+        s.mean_steps, s.mean_steps_success, opt.optimal_mean_steps
+    )?;
+    writeln!(
+        out,
+        "optimality gap:      {:.4} (agent steps ÷ optimal steps, successful episodes)",
+        opt.optimality_gap
+    )?;
+    writeln!(
+        out,
+        "solved optimally:    {:.2} %",
+        100.0 * opt.optimal_share
+    )?;
+    writeln!(
+        out,
+        "invalid-action rate: {:.2} %",
+        100.0 * s.invalid_action_rate
+    )?;
+    if let (Some(q0), Some(v)) = (opt.q0_mean, opt.v_star_mean) {
         writeln!(
-            std::io::stdout(),
-            "agent:               {} ({} object(s), {} locations, episode {})",
-            args.agent.display(),
-            task.objects(),
-            task.locations(),
-            agent.meta.episode
-        )?;
-        writeln!(
-            std::io::stdout(),
-            "held-out starts:     {} (reset seeds {}..), at most {max_steps} steps",
-            s.episodes,
-            seeds[0]
-        )?;
-        writeln!(
-            std::io::stdout(),
-            "success rate:        {:.1} %",
-            100.0 * s.success_rate
-        )?;
-        writeln!(
-            std::io::stdout(),
-            "mean return:         {:.3} (median {:.3}, min {:.3}, max {:.3})",
-            s.mean_return,
-            s.median_return,
-            s.min_return,
-            s.max_return
-        )?;
-        writeln!(
-            std::io::stdout(),
-            "mean steps:          {:.2} (successful episodes: {:.2})",
-            s.mean_steps,
-            s.mean_steps_success
-        )?;
-        writeln!(
-            std::io::stdout(),
-            "invalid-action rate: {:.2} %",
-            100.0 * s.invalid_action_rate
+            out,
+            "Episode Q0:          mean {q0:.3} vs true V*(s0) {v:.3} (mean |Q0 − V*| {:.3})",
+            opt.q0_mean_abs_error.unwrap_or(f64::NAN)
         )?;
     }
     Ok(())

@@ -4,6 +4,7 @@
 mod bench_cmd;
 mod env_cmd;
 mod eval_cmd;
+mod plan_cmd;
 mod sim;
 mod train_cmd;
 
@@ -29,8 +30,10 @@ enum Command {
     Env(env_cmd::EnvCommand),
     /// Train a DQN agent (MATLAB's train with rlTrainingOptions and rlEvaluator).
     Train(train_cmd::TrainArgs),
-    /// Evaluate a trained agent greedily on held-out starts.
+    /// Evaluate a trained agent (or the planner) on held-out or all starts against the optimum.
     Eval(eval_cmd::EvalArgs),
+    /// The exact optimal plan from a state (fewest steps or best return).
+    Plan(plan_cmd::PlanArgs),
     /// Run a random or trained policy and print ASCII frames with each step's reward.
     Sim(sim::SimArgs),
     /// Measure the hot path on this machine (env steps/s, update µs, greedy-action µs).
@@ -53,6 +56,7 @@ fn main() -> ExitCode {
         Command::Env(cmd) => env_cmd::run(cmd),
         Command::Train(args) => train_cmd::run(args),
         Command::Eval(args) => eval_cmd::run(args),
+        Command::Plan(args) => plan_cmd::run(args),
         Command::Sim(args) => sim::run(args),
         Command::Bench(args) => bench_cmd::run(args),
     };

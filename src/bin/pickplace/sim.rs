@@ -9,6 +9,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use pickplace_rl::env::{Action, Encoding, PickPlace, RewardKind, Task};
 use pickplace_rl::eval::{StepInfo, run_episode};
+use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
 use pickplace_rl::policy::{Greedy, Policy, Random};
 use pickplace_rl::run::{Agent, write_atomic};
 use pickplace_rl::seed;
@@ -19,6 +20,12 @@ pub struct SimArgs {
     /// policy is random.
     #[arg(long)]
     agent: Option<PathBuf>,
+    /// Run the optimal planner instead of a random policy.
+    #[arg(long, conflicts_with = "agent")]
+    planner: bool,
+    /// Planner only: what it optimises, steps or return.
+    #[arg(long, default_value = "steps")]
+    objective: Objective,
     /// Number of objects N (>= 1; default 1, or the agent's).
     #[arg(long)]
     objects: Option<usize>,
@@ -71,14 +78,20 @@ pub fn run(args: SimArgs) -> Result<()> {
             PickPlace::new(task, args.reward.unwrap_or_default(), Encoding::Raw)
         }
     };
-    let policy_name = match (&agent, args.valid_only) {
-        (Some(_), _) => format!("greedy agent {}", args.agent.as_ref().unwrap().display()),
-        (None, true) => "random valid actions".into(),
-        (None, false) => "random actions".into(),
+    let policy_name = match (&agent, args.planner, args.valid_only) {
+        (Some(_), _, _) => format!("greedy agent {}", args.agent.as_ref().unwrap().display()),
+        (None, true, _) => format!("optimal planner ({:?})", args.objective),
+        (None, false, true) => "random valid actions".into(),
+        (None, false, false) => "random actions".into(),
     };
     match &agent {
         Some(agent) => {
             let mut policy = Greedy::new(&agent.net, agent.meta.mask_invalid_actions);
+            simulate(&args, env, &mut policy, &policy_name)
+        }
+        None if args.planner => {
+            let planner = Planner::new(env.task, env.reward);
+            let mut policy = PlannerPolicy::new(planner, args.objective);
             simulate(&args, env, &mut policy, &policy_name)
         }
         None => {

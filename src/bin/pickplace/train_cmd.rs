@@ -56,9 +56,15 @@ struct Summary<'a> {
     wall_seconds: f64,
     update_seconds: f64,
     mean_update_us: f64,
+    /// Environment steps per second of wall time, updates included.
+    env_steps_per_second: f64,
     /// Wall time ÷ time inside updates: the overhead outside the network.
     wall_over_update_time: f64,
     last_evaluation: &'a Option<pickplace_rl::train::EvaluationRecord>,
+    /// The best value the stop criterion could reach (return criteria only).
+    stop_bound: &'a Option<pickplace_rl::plan::StopBound>,
+    /// The unreachable-goal warning, if the stop value is above that bound.
+    warning: &'a Option<String>,
     holdout: Option<Holdout<'a>>,
 }
 
@@ -93,6 +99,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     config.training.verbose |= args.verbose;
     config.validate()?;
+    let bound = pickplace_rl::plan::stop_bound(&config)?;
+    let warning = bound
+        .as_ref()
+        .and_then(|b| pickplace_rl::plan::unreachable_warning(&config, b));
+    if let Some(w) = &warning {
+        eprintln!("warning: {w}");
+    }
     let root = args
         .out
         .clone()
@@ -193,8 +206,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
         wall_seconds: outcome.wall.as_secs_f64(),
         update_seconds: update_s,
         mean_update_us: 1e6 * update_s / outcome.updates.max(1) as f64,
+        env_steps_per_second: outcome.total_steps as f64 / outcome.wall.as_secs_f64().max(1e-12),
         wall_over_update_time: outcome.wall.as_secs_f64() / update_s.max(1e-12),
         last_evaluation: &outcome.last_evaluation,
+        stop_bound: &bound,
+        warning: &warning,
         holdout: holdout.as_ref().map(|summary| Holdout {
             first_seed: HOLDOUT_SEED_BASE,
             max_steps: config.training.max_steps_per_episode,
@@ -215,10 +231,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
     )?;
     writeln!(
         std::io::stdout(),
-        "steps:        {} ({} updates, {:.1} µs each)",
+        "steps:        {} ({} updates, {:.1} µs each; {:.0} env steps/s with training)",
         outcome.total_steps,
         outcome.updates,
-        summary.mean_update_us
+        summary.mean_update_us,
+        summary.env_steps_per_second
     )?;
     writeln!(
         std::io::stdout(),
