@@ -34,6 +34,7 @@ pub mod plan;
 pub mod policy;
 pub mod protocol;
 pub mod replay;
+pub mod report;
 pub mod run;
 pub mod seed;
 pub mod train;
