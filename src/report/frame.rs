@@ -238,14 +238,15 @@ fn draw<DB: DrawingBackend>(
     // Targets: a cross each, side by side when several share a location.
     for loc in 1..=m as u8 {
         let here: Vec<usize> = (0..n).filter(|&i| s.target_pos[i] == loc).collect();
-        let x0 = location_x(task, loc) - (here.len() as i32 - 1) * (TARGET_HALF + 4);
+        let step = 2 * TARGET_HALF + 18; // room for the number beside each cross
+        let x0 = location_x(task, loc) - (here.len() as i32 - 1) * step / 2;
         for (j, &i) in here.iter().enumerate() {
-            let x = x0 + j as i32 * 2 * (TARGET_HALF + 4);
+            let x = x0 + j as i32 * step;
             cross(root, (x, TARGET_Y), TARGET_HALF, &object_colour(i))?;
             root.draw(&Text::new(
                 format!("{}", i + 1),
                 (x + TARGET_HALF + 3, TARGET_Y + 6),
-                text_style(14.0, object_colour(i), HPos::Left),
+                text_style(17.0, object_colour(i), HPos::Left),
             ))?;
         }
     }

@@ -152,22 +152,33 @@ struct Band {
     hi: Vec<f64>,
 }
 
+/// Rows matched across a group's runs: `aligned[i][k]` is run k's row for point i.
+type Aligned<'a> = Vec<Vec<&'a [f64]>>;
+
 impl Band {
-    /// The band of `values[run][i]` at `x[i]`.
-    fn new(x: Vec<f64>, values: &[Vec<f64>]) -> Band {
+    /// The band of `column` over `aligned`, at `x`.
+    fn new(x: &[f64], aligned: &Aligned, column: usize) -> Band {
         let mut band = Band {
-            x,
+            x: x.to_vec(),
             ..Band::default()
         };
-        for i in 0..band.x.len() {
-            let at = values.iter().map(|v| v[i]);
-            band.mean
-                .push(at.clone().sum::<f64>() / values.len() as f64);
+        for rows in aligned {
+            let at = rows.iter().map(|r| r[column]);
+            band.mean.push(at.clone().sum::<f64>() / rows.len() as f64);
             band.lo.push(at.clone().fold(f64::INFINITY, f64::min));
             band.hi.push(at.fold(f64::NEG_INFINITY, f64::max));
         }
         band
     }
+}
+
+/// The x of each aligned point: the first run's episode, or the runs' mean step count.
+fn x_values(aligned: &Aligned, x_axis: XAxis, episode: usize, steps: usize) -> Vec<f64> {
+    let x = |rows: &Vec<&[f64]>| match x_axis {
+        XAxis::Episodes => rows[0][episode],
+        XAxis::Steps => rows.iter().map(|r| r[steps]).sum::<f64>() / rows.len() as f64,
+    };
+    aligned.iter().map(x).collect()
 }
 
 /// One run, or the seeds of one experiment, as the panels draw it.
@@ -184,63 +195,35 @@ struct Group {
 }
 
 impl Group {
-    /// Aggregates `runs` (all seeds of one experiment): episodes by index up to the shortest
-    /// run, evaluations at the episodes every run evaluated after.
+    /// Aggregates `runs` (the seeds of one experiment): episodes by index up to the shortest
+    /// run, evaluations after the episodes every run has one for.
     fn new(label: String, runs: &[&Run], x_axis: XAxis) -> Group {
-        let mean_x = |rows: Vec<&Vec<f64>>, episode: usize, steps: usize| match x_axis {
-            XAxis::Episodes => rows[0][episode],
-            XAxis::Steps => rows.iter().map(|r| r[steps]).sum::<f64>() / rows.len() as f64,
-        };
         let len = runs.iter().map(|r| r.episodes.len()).min().unwrap_or(0);
-        let ex: Vec<f64> = (0..len)
-            .map(|i| {
-                let rows = runs.iter().map(|r| &r.episodes[i]).collect();
-                mean_x(rows, E_EPISODE, E_TOTAL_STEPS)
-            })
+        let episodes: Aligned = (0..len)
+            .map(|i| runs.iter().map(|r| r.episodes[i].as_slice()).collect())
             .collect();
-        let episode_band = |column: usize| {
-            let values: Vec<Vec<f64>> = runs
-                .iter()
-                .map(|r| r.episodes[..len].iter().map(|row| row[column]).collect())
-                .collect();
-            Band::new(ex.clone(), &values)
-        };
-        // Evaluations: the episodes every run has an evaluation after, in the first run's order.
-        let shared: Vec<Vec<&Vec<f64>>> = runs
-            .first()
-            .map(|first| first.evaluations.as_slice())
-            .unwrap_or_default()
+        let first = runs.first().map_or(&[][..], |r| r.evaluations.as_slice());
+        let evaluations: Aligned = first
             .iter()
             .filter_map(|row| {
+                let after = |e: &&Vec<f64>| e[V_EPISODE] == row[V_EPISODE];
                 runs.iter()
-                    .map(|r| {
-                        r.evaluations
-                            .iter()
-                            .find(|e| e[V_EPISODE] == row[V_EPISODE])
-                    })
-                    .collect::<Option<Vec<_>>>()
+                    .map(|r| r.evaluations.iter().find(after).map(|e| e.as_slice()))
+                    .collect()
             })
             .collect();
-        let vx: Vec<f64> = shared
-            .iter()
-            .map(|rows| mean_x(rows.clone(), V_EPISODE, V_TOTAL_STEPS))
-            .collect();
-        let eval_band = |column: usize| {
-            let values: Vec<Vec<f64>> = (0..runs.len())
-                .map(|k| shared.iter().map(|rows| rows[k][column]).collect())
-                .collect();
-            Band::new(vx.clone(), &values)
-        };
+        let ex = x_values(&episodes, x_axis, E_EPISODE, E_TOTAL_STEPS);
+        let vx = x_values(&evaluations, x_axis, V_EPISODE, V_TOTAL_STEPS);
         Group {
             label,
             runs: runs.len(),
-            reward: episode_band(E_REWARD),
-            average_reward: episode_band(E_AVERAGE_REWARD),
-            q0: episode_band(E_Q0),
-            epsilon: episode_band(E_EPSILON),
-            statistic: eval_band(V_STATISTIC),
-            success_rate: eval_band(V_SUCCESS_RATE),
-            mean_steps: eval_band(V_MEAN_STEPS),
+            reward: Band::new(&ex, &episodes, E_REWARD),
+            average_reward: Band::new(&ex, &episodes, E_AVERAGE_REWARD),
+            q0: Band::new(&ex, &episodes, E_Q0),
+            epsilon: Band::new(&ex, &episodes, E_EPSILON),
+            statistic: Band::new(&vx, &evaluations, V_STATISTIC),
+            success_rate: Band::new(&vx, &evaluations, V_SUCCESS_RATE),
+            mean_steps: Band::new(&vx, &evaluations, V_MEAN_STEPS),
         }
     }
 }
@@ -423,8 +406,10 @@ fn panels<'a>(groups: &'a [Group]) -> Vec<Panel<'a>> {
 
 /// The range of the finite values, padded by 5 %, or `None` when there are none.
 fn range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+    // Bounded well inside f64, so that the axis span (which plotters divides) stays finite.
     let (lo, hi) = values
         .filter(|v| v.is_finite())
+        .map(|v| v.clamp(-1e300, 1e300))
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
             (lo.min(v), hi.max(v))
         });
@@ -494,20 +479,19 @@ fn draw_panel<DB: DrawingBackend>(
         .x_label_area_size(44)
         .y_label_area_size(64)
         .build_cartesian_2d(x0..x1, y0..y1)?;
-    chart
-        .configure_mesh()
-        .x_desc(x_axis.label())
+    let empty = x_range.is_none() || y_range.is_none();
+    let mut mesh = chart.configure_mesh();
+    mesh.x_desc(x_axis.label())
         .y_desc(panel.y_label)
         .label_style((FAMILY, 14))
         .axis_desc_style((FAMILY, 16))
         .light_line_style(WHITE)
         .bold_line_style(RGBColor(225, 225, 225))
         .x_label_formatter(&tick)
-        .y_label_formatter(&tick)
-        .x_labels(8)
-        .y_labels(6)
-        .draw()?;
-    if x_range.is_none() || y_range.is_none() {
+        .y_label_formatter(&tick);
+    if empty {
+        // An empty frame: axes without ticks, and the note.
+        mesh.disable_mesh().x_labels(0).y_labels(0).draw()?;
         let note = text_style(20.0, RGBColor(120, 120, 120), HPos::Center);
         chart.draw_series(std::iter::once(Text::new(
             panel.empty.to_string(),
@@ -516,6 +500,7 @@ fn draw_panel<DB: DrawingBackend>(
         )))?;
         return Ok(());
     }
+    mesh.x_labels(8).y_labels(6).draw()?;
     for line in &panel.lines {
         let b = line.band;
         let point = |i: usize, y: &[f64]| (b.x[i], y[i]);
@@ -964,5 +949,28 @@ mod tests {
         ));
         assert!(!out.exists());
         fs::remove_dir_all(root).unwrap();
+    }
+
+    #[test]
+    fn extreme_values_neither_hang_nor_fail() {
+        // Infinite axis spans make plotters loop forever; huge and non-finite values must not.
+        let dir = tmp("extreme");
+        let e = format!(
+            "{EPISODES_HEADER}\n1,1e308,1,0,-1e308,1,1,NaN,inf,NaN,0\n2,-1e308,1,0,1e308,1,2,NaN,-inf,NaN,0\n"
+        );
+        fs::write(dir.join("episodes.csv"), e).unwrap();
+        fs::write(
+            dir.join("evaluations.csv"),
+            format!("{EVALUATIONS_HEADER}\n1,1,1e-300,0,0,1\n"),
+        )
+        .unwrap();
+        plot_runs(
+            std::slice::from_ref(&dir),
+            &dir.join("p.png"),
+            XAxis::Episodes,
+        )
+        .unwrap();
+        plot_runs(std::slice::from_ref(&dir), &dir.join("p.svg"), XAxis::Steps).unwrap();
+        fs::remove_dir_all(dir).unwrap();
     }
 }
