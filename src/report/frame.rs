@@ -73,7 +73,7 @@ pub fn location_x(task: Task, loc: u8) -> i32 {
     (LEFT as f64 + (loc as f64 - 0.5) * step).round() as i32
 }
 
-/// The text lines above the row: status, then the reward (when given), then completion.
+/// The status line above the row, as the lesson words it.
 pub fn status_text(state: &State) -> String {
     match state.arm_state {
         0 => format!("Arm at Location {} | Status: Empty", state.arm_pos),
