@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::env::{Encoding, RewardKind, Task};
 use crate::error::ConfigError;
 use crate::learner::dqn::{DqnSettings, Loss, ThresholdMethod};
+use crate::replay::hindsight::HindsightConfig;
 
 /// A whole training run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -40,10 +41,25 @@ impl Default for TrainConfig {
     }
 }
 
-/// The PickPlace task.
+/// Which environment a run trains on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EnvKind {
+    /// The lesson's PickPlace task (`objects`, `locations`, `reward`, `encoding`).
+    #[default]
+    PickPlace,
+    /// The HER paper's bit-flipping task (`bits`), to validate hindsight replay.
+    BitFlip,
+}
+
+/// The task.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EnvConfig {
+    /// `pick-place` or `bit-flip`.
+    pub kind: EnvKind,
+    /// Bit-flip only: number of bits n (1..=64); episodes last n steps.
+    pub bits: u32,
     /// Number of objects N (≥ 1).
     pub objects: usize,
     /// Number of locations M (≥ N + 1).
@@ -57,6 +73,8 @@ pub struct EnvConfig {
 impl Default for EnvConfig {
     fn default() -> Self {
         EnvConfig {
+            kind: EnvKind::PickPlace,
+            bits: 10,
             objects: 1,
             locations: 3,
             reward: RewardKind::Shaped,
@@ -90,6 +108,8 @@ pub struct AgentConfig {
     pub mask_invalid_actions: bool,
     /// `EpsilonGreedyExploration`.
     pub epsilon_greedy: EpsilonGreedy,
+    /// Hindsight experience replay (`rlHindsightReplayMemory`); absent: a plain replay memory.
+    pub hindsight: Option<HindsightConfig>,
     /// `CriticOptimizerOptions`.
     pub optimizer: OptimizerOptions,
 }
@@ -107,6 +127,7 @@ impl Default for AgentConfig {
             loss: Loss::Mse,
             mask_invalid_actions: false,
             epsilon_greedy: EpsilonGreedy::default(),
+            hindsight: None,
             optimizer: OptimizerOptions::default(),
         }
     }
@@ -325,7 +346,25 @@ impl TrainConfig {
 
     /// Checks every field; the error names the field, the value and what was expected.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        self.task()?;
+        match self.env.kind {
+            EnvKind::PickPlace => {
+                self.task()?;
+            }
+            EnvKind::BitFlip => check(
+                (1..=64).contains(&self.env.bits),
+                "env.bits",
+                self.env.bits,
+                "1..=64",
+            )?,
+        }
+        if let Some(h) = &self.agent.hindsight {
+            check(
+                h.num_goal_samples >= 1,
+                "agent.hindsight.num_goal_samples",
+                h.num_goal_samples,
+                "an integer >= 1",
+            )?;
+        }
         let a = &self.agent;
         check(
             !a.hidden.is_empty() && a.hidden.iter().all(|&w| w > 0),
@@ -504,6 +543,12 @@ impl TrainConfig {
         let config = match name {
             "lesson-1obj-dqn" => lesson_1obj_dqn(),
             "fast-1obj" => fast_1obj(),
+            "lesson-1obj-her" => lesson_1obj_her(),
+            "lesson-2obj-dqn" => lesson_2obj(false),
+            "lesson-2obj-her" => lesson_2obj(true),
+            "fast-2obj" => fast_2obj(),
+            "bit-flip-dqn" => bit_flip(10, false),
+            "bit-flip-her" => bit_flip(10, true),
             _ => {
                 return Err(ConfigError::UnknownPreset {
                     name: name.into(),
@@ -517,7 +562,16 @@ impl TrainConfig {
 }
 
 /// Names of the presets, for `--preset` and its error message.
-pub const PRESETS: &[&str] = &["lesson-1obj-dqn", "fast-1obj"];
+pub const PRESETS: &[&str] = &[
+    "lesson-1obj-dqn",
+    "lesson-1obj-her",
+    "lesson-2obj-dqn",
+    "lesson-2obj-her",
+    "fast-1obj",
+    "fast-2obj",
+    "bit-flip-dqn",
+    "bit-flip-her",
+];
 
 /// The lesson's first experiment exactly: `PickPlaceDiscreteEnv2(1, 3)`, `rlDQNAgent` with its
 /// default critic, ε 1 / 0.01 / 1e-4, mini-batch 32, learn rate 5e-4, gradient threshold 10,
@@ -545,6 +599,133 @@ fn lesson_1obj_dqn() -> TrainConfig {
         ..TrainingOptions::default()
     };
     c.evaluator = Some(lesson_evaluator());
+    c
+}
+
+/// The lesson's HER run on (1,3): the same options as `lesson-1obj-dqn`, with
+/// `rlHindsightReplayMemory(..., bufferLength = 5e4)` (the lesson sets no goal-sampling
+/// strategy; ours defaults to `future` with k = 4).
+fn lesson_1obj_her() -> TrainConfig {
+    let mut c = lesson_1obj_dqn();
+    c.name = "lesson-1obj-her".into();
+    c.agent.experience_buffer_length = 50_000;
+    c.agent.hindsight = Some(HindsightConfig::default());
+    c
+}
+
+/// The lesson's two-object run exactly: `PickPlaceDiscreteEnv2(2, 6)`, ε 1 / 0.005 / 8e-4,
+/// mini-batch 32, learn rate 5e-4, gradient threshold ∞, 3,000 episodes × 45 steps, window
+/// 100, stop on evaluation statistic 1.9, evaluator every 50 episodes over 10 (seeds 101..110),
+/// HER buffer 50,000 — or, without `hindsight`, the same with a plain buffer of 50,000 (the
+/// "DQN alone" side of the lesson's claim).
+fn lesson_2obj(hindsight: bool) -> TrainConfig {
+    let mut c = TrainConfig {
+        name: if hindsight {
+            "lesson-2obj-her"
+        } else {
+            "lesson-2obj-dqn"
+        }
+        .into(),
+        ..TrainConfig::default()
+    };
+    c.env.objects = 2;
+    c.env.locations = 6;
+    c.agent.epsilon_greedy = EpsilonGreedy {
+        epsilon: 1.0,
+        epsilon_min: 0.005,
+        epsilon_decay: 8e-4,
+    };
+    c.agent.mini_batch_size = 32;
+    c.agent.optimizer.learn_rate = 5e-4;
+    c.agent.optimizer.gradient_threshold = f64::INFINITY;
+    c.agent.experience_buffer_length = 50_000;
+    c.agent.hindsight = hindsight.then(HindsightConfig::default);
+    c.training = TrainingOptions {
+        max_episodes: 3000,
+        max_steps_per_episode: 45,
+        score_averaging_window_length: 100,
+        stop_training_criteria: Criterion::EvaluationStatistic,
+        stop_training_value: 1.9,
+        ..TrainingOptions::default()
+    };
+    c.evaluator = Some(lesson_evaluator());
+    c
+}
+
+/// Our recommended settings for (2,6); see the README for how they were chosen and measured.
+fn fast_2obj() -> TrainConfig {
+    let mut c = TrainConfig {
+        name: "fast-2obj".into(),
+        ..TrainConfig::default()
+    };
+    c.env.objects = 2;
+    c.env.locations = 6;
+    c.env.encoding = Encoding::OneHot;
+    c.agent.hidden = vec![128, 128];
+    c.agent.mini_batch_size = 64;
+    c.agent.mask_invalid_actions = true;
+    c.agent.target_smooth_factor = 1e-2;
+    c.agent.experience_buffer_length = 50_000;
+    c.agent.hindsight = Some(HindsightConfig::default());
+    c.agent.epsilon_greedy = EpsilonGreedy {
+        epsilon: 1.0,
+        epsilon_min: 0.02,
+        epsilon_decay: 5e-4,
+    };
+    c.agent.optimizer.learn_rate = 1e-3;
+    c.training = TrainingOptions {
+        max_episodes: 1500,
+        max_steps_per_episode: 30,
+        score_averaging_window_length: 50,
+        stop_training_criteria: Criterion::SuccessRate,
+        stop_training_value: 1.0,
+        ..TrainingOptions::default()
+    };
+    c.evaluator = Some(EvaluatorConfig {
+        evaluation_frequency: 25,
+        num_episodes: 100,
+        random_seeds: vec![101],
+        evaluation_statistic_type: Statistic::Mean,
+    });
+    c
+}
+
+/// The HER paper's bit-flipping experiment (§4.1) on `bits` bits, with or without hindsight
+/// (`future`, k = 4): a critic with one hidden layer of 256, Adam 1e-3, γ 0.98, τ 0.05,
+/// constant ε 0.2 as the paper, mini-batch 128, episodes of `bits` steps, 100 · `bits`
+/// episodes, greedy evaluation on 100 starts every 100 episodes.
+pub fn bit_flip(bits: u32, hindsight: bool) -> TrainConfig {
+    let mut c = TrainConfig {
+        name: format!("bit-flip-{}-{bits}", if hindsight { "her" } else { "dqn" }),
+        ..TrainConfig::default()
+    };
+    c.env.kind = EnvKind::BitFlip;
+    c.env.bits = bits;
+    c.agent.hidden = vec![256];
+    c.agent.discount_factor = 0.98;
+    c.agent.target_smooth_factor = 0.05;
+    c.agent.mini_batch_size = 128;
+    c.agent.experience_buffer_length = 100_000;
+    c.agent.epsilon_greedy = EpsilonGreedy {
+        epsilon: 0.2,
+        epsilon_min: 0.2,
+        epsilon_decay: 0.0,
+    };
+    c.agent.optimizer.learn_rate = 1e-3;
+    c.agent.hindsight = hindsight.then(HindsightConfig::default);
+    c.training = TrainingOptions {
+        max_episodes: 100 * bits as u64,
+        max_steps_per_episode: bits,
+        score_averaging_window_length: 100,
+        stop_training_criteria: Criterion::None,
+        ..TrainingOptions::default()
+    };
+    c.evaluator = Some(EvaluatorConfig {
+        evaluation_frequency: 100,
+        num_episodes: 100,
+        random_seeds: vec![101],
+        evaluation_statistic_type: Statistic::Mean,
+    });
     c
 }
 

@@ -176,12 +176,12 @@ impl EvalSummary {
                 })
                 .map_or(f64::NAN, |x| x.0)
         };
+        // An empty f64 `sum()` is −0.0, which would print as "-0": start folds from +0.0.
         let success_weight: f64 = results
             .iter()
             .zip(weights)
             .filter(|(r, _)| r.success)
-            .map(|(_, w)| w)
-            .sum();
+            .fold(0.0, |a, (_, w)| a + w);
         let success_steps: f64 = results
             .iter()
             .zip(weights)

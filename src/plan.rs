@@ -373,6 +373,9 @@ fn best_episode_return(
 /// starts on an object). `None` for other criteria.
 pub fn stop_bound(config: &TrainConfig) -> Result<Option<StopBound>, crate::error::ConfigError> {
     let criterion = config.training.stop_training_criteria;
+    if config.env.kind != crate::config::EnvKind::PickPlace {
+        return Ok(None);
+    }
     let task = config.task()?;
     let planner = Planner::new(task, config.env.reward);
     let max_steps = config.training.max_steps_per_episode;

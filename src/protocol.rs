@@ -269,7 +269,7 @@ mod tests {
         );
         let valid = s.handle(r#"{"cmd":"valid_actions"}"#);
         assert!(
-            valid.starts_with(r#"{"valid_actions":["#) && valid.contains("3,4,5]"),
+            valid.starts_with(r#"{"valid_actions":["#) && valid.ends_with("4,5]}"),
             "{valid}"
         );
         assert!(

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use serde::{Deserialize, Serialize};
 
-use crate::config::TrainConfig;
+use crate::config::{EnvKind, TrainConfig};
 use crate::env::{Encoding, PickPlace, RewardKind, Task};
 use crate::error::{CheckpointError, WriteError};
 use crate::learner::qnet::Mlp;
@@ -53,6 +53,12 @@ pub struct AgentMeta {
     pub format: String,
     /// The pickplace-rl version that wrote it.
     pub crate_version: String,
+    /// The environment: `pick-place` or `bit-flip`.
+    #[serde(default)]
+    pub kind: EnvKind,
+    /// Bit-flip only: the number of bits.
+    #[serde(default)]
+    pub bits: u32,
     /// N.
     pub objects: usize,
     /// M.
@@ -92,6 +98,8 @@ impl Agent {
             meta: AgentMeta {
                 format: AGENT_FORMAT.into(),
                 crate_version: env!("CARGO_PKG_VERSION").into(),
+                kind: config.env.kind,
+                bits: config.env.bits,
                 objects: config.env.objects,
                 locations: config.env.locations,
                 reward: config.env.reward,
@@ -111,7 +119,18 @@ impl Agent {
         Task::new(self.meta.objects, self.meta.locations).expect("checked when loaded")
     }
 
-    /// An environment it can act in.
+    /// A PickPlace agent's environment; an error naming the kind for other agents.
+    pub fn pick_place(&self) -> Result<PickPlace, CheckpointError> {
+        match self.meta.kind {
+            EnvKind::PickPlace => Ok(self.env()),
+            other => Err(CheckpointError::Mismatch {
+                path: "the agent".into(),
+                detail: format!("it was trained on {other:?}, not PickPlace"),
+            }),
+        }
+    }
+
+    /// An environment it can act in (PickPlace agents).
     pub fn env(&self) -> PickPlace {
         PickPlace::new(self.task(), self.meta.reward, self.meta.encoding)
     }
@@ -193,7 +212,10 @@ impl Agent {
             });
         }
         let task = Task::new(meta.objects, meta.locations).map_err(|e| mismatch(e.to_string()))?;
-        let (obs, actions) = (meta.encoding.len(task), task.num_actions());
+        let (obs, actions) = match meta.kind {
+            EnvKind::PickPlace => (meta.encoding.len(task), task.num_actions()),
+            EnvKind::BitFlip => (2 * meta.bits as usize, meta.bits as usize),
+        };
         let sizes = &meta.sizes;
         if sizes.len() < 2
             || sizes[0] != obs

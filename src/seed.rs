@@ -24,6 +24,8 @@ pub enum Stream {
     Eval = 5,
     /// Actions of a random or stochastic policy (e.g. `pickplace sim` without an agent).
     Policy = 6,
+    /// Hindsight goal choice.
+    Hindsight = 7,
 }
 
 /// The generator of stream `stream` of run seed `seed`.

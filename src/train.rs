@@ -8,14 +8,15 @@ use std::time::{Duration, Instant};
 use rand::{Rng as _, RngCore as _};
 use serde::Serialize;
 
-use crate::config::{Criterion, TrainConfig};
-use crate::env::{Env, PickPlace, TimeLimit};
+use crate::config::{Criterion, EnvKind, TrainConfig};
+use crate::env::{BitFlip, Env, GoalEnv, PickPlace, TimeLimit};
 use crate::error::ConfigError;
 use crate::eval::{EvalSummary, evaluate};
 use crate::learner::dqn::Dqn;
 use crate::learner::qnet::Mlp;
 use crate::policy::{Greedy, greedy_index, random_index};
-use crate::replay::{Batch, ReplayBuffer, TransitionRef};
+use crate::replay::hindsight::{Memory, StateTransition};
+use crate::replay::{Batch, ReplayBuffer};
 use crate::seed::{self, Stream};
 
 /// One row of `episodes.csv`: what MATLAB's training monitor shows, and a little more.
@@ -65,7 +66,12 @@ pub struct EvaluationRecord {
 /// What the training loop tells its observer.
 pub enum Event<'a> {
     /// An episode ended.
-    Episode(&'a EpisodeRecord),
+    Episode {
+        /// Its figures.
+        record: &'a EpisodeRecord,
+        /// The online critic after it.
+        agent: &'a Mlp,
+    },
     /// An evaluation ended.
     Evaluation {
         /// Its figures.
@@ -118,43 +124,57 @@ pub struct TrainOutcome {
     pub update_time: Duration,
 }
 
-/// Trains a DQN agent on the PickPlace task `config` describes. Every random stream derives
-/// from `config.seed`, so the same config gives the same records (but for wall times).
+/// Trains a DQN agent on the task `config` describes (PickPlace or bit-flip). Every random
+/// stream derives from `config.seed`, so the same config gives the same records (but for wall
+/// times).
 pub fn train<Err: From<ConfigError>>(
     config: &TrainConfig,
     on: impl FnMut(Event<'_>) -> Result<(), Err>,
 ) -> Result<TrainOutcome, Err> {
     config.validate()?;
-    let task = config.task()?;
-    let env = PickPlace::new(task, config.env.reward, config.env.encoding);
-    train_env(config, env, on)
+    match config.env.kind {
+        EnvKind::PickPlace => {
+            let env = PickPlace::new(config.task()?, config.env.reward, config.env.encoding);
+            train_env(config, env, on)
+        }
+        EnvKind::BitFlip => {
+            let env = BitFlip::new(config.env.bits).expect("validated bit count");
+            train_env(config, env, on)
+        }
+    }
 }
 
-/// The training loop, for any environment.
-pub fn train_env<E: Env + Clone, Err>(
+/// The training loop, for any goal environment.
+pub fn train_env<E: GoalEnv + Clone, Err>(
     config: &TrainConfig,
     env: E,
     mut on: impl FnMut(Event<'_>) -> Result<(), Err>,
 ) -> Result<TrainOutcome, Err> {
     let (agent, opts) = (&config.agent, &config.training);
-    let mask = agent.mask_invalid_actions;
+    let (mask, batch_size) = (agent.mask_invalid_actions, agent.mini_batch_size);
     let (obs_len, n) = (env.obs_len(), env.num_actions());
     let mut eval_env = TimeLimit::new(env.clone(), opts.max_steps_per_episode);
     let mut env = TimeLimit::new(env, opts.max_steps_per_episode);
-    let settings = config.dqn_settings(obs_len, n);
     let mut dqn = Dqn::new(
-        settings,
-        agent.mini_batch_size,
+        config.dqn_settings(obs_len, n),
+        batch_size,
         &mut seed::stream(config.seed, Stream::Init),
     );
-    let mut replay = ReplayBuffer::new(agent.experience_buffer_length, obs_len, n, mask);
+    let replay = ReplayBuffer::new(agent.experience_buffer_length, obs_len, n, mask);
+    let mut memory = Memory::new(
+        replay,
+        agent.hindsight,
+        seed::stream(config.seed, Stream::Hindsight),
+        obs_len,
+        n,
+        mask,
+    );
     let (mut explore, mut sampler) = (
         seed::stream(config.seed, Stream::Explore),
         seed::stream(config.seed, Stream::Replay),
     );
     let first_start = seed::stream(config.seed, Stream::Env).next_u64();
-    let (mut obs, mut next_obs) = (vec![0.0f32; obs_len], vec![0.0f32; obs_len]);
-    let (mut valid, mut next_valid, mut q) = (vec![true; n], vec![true; n], vec![0.0f32; n]);
+    let (mut obs, mut valid, mut q) = (vec![0.0f32; obs_len], vec![true; n], vec![0.0f32; n]);
     let mut batch = Batch::default();
     let mut epsilon = agent.epsilon_greedy.epsilon;
     let mut window: VecDeque<(f64, u32)> = VecDeque::new();
@@ -162,36 +182,33 @@ pub fn train_env<E: Env + Clone, Err>(
     let (mut last_evaluation, mut stop, mut episodes) = (None, StopReason::MaxEpisodes, 0);
 
     for episode in 1..=opts.max_episodes {
-        let state = env.reset((episode == 1).then_some(first_start));
-        env.encode(&state, &mut obs);
-        if mask {
-            env.valid_actions(&state, &mut valid);
-        }
-        dqn.q_values(&obs, &mut q);
-        let q0 = q[greedy_index(&q, mask.then_some(&valid[..]))];
+        let mut state = env.reset((episode == 1).then_some(first_start));
         let (mut reward, mut steps, mut loss_sum, mut losses) = (0.0f64, 0u32, 0.0f32, 0u32);
+        let mut q0 = None;
         let success = loop {
+            env.encode(&state, &mut obs);
+            if mask {
+                env.valid_actions(&state, &mut valid);
+            }
+            dqn.q_values(&obs, &mut q);
+            let greedy = greedy_index(&q, mask.then_some(&valid[..]));
+            q0.get_or_insert(q[greedy]);
             let action = if explore.random::<f64>() < epsilon {
                 random_index(&mut explore, n, mask.then_some(&valid[..]))
             } else {
-                dqn.q_values(&obs, &mut q);
-                greedy_index(&q, mask.then_some(&valid[..]))
+                greedy
             };
             let step = env.step(action);
-            env.encode(&step.state, &mut next_obs);
-            if mask {
-                env.valid_actions(&step.state, &mut next_valid);
-            }
-            replay.push(TransitionRef {
-                obs: &obs,
+            let t = StateTransition {
+                state,
                 action,
-                reward: step.reward as f32,
-                next_obs: &next_obs,
+                next: step.state,
+                reward: step.reward,
                 terminated: step.terminated,
-                next_valid: mask.then_some(&next_valid[..]),
-            });
-            if replay.len() >= agent.mini_batch_size {
-                replay.sample(agent.mini_batch_size, &mut sampler, &mut batch);
+            };
+            memory.record(&env.env, t);
+            if memory.replay.len() >= batch_size {
+                memory.replay.sample(batch_size, &mut sampler, &mut batch);
                 let t = Instant::now();
                 loss_sum += dqn.update(&batch).loss;
                 update_time += t.elapsed();
@@ -200,13 +217,13 @@ pub fn train_env<E: Env + Clone, Err>(
             if epsilon > agent.epsilon_greedy.epsilon_min {
                 epsilon *= 1.0 - agent.epsilon_greedy.epsilon_decay;
             }
-            (reward, steps, total_steps) = (reward + step.reward, steps + 1, total_steps + 1);
-            std::mem::swap(&mut obs, &mut next_obs);
-            std::mem::swap(&mut valid, &mut next_valid);
+            (reward, steps, total_steps, state) =
+                (reward + step.reward, steps + 1, total_steps + 1, step.state);
             if step.terminated || step.truncated {
                 break step.terminated;
             }
         };
+        memory.end_episode(&env.env);
         episodes = episode;
         if window.len() == opts.score_averaging_window_length {
             window.pop_front();
@@ -219,7 +236,7 @@ pub fn train_env<E: Env + Clone, Err>(
             steps,
             success,
             total_steps,
-            q0,
+            q0: q0.unwrap_or(f32::NAN),
             epsilon,
             average_reward: window.iter().map(|e| e.0).sum::<f64>() / w,
             average_steps: window.iter().map(|e| e.1 as f64).sum::<f64>() / w,
@@ -230,7 +247,10 @@ pub fn train_env<E: Env + Clone, Err>(
             },
             wall_seconds: started.elapsed().as_secs_f64(),
         };
-        on(Event::Episode(&record))?;
+        on(Event::Episode {
+            record: &record,
+            agent: &dqn.online,
+        })?;
 
         let mut evaluated = None;
         if let Some(ev) = config
@@ -238,18 +258,15 @@ pub fn train_env<E: Env + Clone, Err>(
             .as_ref()
             .filter(|ev| episode % ev.evaluation_frequency == 0)
         {
+            let mut greedy = Greedy::new(&dqn.online, mask);
             let summary = evaluate(
                 &mut eval_env,
-                &mut Greedy::new(&dqn.online, mask),
+                &mut greedy,
                 &ev.seeds(),
                 opts.max_steps_per_episode,
             );
-            let rec = evaluation_record(
-                episode,
-                total_steps,
-                &summary,
-                summary.statistic(ev.evaluation_statistic_type),
-            );
+            let statistic = summary.statistic(ev.evaluation_statistic_type);
+            let rec = evaluation_record(episode, total_steps, &summary, statistic);
             on(Event::Evaluation {
                 record: &rec,
                 agent: &dqn.online,
@@ -341,7 +358,7 @@ mod tests {
             c.seed = seed;
             let mut rows = Vec::new();
             train::<ConfigError>(&c, |e| {
-                if let Event::Episode(r) = e {
+                if let Event::Episode { record: r, .. } = e {
                     rows.push(EpisodeRecord {
                         wall_seconds: 0.0,
                         ..r.clone()
@@ -373,7 +390,7 @@ mod tests {
         let (mut episodes, mut evals, mut saves) = (0, Vec::new(), Vec::new());
         let out = train::<ConfigError>(&c, |e| {
             match e {
-                Event::Episode(_) => episodes += 1,
+                Event::Episode { .. } => episodes += 1,
                 Event::Evaluation { record, .. } => evals.push(record.episode),
                 Event::SaveAgent { episode, .. } => saves.push(episode),
             }
@@ -402,7 +419,7 @@ mod tests {
         c.training.stop_training_criteria = Criterion::None;
         let mut rows = Vec::new();
         train::<ConfigError>(&c, |e| {
-            if let Event::Episode(r) = e {
+            if let Event::Episode { record: r, .. } = e {
                 rows.push(r.clone());
             }
             Ok(())

@@ -156,7 +156,7 @@ fn bad_configs_and_checkpoints_exit_2_naming_the_problem() {
         ),
         (
             vec!["train", "--preset", "nope"],
-            "unknown preset \"nope\": expected one of lesson-1obj-dqn, fast-1obj",
+            "unknown preset \"nope\": expected one of lesson-1obj-dqn, lesson-1obj-her",
         ),
         (vec!["train"], "--preset"),
         (

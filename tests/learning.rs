@@ -33,3 +33,27 @@ fn fast_1obj_solves_held_out_starts() {
         );
     }
 }
+
+/// The HER paper's claim in small: on 8-bit flipping, DQN + HER (future, k = 4) solves most
+/// random starts within the same budget in which plain DQN solves few. (Measured with this
+/// budget: see the README's bit-flip table for the full curve.)
+#[test]
+fn hindsight_solves_bit_flip_where_plain_dqn_does_worse() {
+    use pickplace_rl::config::bit_flip;
+    use pickplace_rl::env::BitFlip;
+    let success = |hindsight: bool| {
+        let mut config = bit_flip(8, hindsight);
+        config.agent.hidden = vec![64];
+        config.agent.mini_batch_size = 32;
+        config.training.max_episodes = 600;
+        config.evaluator = None;
+        let outcome = train::<ConfigError>(&config, |_| Ok(())).unwrap();
+        let mut env = BitFlip::new(8).unwrap();
+        let mut policy = Greedy::new(&outcome.agent, false);
+        evaluate(&mut env, &mut policy, &holdout_seeds(None, 500), 8).success_rate
+    };
+    let (her, dqn) = (success(true), success(false));
+    eprintln!("bit-flip 8: DQN + HER {her}, DQN {dqn}");
+    assert!(her >= 0.9, "DQN + HER: {her}");
+    assert!(dqn + 0.2 < her, "DQN {dqn} vs DQN + HER {her}");
+}

@@ -127,8 +127,11 @@ fn serve_session_follows_gymnasium_rules() {
         .iter()
         .map(|v| v.as_u64().unwrap())
         .collect();
-    // The arm starts empty and never on an object: no pick, no place, every move.
-    assert_eq!(valid, [3, 4, 5, 6, 7, 8]);
+    // The arm starts empty and never on an object: no pick, no place, every move but the one
+    // to the arm's own location (it would change nothing).
+    let arm = start["state"][0].as_u64().unwrap();
+    let moves: Vec<u64> = (3..=8).filter(|&a| a != arm + 2).collect();
+    assert_eq!(valid, moves);
     assert!(got[3].contains("action 0 is out of range"), "{}", got[3]);
     assert!(
         got[4].contains(r#""terminated":false,"truncated":false"#),

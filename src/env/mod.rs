@@ -5,9 +5,11 @@
 //! Actions are 0-based indices inside the crate (`index = lesson action − 1`); the lesson's
 //! 1-based numbering is used at every outside edge (CLI, files, protocol).
 
+pub mod bit_flip;
 pub mod check;
 pub mod pick_place;
 
+pub use bit_flip::BitFlip;
 pub use pick_place::{Action, Encoding, PickPlace, RewardKind, State, Task};
 
 use std::fmt::Debug;
@@ -75,6 +77,12 @@ pub trait GoalEnv: Env {
 
     /// Whether `next` solves the task — the same function `step` uses for `terminated`.
     fn is_done(&self, state: &Self::State, action: usize, next: &Self::State) -> bool;
+
+    /// Whether an achieved goal is one the task could ask for (PickPlace: no object carried).
+    /// Hindsight relabelling skips the others unless told to keep them.
+    fn is_valid_goal(&self, _goal: &Self::Goal) -> bool {
+        true
+    }
 }
 
 /// Gymnasium's `TimeLimit`: truncates an episode after `max_steps` steps. A step that reaches

@@ -278,7 +278,7 @@ impl Task {
         v
     }
 
-    /// Lesson numbers of the actions that change `s` (moves always do; see [`valid_pick`]).
+    /// Lesson numbers of the actions that change `s` (see [`is_valid`]).
     pub fn valid_action_numbers(self, s: &State) -> Vec<usize> {
         (0..self.num_actions())
             .filter(|&i| is_valid(s, Action::from_index(i)))
@@ -430,13 +430,16 @@ pub fn valid_place(s: &State) -> bool {
     s.arm_state > 0 && s.object_at(s.arm_pos).is_none()
 }
 
-/// Whether `a` changes `s` (moves always count as valid, even to the arm's own location).
+/// Whether `a` changes `s`: a valid pick or place, or a move to another location. A move to the
+/// arm's own location succeeds but changes nothing, so, like an invalid pick or place, it is
+/// not a valid action (action masking leaves it out: a greedy policy that chose it would repeat
+/// it forever).
 #[inline]
 pub fn is_valid(s: &State, a: Action) -> bool {
     match a {
         Action::Pick => valid_pick(s),
         Action::Place => valid_place(s),
-        Action::MoveTo(_) => true,
+        Action::MoveTo(loc) => loc != s.arm_pos,
     }
 }
 
@@ -682,19 +685,25 @@ impl PickPlace {
         Ok(())
     }
 
-    /// Number of actions that change the current state, and the n-th of them (moves first, then
-    /// pick or place — never both): drawing `nth` uniformly below `count` is a uniformly random
+    /// Number of actions that change the current state, and the n-th of them (moves elsewhere
+    /// first, then pick or place — never both): drawing `nth` uniformly below `count` is a uniformly random
     /// valid action in O(1), which the benchmarks and random policies use.
     #[inline]
     pub fn valid_action_count(&self) -> usize {
-        self.task.locations() + (valid_pick(&self.state) || valid_place(&self.state)) as usize
+        self.task.locations() - 1 + (valid_pick(&self.state) || valid_place(&self.state)) as usize
     }
 
     /// See [`PickPlace::valid_action_count`]; `nth < valid_action_count()`.
     #[inline]
     pub fn nth_valid_action(&self, nth: usize) -> Action {
-        if nth < self.task.locations() {
-            Action::MoveTo(nth as u8 + 1)
+        if nth + 1 < self.task.locations() {
+            // Moves to every location but the arm's own.
+            let loc = nth as u8 + 1;
+            Action::MoveTo(if loc < self.state.arm_pos {
+                loc
+            } else {
+                loc + 1
+            })
         } else if self.state.arm_state == 0 {
             Action::Pick
         } else {
@@ -781,6 +790,11 @@ impl GoalEnv for PickPlace {
 
     fn is_done(&self, _state: &State, _action: usize, next: &State) -> bool {
         is_done(next)
+    }
+
+    /// A goal with a 0 (an object carried) names no placement.
+    fn is_valid_goal(&self, goal: &Self::Goal) -> bool {
+        goal[..self.task.objects()].iter().all(|&p| p != 0)
     }
 }
 

@@ -2,6 +2,8 @@
 //! buffer of encoded transitions, sampled uniformly into a reusable [`Batch`]. It knows
 //! observations as f32 rows and nothing of the environment that made them.
 
+pub mod hindsight;
+
 use rand::Rng as _;
 
 use crate::seed;

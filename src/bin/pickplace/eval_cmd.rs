@@ -58,6 +58,9 @@ pub struct EvalArgs {
 
 pub fn run(args: EvalArgs) -> Result<()> {
     let agent = args.agent.as_deref().map(Agent::load).transpose()?;
+    if let Some(a) = &agent {
+        a.pick_place()?; // eval measures PickPlace agents against the planner
+    }
     let (task, reward, encoding) = match &agent {
         Some(a) => (a.task(), a.meta.reward, a.meta.encoding),
         None => {

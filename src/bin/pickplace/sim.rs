@@ -69,7 +69,7 @@ pub fn run(args: SimArgs) -> Result<()> {
                     );
                 }
             }
-            let mut env = agent.env();
+            let mut env = agent.pick_place()?;
             env.reward = args.reward.unwrap_or(env.reward);
             env
         }

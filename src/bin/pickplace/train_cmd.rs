@@ -9,7 +9,8 @@ use std::io::Write as _;
 use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use pickplace_rl::config::TrainConfig;
+use pickplace_rl::config::{EnvKind, TrainConfig};
+use pickplace_rl::env::BitFlip;
 use pickplace_rl::eval::{EvalSummary, HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
 use pickplace_rl::policy::Greedy;
 use pickplace_rl::run::{Agent, RunDir};
@@ -126,7 +127,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let mut last_eval = String::new();
     let outcome: TrainOutcome = train::<anyhow::Error>(&config, |event| {
         match event {
-            Event::Episode(r) => {
+            Event::Episode { record: r, .. } => {
                 dir.record_episode(r);
                 if verbose {
                     writeln!(
@@ -185,15 +186,16 @@ pub fn run(args: TrainArgs) -> Result<()> {
     agent.save(&dir.root.join("agent"))?;
 
     let holdout = (args.holdout > 0).then(|| {
-        let mut env = agent.env();
+        let seeds = holdout_seeds(None, args.holdout);
         let max_steps = config.training.max_steps_per_episode;
         let mut policy = Greedy::new(&agent.net, agent.meta.mask_invalid_actions);
-        evaluate(
-            &mut env,
-            &mut policy,
-            &holdout_seeds(None, args.holdout),
-            max_steps,
-        )
+        match config.env.kind {
+            EnvKind::PickPlace => evaluate(&mut agent.env(), &mut policy, &seeds, max_steps),
+            EnvKind::BitFlip => {
+                let mut env = BitFlip::new(config.env.bits).expect("validated bit count");
+                evaluate(&mut env, &mut policy, &seeds, max_steps)
+            }
+        }
     });
     let update_s = outcome.update_time.as_secs_f64();
     let summary = Summary {

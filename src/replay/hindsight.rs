@@ -1,0 +1,341 @@
+//! replay › hindsight: Hindsight Experience Replay's relabelling (MATLAB's
+//! `rlHindsightReplayMemory`). At the end of an episode each transition is stored as it
+//! happened plus `k` copies whose desired goal — in both s and s' — is replaced by a goal the
+//! same episode achieved; reward and done of a copy are recomputed with the environment's own
+//! pure functions on the relabelled (s, a, s'), so the full shaped reward is kept.
+
+use rand::Rng as _;
+use serde::{Deserialize, Serialize};
+
+use super::{ReplayBuffer, TransitionRef};
+use crate::env::GoalEnv;
+use crate::seed;
+
+/// Where a relabelled goal comes from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Strategy {
+    /// The goal achieved at the end of the episode.
+    Final,
+    /// The goal achieved after a step t' ≥ t of the same episode (t itself included).
+    #[default]
+    Future,
+    /// The goal achieved after any step of the episode.
+    Episode,
+}
+
+/// How hindsight goals are chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HindsightConfig {
+    /// `final`, `future` or `episode`.
+    pub strategy: Strategy,
+    /// Relabelled copies per transition, k.
+    pub num_goal_samples: usize,
+    /// Also use goals achieved while an object was carried (position 0), MATLAB's literal
+    /// behaviour. Off by default: such a goal names no location an object can be placed at,
+    /// so its "success" is a state the real task can never ask for.
+    pub keep_carried_goals: bool,
+}
+
+impl Default for HindsightConfig {
+    fn default() -> Self {
+        HindsightConfig {
+            strategy: Strategy::Future,
+            num_goal_samples: 4,
+            keep_carried_goals: false,
+        }
+    }
+}
+
+/// A transition of states, as an episode records it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StateTransition<S> {
+    /// s.
+    pub state: S,
+    /// The action index.
+    pub action: usize,
+    /// s'.
+    pub next: S,
+    /// The reward of (s, a, s').
+    pub reward: f64,
+    /// s' solved the task.
+    pub terminated: bool,
+}
+
+/// Appends to `out` the relabelled copies of every transition of `episode`: for each
+/// transition, `k` goals drawn by the strategy among the goals the episode achieved (after
+/// its steps), skipping goals `env` does not accept (see [`GoalEnv::is_valid_goal`]) unless
+/// `keep_carried_goals`. A transition with no acceptable goal to draw from gets no copies.
+pub fn relabel<E: GoalEnv>(
+    env: &E,
+    episode: &[StateTransition<E::State>],
+    config: &HindsightConfig,
+    rng: &mut seed::Rng,
+    out: &mut Vec<StateTransition<E::State>>,
+) {
+    let achieved: Vec<E::Goal> = episode.iter().map(|t| env.achieved_goal(&t.next)).collect();
+    let usable: Vec<usize> = (0..episode.len())
+        .filter(|&i| config.keep_carried_goals || env.is_valid_goal(&achieved[i]))
+        .collect();
+    let Some(&last) = episode.len().checked_sub(1).as_ref() else {
+        return;
+    };
+    for (t, tr) in episode.iter().enumerate() {
+        // Candidate steps whose achieved goal may be drawn, as a range of `usable`.
+        let candidates: &[usize] = match config.strategy {
+            Strategy::Final => match usable.last() {
+                Some(&i) if i == last => &usable[usable.len() - 1..],
+                _ => &[],
+            },
+            Strategy::Future => &usable[usable.partition_point(|&i| i < t)..],
+            Strategy::Episode => &usable,
+        };
+        if candidates.is_empty() {
+            continue;
+        }
+        for _ in 0..config.num_goal_samples {
+            let goal = achieved[candidates[rng.random_range(0..candidates.len())]];
+            let state = env.with_desired_goal(&tr.state, goal);
+            let next = env.with_desired_goal(&tr.next, goal);
+            out.push(StateTransition {
+                state,
+                action: tr.action,
+                next,
+                reward: env.reward(&state, tr.action, &next),
+                terminated: env.is_done(&state, tr.action, &next),
+            });
+        }
+    }
+}
+
+/// The agent's experience memory: MATLAB's `rlReplayMemory` (each transition stored as it
+/// happens) or, with a [`HindsightConfig`], `rlHindsightReplayMemory` (the episode stored at
+/// its end, with its relabelled copies). It encodes states into the replay buffer's rows.
+pub struct Memory<S> {
+    /// The replay buffer learning samples from.
+    pub replay: ReplayBuffer,
+    hindsight: Option<HindsightConfig>,
+    rng: seed::Rng,
+    episode: Vec<StateTransition<S>>,
+    relabelled: Vec<StateTransition<S>>,
+    obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    next_valid: Vec<bool>,
+    keep_masks: bool,
+}
+
+impl<S: Copy> Memory<S> {
+    /// A memory over `replay` (which keeps valid-action masks when built with them);
+    /// `hindsight` turns relabelling on, with goals drawn from `rng`.
+    pub fn new(
+        replay: ReplayBuffer,
+        hindsight: Option<HindsightConfig>,
+        rng: seed::Rng,
+        obs_len: usize,
+        num_actions: usize,
+        keep_masks: bool,
+    ) -> Self {
+        Memory {
+            replay,
+            hindsight,
+            rng,
+            episode: Vec::new(),
+            relabelled: Vec::new(),
+            obs: vec![0.0; obs_len],
+            next_obs: vec![0.0; obs_len],
+            next_valid: vec![true; num_actions],
+            keep_masks,
+        }
+    }
+
+    /// Records one transition of the current episode.
+    pub fn record<E: GoalEnv<State = S>>(&mut self, env: &E, t: StateTransition<S>) {
+        match self.hindsight {
+            Some(_) => self.episode.push(t),
+            None => self.store(env, &t),
+        }
+    }
+
+    /// Ends the episode: with hindsight, stores its transitions and their relabelled copies.
+    pub fn end_episode<E: GoalEnv<State = S>>(&mut self, env: &E) {
+        let Some(config) = self.hindsight else { return };
+        let mut relabelled = std::mem::take(&mut self.relabelled);
+        relabelled.clear();
+        relabel(env, &self.episode, &config, &mut self.rng, &mut relabelled);
+        let episode = std::mem::take(&mut self.episode);
+        for t in episode.iter().chain(&relabelled) {
+            self.store(env, t);
+        }
+        self.episode = episode;
+        self.episode.clear();
+        self.relabelled = relabelled;
+    }
+
+    fn store<E: GoalEnv<State = S>>(&mut self, env: &E, t: &StateTransition<S>) {
+        env.encode(&t.state, &mut self.obs);
+        env.encode(&t.next, &mut self.next_obs);
+        if self.keep_masks {
+            env.valid_actions(&t.next, &mut self.next_valid);
+        }
+        self.replay.push(TransitionRef {
+            obs: &self.obs,
+            action: t.action,
+            reward: t.reward as f32,
+            next_obs: &self.next_obs,
+            terminated: t.terminated,
+            next_valid: self.keep_masks.then_some(&self.next_valid[..]),
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::pick_place::{Action, MAX_OBJECTS, shaped_reward, transition};
+    use crate::env::{Encoding, Env, PickPlace, RewardKind, State, Task};
+
+    /// A hand-built (1,3) episode from arm 1, object at 2, target 3: move to 2, pick, move to 1,
+    /// place. Achieved goals after each step: [2], [0] (carried), [0], [1].
+    fn episode() -> (PickPlace, Vec<StateTransition<State>>) {
+        let task = Task::new(1, 3).unwrap();
+        let env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
+        let mut s = task.state_from_slice(&[1, 0, 2, 3]).unwrap();
+        let mut ep = Vec::new();
+        for a in [
+            Action::MoveTo(2),
+            Action::Pick,
+            Action::MoveTo(1),
+            Action::Place,
+        ] {
+            let next = transition(&s, a);
+            ep.push(StateTransition {
+                state: s,
+                action: a.index(),
+                next,
+                reward: shaped_reward(&s, a, &next),
+                terminated: false,
+            });
+            s = next;
+        }
+        (env, ep)
+    }
+
+    fn goal(p: u8) -> [u8; MAX_OBJECTS] {
+        let mut g = [0; MAX_OBJECTS];
+        g[0] = p;
+        g
+    }
+
+    fn run(strategy: Strategy, k: usize, keep: bool) -> Vec<StateTransition<State>> {
+        let (env, ep) = episode();
+        let config = HindsightConfig {
+            strategy,
+            num_goal_samples: k,
+            keep_carried_goals: keep,
+        };
+        let mut out = Vec::new();
+        relabel(
+            &env,
+            &ep,
+            &config,
+            &mut seed::stream(0, seed::Stream::Replay),
+            &mut out,
+        );
+        out
+    }
+
+    #[test]
+    fn final_uses_the_last_achieved_goal_k_times() {
+        let out = run(Strategy::Final, 2, false);
+        assert_eq!(out.len(), 8);
+        assert!(
+            out.iter()
+                .all(|t| t.state.target_pos == goal(1) && t.next.target_pos == goal(1))
+        );
+        // Only the last step (place at 1) solves the relabelled task: reward exactly 2.
+        let done: Vec<bool> = out.iter().map(|t| t.terminated).collect();
+        assert_eq!(done, [false, false, false, false, false, false, true, true]);
+        assert_eq!(out[7].reward, 2.0);
+        // Step 1 relabelled with goal 1: move to 2 where the object (target 1 ≠ 2) lies:
+        // 0 + 0.5, then −2 (object at 2, target 1) = −1.5.
+        assert_eq!(out[0].reward, -1.5);
+        // Step 3, move to 1 holding the object whose (new) target is 1: 0 + 1.5 − 2 = −0.5.
+        assert_eq!(out[4].reward, -0.5);
+    }
+
+    #[test]
+    fn future_draws_from_this_step_on_and_skips_carried_goals() {
+        let out = run(Strategy::Future, 3, false);
+        // Usable goals: step 0 ([2]) and step 3 ([1]). Step 0 may draw either; steps 1–3 only
+        // step 3's.
+        assert_eq!(out.len(), 12);
+        assert!(
+            out[..3]
+                .iter()
+                .all(|t| [goal(2), goal(1)].contains(&t.state.target_pos))
+        );
+        assert!(out[3..].iter().all(|t| t.state.target_pos == goal(1)));
+        // Step 0 relabelled with its own achieved goal [2] is done at once.
+        for t in &out[..3] {
+            assert_eq!(t.terminated, t.state.target_pos == goal(2));
+        }
+    }
+
+    #[test]
+    fn keeping_carried_goals_is_matlabs_literal_relabelling() {
+        let out = run(Strategy::Episode, 40, true);
+        let goals: std::collections::BTreeSet<u8> =
+            out.iter().map(|t| t.state.target_pos[0]).collect();
+        assert_eq!(goals.into_iter().collect::<Vec<_>>(), [0, 1, 2]);
+        // With target 0, the pick (object now at 0) "solves" the task: reward 2.
+        let pick = out
+            .iter()
+            .find(|t| t.action == 0 && t.state.target_pos == goal(0))
+            .unwrap();
+        assert!(pick.terminated);
+        assert_eq!(pick.reward, 2.0);
+        let skipped = run(Strategy::Episode, 40, false);
+        assert!(skipped.iter().all(|t| t.state.target_pos[0] != 0));
+    }
+
+    /// A relabelled transition's reward is the environment's reward function on it, for every
+    /// strategy, over random episodes.
+    #[test]
+    fn relabelled_rewards_are_the_reward_function() {
+        let task = Task::new(2, 6).unwrap();
+        for reward in [RewardKind::Shaped, RewardKind::Sparse] {
+            let mut env = PickPlace::new(task, reward, Encoding::Raw);
+            let mut rng = seed::stream(3, seed::Stream::Explore);
+            for strategy in [Strategy::Final, Strategy::Future, Strategy::Episode] {
+                let mut s = env.reset(Some(4));
+                let mut ep = Vec::new();
+                for _ in 0..40 {
+                    let a = rng.random_range(0..task.num_actions());
+                    let step = env.step(a);
+                    ep.push(StateTransition {
+                        state: s,
+                        action: a,
+                        next: step.state,
+                        reward: step.reward,
+                        terminated: step.terminated,
+                    });
+                    s = step.state;
+                }
+                let mut out = Vec::new();
+                let config = HindsightConfig {
+                    strategy,
+                    ..Default::default()
+                };
+                relabel(&env, &ep, &config, &mut rng, &mut out);
+                // (A random episode may end carrying an object: then `final` has no goal.)
+                assert!(strategy == Strategy::Final || !out.is_empty());
+                for t in &out {
+                    assert_eq!(t.reward, env.reward(&t.state, t.action, &t.next));
+                    assert_eq!(t.terminated, env.is_done(&t.state, t.action, &t.next));
+                    assert_eq!(t.state.target_pos, t.next.target_pos);
+                }
+            }
+        }
+    }
+}
