@@ -301,3 +301,139 @@ fn a_closed_stdout_ends_quietly() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+#[test]
+fn pictures_from_the_command_line() {
+    let dir = tmp("pics");
+    fs::create_dir_all(&dir).unwrap();
+    let png = dir.join("frame.png");
+    let o = pickplace(&[
+        "render",
+        "--objects",
+        "2",
+        "--locations",
+        "6",
+        "--state",
+        "2,1,0,3,2,5",
+        "--reward",
+        "-2.01",
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(&fs::read(&png).unwrap()[1..4], b"PNG");
+    let svg = dir.join("frame.svg");
+    let o = pickplace(&[
+        "render",
+        "--objects",
+        "1",
+        "--locations",
+        "3",
+        "--state",
+        "3,0,3,3",
+        "--out",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success());
+    let text = fs::read_to_string(&svg).unwrap();
+    assert!(text.contains("Loc 3") && text.contains("EPISODE COMPLETED!"));
+    for (args, needle) in [
+        (
+            vec![
+                "render",
+                "--objects",
+                "2",
+                "--locations",
+                "6",
+                "--state",
+                "2,1,0,3",
+                "--out",
+                "x.png",
+            ],
+            "length 4, expected 6",
+        ),
+        (
+            vec![
+                "render",
+                "--objects",
+                "1",
+                "--locations",
+                "3",
+                "--state",
+                "1,0,2,3",
+                "--out",
+                "x.jpg",
+            ],
+            "jpg",
+        ),
+        (vec!["plot", dir.to_str().unwrap()], "episodes.csv"),
+        (vec!["plot", "/nonexistent-run"], "/nonexistent-run"),
+        (vec!["sim", "--gif", "x.gif", "--fps", "0"], "--fps 0"),
+    ] {
+        let o = pickplace(&args);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+    }
+
+    // A planner episode as a GIF: one frame per state, 13 for the 12-step swap plan.
+    let gif_path = dir.join("plan.gif");
+    let o = pickplace(&[
+        "plan",
+        "--objects",
+        "2",
+        "--locations",
+        "6",
+        "--state",
+        "1,0,2,3,3,2",
+        "--gif",
+        gif_path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let count_frames = |path: &Path| {
+        let mut options = gif::DecodeOptions::new();
+        options.set_color_output(gif::ColorOutput::Indexed);
+        let mut decoder = options.read_info(fs::File::open(path).unwrap()).unwrap();
+        let mut n = 0;
+        while decoder.read_next_frame().unwrap().is_some() {
+            n += 1;
+        }
+        n
+    };
+    assert_eq!(count_frames(&gif_path), 13);
+    let sim_gif = dir.join("sim.gif");
+    let o = pickplace(&[
+        "sim",
+        "--planner",
+        "--objects",
+        "1",
+        "--locations",
+        "3",
+        "--episodes",
+        "1",
+        "--gif",
+        sim_gif.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(count_frames(&sim_gif), 5);
+
+    // A training run draws its own progress plot; `plot` redraws several runs on one figure.
+    let run = dir.join("run");
+    train(&run, &[]);
+    assert!(
+        run.join("training-progress.png").is_file() && run.join("training-progress.svg").is_file()
+    );
+    let both = dir.join("both.svg");
+    let o = pickplace(&[
+        "plot",
+        run.to_str().unwrap(),
+        run.to_str().unwrap(),
+        "--x",
+        "steps",
+        "--out",
+        both.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(fs::read_to_string(&both).unwrap().contains("<svg"));
+    fs::remove_dir_all(dir).unwrap();
+}

@@ -4,7 +4,9 @@
 mod bench_cmd;
 mod env_cmd;
 mod eval_cmd;
+mod experiment_cmd;
 mod plan_cmd;
+mod report_cmd;
 mod sim;
 mod train_cmd;
 
@@ -36,6 +38,13 @@ enum Command {
     Plan(plan_cmd::PlanArgs),
     /// Run a random or trained policy and print ASCII frames with each step's reward.
     Sim(sim::SimArgs),
+    /// Run the README's experiments (the lesson's DQN-vs-HER claim, the HER bit-flip result).
+    #[command(subcommand)]
+    Experiment(experiment_cmd::ExperimentCommand),
+    /// Draw training-progress figures from run folders (PNG or SVG).
+    Plot(report_cmd::PlotArgs),
+    /// Draw one environment frame as the lesson's plot(env) does (PNG or SVG).
+    Render(report_cmd::RenderArgs),
     /// Measure the hot path on this machine (env steps/s, update µs, greedy-action µs).
     Bench(bench_cmd::BenchArgs),
 }
@@ -59,6 +68,9 @@ fn main() -> ExitCode {
         Command::Plan(args) => plan_cmd::run(args),
         Command::Sim(args) => sim::run(args),
         Command::Bench(args) => bench_cmd::run(args),
+        Command::Plot(args) => report_cmd::plot(args),
+        Command::Render(args) => report_cmd::render(args),
+        Command::Experiment(cmd) => experiment_cmd::run(cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -39,6 +39,12 @@ pub struct PlanArgs {
     /// Print one JSON object {"actions":[...],"steps":k,"return":r}.
     #[arg(long)]
     json: bool,
+    /// Also write the plan as an animated GIF, one frame per state.
+    #[arg(long)]
+    gif: Option<std::path::PathBuf>,
+    /// Frames per second of the GIF.
+    #[arg(long, default_value_t = 2.0)]
+    fps: f64,
 }
 
 pub fn run(args: PlanArgs) -> Result<()> {
@@ -54,6 +60,16 @@ pub fn run(args: PlanArgs) -> Result<()> {
         ..Planner::new(task, args.reward)
     };
     let plan = planner.plan(&start, args.objective)?;
+    if let Some(path) = &args.gif {
+        let frames: Vec<_> = plan
+            .states
+            .iter()
+            .enumerate()
+            .map(|(k, s)| (*s, k.checked_sub(1).map(|i| plan.rewards[i])))
+            .collect();
+        pickplace_rl::report::write_episode_gif(task, &frames, args.fps, path)
+            .with_context(|| format!("writing the GIF {}", path.display()))?;
+    }
     let mut out = std::io::stdout().lock();
     let numbers: Vec<usize> = plan.actions.iter().map(|a| a.number()).collect();
     if args.json {

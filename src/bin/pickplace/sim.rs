@@ -1,13 +1,12 @@
 //! cli › sim: `pickplace sim`, the lesson's simulation loop in the terminal — episodes of a
 //! random or trained policy with an ASCII frame and the reward of every step.
 
-use std::fmt::Write as _;
-use std::io::{self, BufWriter, Write};
+use std::io::{self, BufWriter, IsTerminal, Write};
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use pickplace_rl::env::{Action, Encoding, PickPlace, RewardKind, Task};
+use pickplace_rl::env::{Action, Encoding, PickPlace, RewardKind, State, Task};
 use pickplace_rl::eval::{StepInfo, run_episode};
 use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
 use pickplace_rl::policy::{Greedy, Policy, Random};
@@ -51,6 +50,15 @@ pub struct SimArgs {
     /// Also write every step as a JSON line to this file.
     #[arg(long)]
     trajectories: Option<PathBuf>,
+    /// Also write the episodes as an animated GIF, one frame per state (the lesson's figure).
+    #[arg(long)]
+    gif: Option<PathBuf>,
+    /// Frames per second of the GIF and of the terminal animation.
+    #[arg(long, default_value_t = 2.0)]
+    fps: f64,
+    /// Print the frames one after another even on a terminal (no in-place animation).
+    #[arg(long)]
+    no_animation: bool,
 }
 
 pub fn run(args: SimArgs) -> Result<()> {
@@ -111,8 +119,16 @@ fn simulate(
     name: &str,
 ) -> Result<()> {
     let task = env.task;
+    if !(args.fps > 0.0 && args.fps <= 50.0) {
+        bail!(
+            "--fps {}: expected a number of frames per second above 0 and at most 50",
+            args.fps
+        );
+    }
+    let animate = !args.no_animation && io::stdout().is_terminal();
     let mut out = BufWriter::new(io::stdout().lock());
     let mut lines = String::new();
+    let mut gif_frames: Vec<(State, Option<f64>)> = Vec::new();
     writeln!(
         out,
         "{} object(s) on {} locations, {name}, reward {}, at most {} steps\n",
@@ -131,22 +147,24 @@ fn simulate(
             args.episodes
         )?;
         let mut episode_return = 0.0;
-        let mut text = String::new();
+        // (caption, frame) per state of the episode, the start first.
+        let mut frames: Vec<(String, String)> = Vec::new();
         let mut on_step = |info: StepInfo<'_, _>| {
             if info.t == 1 {
-                text.push_str(&task.render(info.state));
+                frames.push(("start".into(), task.render(info.state)));
+                gif_frames.push((*info.state, None));
             }
             episode_return += info.step.reward;
             let action = Action::from_index(info.action);
-            let _ = writeln!(
-                text,
-                "\nstep {}: action {} ({action}) | reward {} | return {}",
+            let caption = format!(
+                "step {}: action {} ({action}) | reward {} | return {}",
                 info.t,
                 action.number(),
                 info.step.reward,
                 round(episode_return)
             );
-            text.push_str(&task.render(&info.step.state));
+            frames.push((caption, task.render(&info.step.state)));
+            gif_frames.push((info.step.state, Some(info.step.reward)));
             if args.trajectories.is_some() {
                 let line = serde_json::json!({
                     "episode": i + 1, "seed": reset_seed, "t": info.t,
@@ -159,7 +177,24 @@ fn simulate(
             }
         };
         let result = run_episode(&mut env, policy, reset_seed, args.max_steps, &mut on_step);
-        out.write_all(text.as_bytes())?;
+        for (k, (caption, frame)) in frames.iter().enumerate() {
+            if animate {
+                // Redraw in place: cursor home, clear the screen.
+                writeln!(
+                    out,
+                    "\x1b[H\x1b[2J== Episode {}/{} (reset seed {reset_seed}) ==",
+                    i + 1,
+                    args.episodes
+                )?;
+            } else if k > 0 {
+                writeln!(out)?;
+            }
+            write!(out, "{caption}\n{frame}")?;
+            if animate {
+                out.flush()?;
+                std::thread::sleep(std::time::Duration::from_secs_f64(1.0 / args.fps));
+            }
+        }
         let end = if result.success {
             "solved"
         } else {
@@ -185,6 +220,10 @@ fn simulate(
         total_steps as f64 / n
     )?;
     out.flush()?;
+    if let Some(path) = &args.gif {
+        pickplace_rl::report::write_episode_gif(task, &gif_frames, args.fps, path)
+            .with_context(|| format!("writing the GIF {}", path.display()))?;
+    }
     if let Some(path) = &args.trajectories {
         write_atomic(path, lines.as_bytes()).context("writing the trajectories")?;
     }

@@ -2,7 +2,7 @@
 //! run folder, a progress bar or MATLAB's verbose lines, and a held-out evaluation at the end.
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use std::io::Write as _;
 
@@ -100,20 +100,44 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     config.training.verbose |= args.verbose;
     config.validate()?;
-    let bound = pickplace_rl::plan::stop_bound(&config)?;
-    let warning = bound
-        .as_ref()
-        .and_then(|b| pickplace_rl::plan::unreachable_warning(&config, b));
-    if let Some(w) = &warning {
-        eprintln!("warning: {w}");
-    }
     let root = args
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(&config.name));
-    let mut dir = RunDir::create(&root, &config)?;
-    let verbose = config.training.verbose && !args.quiet;
-    let bar = (!args.quiet && !verbose && std::io::stderr().is_terminal()).then(|| {
+    let report = run_config(&config, &root, args.quiet, args.holdout, |_| Ok(()))?;
+    print_summary(&report)
+}
+
+/// What one training run produced.
+pub struct RunReport {
+    pub root: PathBuf,
+    pub outcome: TrainOutcome,
+    pub holdout: Option<EvalSummary>,
+    pub mean_update_us: f64,
+    pub env_steps_per_second: f64,
+    pub wall_over_update_time: f64,
+}
+
+/// Trains `config` into the run folder `root` — progress bar or lines unless `quiet`, CSVs,
+/// checkpoints, training-progress plots, summary — then evaluates on `holdout` held-out
+/// starts. `extra` sees every event too (the experiments measure learning curves with it).
+pub fn run_config(
+    config: &TrainConfig,
+    root: &Path,
+    quiet: bool,
+    holdout_n: usize,
+    mut extra: impl FnMut(&Event<'_>) -> Result<()>,
+) -> Result<RunReport> {
+    let bound = pickplace_rl::plan::stop_bound(config)?;
+    let warning = bound
+        .as_ref()
+        .and_then(|b| pickplace_rl::plan::unreachable_warning(config, b));
+    if let Some(w) = &warning {
+        eprintln!("warning: {w}");
+    }
+    let mut dir = RunDir::create(root, config)?;
+    let verbose = config.training.verbose && !quiet;
+    let bar = (!quiet && !verbose && std::io::stderr().is_terminal()).then(|| {
         let bar = ProgressBar::new(config.training.max_episodes);
         bar.set_style(
             ProgressStyle::with_template(
@@ -125,7 +149,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
     });
     let max = config.training.max_episodes;
     let mut last_eval = String::new();
-    let outcome: TrainOutcome = train::<anyhow::Error>(&config, |event| {
+    let mut evaluations = 0u32;
+    let outcome: TrainOutcome = train::<anyhow::Error>(config, |event| {
+        extra(&event)?;
         match event {
             Event::Episode { record: r, .. } => {
                 dir.record_episode(r);
@@ -155,8 +181,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
             Event::Evaluation { record: r, agent } => {
                 dir.record_evaluation(r);
                 dir.flush()?;
-                // The last good checkpoint, refreshed at every evaluation.
-                Agent::new(&config, agent.clone(), r.episode).save(&dir.root.join("agent"))?;
+                // The last good checkpoint, refreshed at every evaluation, and the pictures
+                // every fourth, so a user can open them mid-run.
+                Agent::new(config, agent.clone(), r.episode).save(&dir.root.join("agent"))?;
+                evaluations += 1;
+                if evaluations % 4 == 1 {
+                    plots(&dir.root);
+                }
                 last_eval = format!(" | eval success {:.0} %", 100.0 * r.success_rate);
                 let line = format!(
                     "Evaluation after episode {}: statistic {:.3}, success {:.0} %, mean steps {:.2}",
@@ -167,12 +198,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 );
                 match &bar {
                     Some(bar) => bar.println(line),
-                    None if !args.quiet => eprintln!("{line}"),
+                    None if !quiet => eprintln!("{line}"),
                     None => {}
                 }
             }
             Event::SaveAgent { episode, agent } => {
-                Agent::new(&config, agent.clone(), episode)
+                Agent::new(config, agent.clone(), episode)
                     .save(&dir.root.join("saved").join(format!("episode-{episode:06}")))?;
             }
         }
@@ -182,11 +213,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
         bar.finish_and_clear();
     }
     dir.flush()?;
-    let agent = Agent::new(&config, outcome.agent.clone(), outcome.episodes);
+    plots(&dir.root);
+    let agent = Agent::new(config, outcome.agent.clone(), outcome.episodes);
     agent.save(&dir.root.join("agent"))?;
 
-    let holdout = (args.holdout > 0).then(|| {
-        let seeds = holdout_seeds(None, args.holdout);
+    let holdout = (holdout_n > 0).then(|| {
+        let seeds = holdout_seeds(None, holdout_n);
         let max_steps = config.training.max_steps_per_episode;
         let mut policy = Greedy::new(&agent.net, agent.meta.mask_invalid_actions);
         match config.env.kind {
@@ -220,12 +252,40 @@ pub fn run(args: TrainArgs) -> Result<()> {
         }),
     };
     dir.write_summary(&summary)?;
+    let (mean_update_us, env_steps_per_second, wall_over_update_time) = (
+        summary.mean_update_us,
+        summary.env_steps_per_second,
+        summary.wall_over_update_time,
+    );
+    Ok(RunReport {
+        root: dir.root.clone(),
+        outcome,
+        holdout,
+        mean_update_us,
+        env_steps_per_second,
+        wall_over_update_time,
+    })
+}
 
+/// Writes the run's training-progress plots; a failure is a warning, never the end of a run.
+fn plots(root: &Path) {
+    if let Err(e) = pickplace_rl::report::write_run_plots(root) {
+        eprintln!("warning: training-progress plot not written: {e}");
+    }
+}
+
+fn print_summary(report: &RunReport) -> Result<()> {
+    let RunReport {
+        root,
+        outcome,
+        holdout,
+        ..
+    } = report;
     let stop = match &outcome.stop {
         StopReason::MaxEpisodes => "max_episodes reached".to_string(),
         StopReason::Criterion { criterion, value } => format!("{criterion:?} reached {value:.3}"),
     };
-    writeln!(std::io::stdout(), "run folder:   {}", dir.root.display())?;
+    writeln!(std::io::stdout(), "run folder:   {}", root.display())?;
     writeln!(
         std::io::stdout(),
         "episodes:     {} ({stop})",
@@ -236,14 +296,14 @@ pub fn run(args: TrainArgs) -> Result<()> {
         "steps:        {} ({} updates, {:.1} µs each; {:.0} env steps/s with training)",
         outcome.total_steps,
         outcome.updates,
-        summary.mean_update_us,
-        summary.env_steps_per_second
+        report.mean_update_us,
+        report.env_steps_per_second
     )?;
     writeln!(
         std::io::stdout(),
         "wall time:    {:.2} s ({:.2} × the time inside updates)",
-        summary.wall_seconds,
-        summary.wall_over_update_time
+        outcome.wall.as_secs_f64(),
+        report.wall_over_update_time
     )?;
     if let Some(e) = &outcome.last_evaluation {
         writeln!(

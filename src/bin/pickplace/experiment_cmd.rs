@@ -1,0 +1,259 @@
+//! cli › experiment: `pickplace experiment`, the README's experiments as commands — the lesson's
+//! DQN-vs-HER claim on (2,6) with learning curves, and the HER paper's bit-flip result.
+
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Subcommand;
+use pickplace_rl::config::{TrainConfig, bit_flip};
+use pickplace_rl::env::{BitFlip, RewardKind};
+use pickplace_rl::eval::{evaluate, holdout_seeds};
+use pickplace_rl::policy::Greedy;
+use pickplace_rl::run::write_atomic;
+use pickplace_rl::train::Event;
+
+use crate::train_cmd::run_config;
+
+#[derive(Subcommand)]
+pub enum ExperimentCommand {
+    /// The lesson's claim on (2,6): the lesson's two-object run with a plain memory (DQN) and
+    /// with HER, shaped and sparse reward, several training seeds; greedy success and mean steps
+    /// on 1,000 held-out starts every CHECKPOINT environment steps.
+    LessonClaim {
+        /// Training seeds 0..SEEDS per variant.
+        #[arg(long, default_value_t = 5)]
+        seeds: u64,
+        /// Environment steps between held-out evaluations.
+        #[arg(long, default_value_t = 15_000)]
+        checkpoint: u64,
+        /// Override the lesson's 3,000 episodes.
+        #[arg(long)]
+        episodes: Option<u64>,
+        /// Folder for the runs and results.md.
+        #[arg(long, default_value = "runs/experiments/lesson-claim")]
+        out: PathBuf,
+    },
+    /// The HER paper's bit-flip result: greedy success on 1,000 random starts after training
+    /// DQN and DQN + HER (future, k = 4) on n bits.
+    BitFlip {
+        /// Numbers of bits.
+        #[arg(long, value_delimiter = ',', default_value = "5,10,15,20,30,40,50")]
+        bits: Vec<u32>,
+        /// Training seeds 0..SEEDS per variant.
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        /// Folder for the runs and results.md.
+        #[arg(long, default_value = "runs/experiments/bit-flip")]
+        out: PathBuf,
+    },
+}
+
+/// One run's final figures: held-out success, mean steps of successes, wall seconds, env steps.
+type Final = (f64, f64, f64, f64);
+
+/// Mean, min and max of `xs` as "m (min–max)".
+fn spread(xs: &[f64], scale: f64, digits: usize) -> String {
+    if xs.is_empty() {
+        return "—".into();
+    }
+    let n = xs.len().max(1) as f64;
+    let mean = xs.iter().sum::<f64>() / n * scale;
+    let min = xs.iter().copied().fold(f64::INFINITY, f64::min) * scale;
+    let max = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max) * scale;
+    format!("{mean:.digits$} ({min:.digits$}–{max:.digits$})")
+}
+
+pub fn run(cmd: ExperimentCommand) -> Result<()> {
+    let text = match cmd {
+        ExperimentCommand::LessonClaim {
+            seeds,
+            checkpoint,
+            episodes,
+            out,
+        } => lesson_claim(seeds, checkpoint, episodes, out.clone()).map(|t| (t, out))?,
+        ExperimentCommand::BitFlip { bits, seeds, out } => {
+            bit_flip_table(&bits, seeds, &out).map(|t| (t, out))?
+        }
+    };
+    write_atomic(&text.1.join("results.md"), text.0.as_bytes())?;
+    writeln!(std::io::stdout(), "{}", text.0)?;
+    Ok(())
+}
+
+fn lesson_claim(
+    seeds: u64,
+    checkpoint: u64,
+    episodes: Option<u64>,
+    out: PathBuf,
+) -> Result<String> {
+    let variants = [
+        ("DQN, shaped", "lesson-2obj-dqn", RewardKind::Shaped),
+        ("DQN + HER, shaped", "lesson-2obj-her", RewardKind::Shaped),
+        ("DQN, sparse", "lesson-2obj-dqn", RewardKind::Sparse),
+        ("DQN + HER, sparse", "lesson-2obj-her", RewardKind::Sparse),
+    ];
+    let held_out = holdout_seeds(None, 1000);
+    let mut curve_rows = Vec::new();
+    let mut final_rows = Vec::new();
+    let mut max_points = 0;
+    for (label, preset, reward) in variants {
+        // Per seed: (success, mean steps) at each checkpoint; final figures.
+        let (mut curves, mut finals) = (Vec::new(), Vec::new());
+        for seed in 0..seeds {
+            let mut config = TrainConfig::preset(preset)?;
+            config.env.reward = reward;
+            config.seed = seed;
+            config.name = format!("{preset}-{reward}");
+            if let Some(e) = episodes {
+                config.training.max_episodes = e;
+            }
+            let root = out
+                .join(format!("{preset}-{reward}"))
+                .join(format!("seed-{seed}"));
+            let mut points: Vec<(f64, f64)> = Vec::new();
+            let mut next = checkpoint;
+            let mut eval_env =
+                pickplace_rl::env::PickPlace::new(config.task()?, reward, config.env.encoding);
+            let max_steps = config.training.max_steps_per_episode;
+            let report = run_config(&config, &root, true, 1000, |event| {
+                if let Event::Episode { record, agent } = event
+                    && record.total_steps >= next
+                {
+                    next += checkpoint;
+                    let s = evaluate(
+                        &mut eval_env,
+                        &mut Greedy::new(agent, false),
+                        &held_out,
+                        max_steps,
+                    );
+                    points.push((s.success_rate, s.mean_steps));
+                }
+                Ok(())
+            })?;
+            let h = report.holdout.expect("held-out evaluation requested");
+            // A run that stopped early keeps its last agent: carry its figures forward.
+            let last = (h.success_rate, h.mean_steps);
+            let total = (config.training.max_episodes * max_steps as u64) / checkpoint;
+            while (points.len() as u64) < total {
+                points.push(last);
+            }
+            max_points = max_points.max(points.len());
+            curves.push(points);
+            finals.push((
+                h.success_rate,
+                h.mean_steps_success,
+                report.outcome.wall.as_secs_f64(),
+                report.outcome.total_steps as f64,
+            ));
+        }
+        curve_rows.push((label, curves));
+        final_rows.push((label, finals));
+    }
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "Greedy success on 1,000 held-out (2,6) starts, mean (min–max) over {seeds} training seeds, against environment steps (`pickplace experiment lesson-claim --seeds {seeds}`):\n"
+    );
+    let _ = write!(t, "| variant |");
+    for k in 1..=max_points {
+        let _ = write!(t, " {}k steps |", k as u64 * checkpoint / 1000);
+    }
+    let _ = write!(t, "\n|---|");
+    for _ in 0..max_points {
+        let _ = write!(t, "---|");
+    }
+    t.push('\n');
+    for (label, curves) in &curve_rows {
+        let _ = write!(t, "| {label} |");
+        for k in 0..max_points {
+            let xs: Vec<f64> = curves
+                .iter()
+                .filter_map(|c| c.get(k).map(|p| p.0))
+                .collect();
+            let _ = write!(t, " {} % |", spread(&xs, 100.0, 0));
+        }
+        t.push('\n');
+    }
+    let _ = writeln!(t, "\nMean steps on the same starts (failures count 45):\n");
+    let _ = write!(t, "| variant |");
+    for k in 1..=max_points {
+        let _ = write!(t, " {}k |", k as u64 * checkpoint / 1000);
+    }
+    let _ = write!(t, "\n|---|");
+    for _ in 0..max_points {
+        let _ = write!(t, "---|");
+    }
+    t.push('\n');
+    for (label, curves) in &curve_rows {
+        let _ = write!(t, "| {label} |");
+        for k in 0..max_points {
+            let xs: Vec<f64> = curves
+                .iter()
+                .filter_map(|c| c.get(k).map(|p| p.1))
+                .collect();
+            let _ = write!(t, " {} |", spread(&xs, 1.0, 1));
+        }
+        t.push('\n');
+    }
+    let _ = writeln!(
+        t,
+        "\nAfter training (the lesson's 3,000 × 45 budget; optimal mean steps 8.16):\n\n| variant | held-out success | mean steps (successful) | env steps | wall time (s) |\n|---|---|---|---|---|"
+    );
+    for (label, finals) in &final_rows {
+        let col = |f: &dyn Fn(&Final) -> f64| {
+            finals
+                .iter()
+                .map(f)
+                .filter(|x| x.is_finite())
+                .collect::<Vec<_>>()
+        };
+        let _ = writeln!(
+            t,
+            "| {label} | {} % | {} | {} | {} |",
+            spread(&col(&|f| f.0), 100.0, 1),
+            spread(&col(&|f| f.1), 1.0, 2),
+            spread(&col(&|f| f.3), 1.0, 0),
+            spread(&col(&|f| f.2), 1.0, 1)
+        );
+    }
+    Ok(t)
+}
+
+fn bit_flip_table(bits: &[u32], seeds: u64, out: &std::path::Path) -> Result<String> {
+    let held_out = holdout_seeds(None, 1000);
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "Greedy success on 1,000 random bit-flip starts after 100·n episodes of n steps, mean (min–max) over {seeds} training seeds (`pickplace experiment bit-flip --seeds {seeds}`):\n\n| bits n | DQN | DQN + HER (future, k = 4) | wall time per run, DQN / HER (s) |\n|---|---|---|---|"
+    );
+    for &n in bits {
+        let mut cells = Vec::new();
+        let mut walls = Vec::new();
+        for hindsight in [false, true] {
+            let mut success = Vec::new();
+            let mut wall = 0.0;
+            for seed in 0..seeds {
+                let mut config = bit_flip(n, hindsight);
+                config.seed = seed;
+                let root = out.join(&config.name).join(format!("seed-{seed}"));
+                let report = run_config(&config, &root, true, 0, |_| Ok(()))?;
+                let mut env = BitFlip::new(n).expect("1..=64 bits");
+                let mut policy = Greedy::new(&report.outcome.agent, false);
+                success.push(evaluate(&mut env, &mut policy, &held_out, n).success_rate);
+                wall += report.outcome.wall.as_secs_f64() / seeds as f64;
+            }
+            cells.push(format!("{} %", spread(&success, 100.0, 1)));
+            walls.push(format!("{wall:.1}"));
+        }
+        let _ = writeln!(
+            t,
+            "| {n} | {} | {} | {} |",
+            cells[0],
+            cells[1],
+            walls.join(" / ")
+        );
+    }
+    Ok(t)
+}
