@@ -9,23 +9,20 @@ fn main() {
     divan::main();
 }
 
-/// Plans from 64 reset starts in turn (seeds 0..64).
+/// Plans from 64 reset starts in turn (seeds 0..64), for the fewest steps and for the best
+/// return.
 #[divan::bench(args = [(2, 6), (3, 8), (4, 12)])]
 fn shortest_plan(bencher: Bencher, (n, m): (usize, usize)) {
-    let task = Task::new(n, m).unwrap();
-    let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
-    let starts: Vec<_> = (0..64).map(|s| env.reset(Some(s))).collect();
-    let planner = Planner::new(task, RewardKind::Shaped);
-    let mut k = 0;
-    bencher.bench_local(|| {
-        k = (k + 1) % starts.len();
-        black_box(planner.plan(&starts[k], Objective::Steps).unwrap().steps())
-    });
+    plans(bencher, n, m, Objective::Steps)
 }
 
-/// The same for the best-return objective.
+/// See [`shortest_plan`].
 #[divan::bench(args = [(2, 6), (3, 8), (4, 12)])]
 fn best_return_plan(bencher: Bencher, (n, m): (usize, usize)) {
+    plans(bencher, n, m, Objective::Return)
+}
+
+fn plans(bencher: Bencher, n: usize, m: usize, objective: Objective) {
     let task = Task::new(n, m).unwrap();
     let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
     let starts: Vec<_> = (0..64).map(|s| env.reset(Some(s))).collect();
@@ -33,6 +30,6 @@ fn best_return_plan(bencher: Bencher, (n, m): (usize, usize)) {
     let mut k = 0;
     bencher.bench_local(|| {
         k = (k + 1) % starts.len();
-        black_box(planner.plan(&starts[k], Objective::Return).unwrap().steps())
+        black_box(planner.plan(&starts[k], objective).unwrap().steps())
     });
 }

@@ -652,7 +652,10 @@ fn lesson_2obj(hindsight: bool) -> TrainConfig {
     c
 }
 
-/// Our recommended settings for (2,6); see the README for how they were chosen and measured.
+/// Our recommended settings for (2,6): one-hot input, masking, a 128-128 critic, HER
+/// (`future`, k = 4) with the shaped reward, γ 0.8, Huber loss, learn rate 1e-3, τ 0.01, ε decay
+/// 5e-4 to 0.02, up to 6,000 episodes of 30 steps, stopping once greedy evaluation solves all
+/// of 300 starts. Chosen from the sweep the README describes; its figures are there.
 fn fast_2obj() -> TrainConfig {
     let mut c = TrainConfig {
         name: "fast-2obj".into(),
@@ -662,6 +665,8 @@ fn fast_2obj() -> TrainConfig {
     c.env.locations = 6;
     c.env.encoding = Encoding::OneHot;
     c.agent.hidden = vec![128, 128];
+    c.agent.discount_factor = 0.8;
+    c.agent.loss = Loss::Huber;
     c.agent.mini_batch_size = 64;
     c.agent.mask_invalid_actions = true;
     c.agent.target_smooth_factor = 1e-2;
@@ -674,7 +679,7 @@ fn fast_2obj() -> TrainConfig {
     };
     c.agent.optimizer.learn_rate = 1e-3;
     c.training = TrainingOptions {
-        max_episodes: 1500,
+        max_episodes: 6000,
         max_steps_per_episode: 30,
         score_averaging_window_length: 50,
         stop_training_criteria: Criterion::SuccessRate,
@@ -682,8 +687,8 @@ fn fast_2obj() -> TrainConfig {
         ..TrainingOptions::default()
     };
     c.evaluator = Some(EvaluatorConfig {
-        evaluation_frequency: 25,
-        num_episodes: 100,
+        evaluation_frequency: 50,
+        num_episodes: 300,
         random_seeds: vec![101],
         evaluation_statistic_type: Statistic::Mean,
     });

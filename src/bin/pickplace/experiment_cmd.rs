@@ -28,9 +28,13 @@ pub enum ExperimentCommand {
         /// Environment steps between held-out evaluations.
         #[arg(long, default_value_t = 15_000)]
         checkpoint: u64,
-        /// Override the lesson's 3,000 episodes.
+        /// Override the episode count.
         #[arg(long)]
         episodes: Option<u64>,
+        /// Whose settings: "lesson" (lesson-2obj-dqn / -her exactly) or "fast" (fast-2obj
+        /// with and without its hindsight memory).
+        #[arg(long, default_value = "lesson")]
+        settings: String,
         /// Folder for the runs and results.md.
         #[arg(long, default_value = "runs/experiments/lesson-claim")]
         out: PathBuf,
@@ -49,6 +53,9 @@ pub enum ExperimentCommand {
         out: PathBuf,
     },
 }
+
+/// Per seed, the (success rate, mean steps) at each checkpoint.
+type Curves = Vec<Vec<(f64, f64)>>;
 
 /// One run's final figures: held-out success, mean steps of successes, wall seconds, env steps.
 type Final = (f64, f64, f64, f64);
@@ -71,8 +78,9 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
             seeds,
             checkpoint,
             episodes,
+            settings,
             out,
-        } => lesson_claim(seeds, checkpoint, episodes, out.clone()).map(|t| (t, out))?,
+        } => lesson_claim(seeds, checkpoint, episodes, &settings, out.clone()).map(|t| (t, out))?,
         ExperimentCommand::BitFlip { bits, seeds, out } => {
             bit_flip_table(&bits, seeds, &out).map(|t| (t, out))?
         }
@@ -86,32 +94,41 @@ fn lesson_claim(
     seeds: u64,
     checkpoint: u64,
     episodes: Option<u64>,
+    settings: &str,
     out: PathBuf,
 ) -> Result<String> {
+    // (label, preset, hindsight on, reward)
+    let base = match settings {
+        "lesson" => ["lesson-2obj-dqn", "lesson-2obj-her"],
+        "fast" => ["fast-2obj", "fast-2obj"],
+        other => anyhow::bail!("--settings {other:?}: expected \"lesson\" or \"fast\""),
+    };
     let variants = [
-        ("DQN, shaped", "lesson-2obj-dqn", RewardKind::Shaped),
-        ("DQN + HER, shaped", "lesson-2obj-her", RewardKind::Shaped),
-        ("DQN, sparse", "lesson-2obj-dqn", RewardKind::Sparse),
-        ("DQN + HER, sparse", "lesson-2obj-her", RewardKind::Sparse),
+        ("DQN, shaped", base[0], false, RewardKind::Shaped),
+        ("DQN + HER, shaped", base[1], true, RewardKind::Shaped),
+        ("DQN, sparse", base[0], false, RewardKind::Sparse),
+        ("DQN + HER, sparse", base[1], true, RewardKind::Sparse),
     ];
     let held_out = holdout_seeds(None, 1000);
     let mut curve_rows = Vec::new();
     let mut final_rows = Vec::new();
     let mut max_points = 0;
-    for (label, preset, reward) in variants {
+    for (label, preset, hindsight, reward) in variants {
         // Per seed: (success, mean steps) at each checkpoint; final figures.
         let (mut curves, mut finals) = (Vec::new(), Vec::new());
         for seed in 0..seeds {
             let mut config = TrainConfig::preset(preset)?;
+            if !hindsight {
+                config.agent.hindsight = None;
+            }
+            let tag = if hindsight { "her" } else { "dqn" };
             config.env.reward = reward;
             config.seed = seed;
-            config.name = format!("{preset}-{reward}");
+            config.name = format!("{preset}-{tag}-{reward}");
             if let Some(e) = episodes {
                 config.training.max_episodes = e;
             }
-            let root = out
-                .join(format!("{preset}-{reward}"))
-                .join(format!("seed-{seed}"));
+            let root = out.join(&config.name).join(format!("seed-{seed}"));
             let mut points: Vec<(f64, f64)> = Vec::new();
             let mut next = checkpoint;
             let mut eval_env =
@@ -124,7 +141,7 @@ fn lesson_claim(
                     next += checkpoint;
                     let s = evaluate(
                         &mut eval_env,
-                        &mut Greedy::new(agent, false),
+                        &mut Greedy::new(agent, config.agent.mask_invalid_actions),
                         &held_out,
                         max_steps,
                     );
@@ -156,47 +173,17 @@ fn lesson_claim(
         t,
         "Greedy success on 1,000 held-out (2,6) starts, mean (min–max) over {seeds} training seeds, against environment steps (`pickplace experiment lesson-claim --seeds {seeds}`):\n"
     );
-    let _ = write!(t, "| variant |");
-    for k in 1..=max_points {
-        let _ = write!(t, " {}k steps |", k as u64 * checkpoint / 1000);
-    }
-    let _ = write!(t, "\n|---|");
-    for _ in 0..max_points {
-        let _ = write!(t, "---|");
-    }
-    t.push('\n');
-    for (label, curves) in &curve_rows {
-        let _ = write!(t, "| {label} |");
-        for k in 0..max_points {
-            let xs: Vec<f64> = curves
-                .iter()
-                .filter_map(|c| c.get(k).map(|p| p.0))
-                .collect();
-            let _ = write!(t, " {} % |", spread(&xs, 100.0, 0));
-        }
-        t.push('\n');
-    }
+    curve_table(
+        &mut t,
+        &curve_rows,
+        max_points,
+        checkpoint,
+        |p| 100.0 * p.0,
+        0,
+        " %",
+    );
     let _ = writeln!(t, "\nMean steps on the same starts (failures count 45):\n");
-    let _ = write!(t, "| variant |");
-    for k in 1..=max_points {
-        let _ = write!(t, " {}k |", k as u64 * checkpoint / 1000);
-    }
-    let _ = write!(t, "\n|---|");
-    for _ in 0..max_points {
-        let _ = write!(t, "---|");
-    }
-    t.push('\n');
-    for (label, curves) in &curve_rows {
-        let _ = write!(t, "| {label} |");
-        for k in 0..max_points {
-            let xs: Vec<f64> = curves
-                .iter()
-                .filter_map(|c| c.get(k).map(|p| p.1))
-                .collect();
-            let _ = write!(t, " {} |", spread(&xs, 1.0, 1));
-        }
-        t.push('\n');
-    }
+    curve_table(&mut t, &curve_rows, max_points, checkpoint, |p| p.1, 1, "");
     let _ = writeln!(
         t,
         "\nAfter training (the lesson's 3,000 × 45 budget; optimal mean steps 8.16):\n\n| variant | held-out success | mean steps (successful) | env steps | wall time (s) |\n|---|---|---|---|---|"
@@ -219,6 +206,32 @@ fn lesson_claim(
         );
     }
     Ok(t)
+}
+
+/// A markdown table: one row per variant, one column per checkpoint, each cell the spread over
+/// seeds of `pick` of the (success, mean steps) point.
+fn curve_table(
+    t: &mut String,
+    rows: &[(&str, Curves)],
+    points: usize,
+    checkpoint: u64,
+    pick: fn(&(f64, f64)) -> f64,
+    digits: usize,
+    unit: &str,
+) {
+    let _ = write!(t, "| variant |");
+    for k in 1..=points {
+        let _ = write!(t, " {}k steps |", k as u64 * checkpoint / 1000);
+    }
+    let _ = writeln!(t, "\n|---|{}", "---|".repeat(points));
+    for (label, curves) in rows {
+        let _ = write!(t, "| {label} |");
+        for k in 0..points {
+            let xs: Vec<f64> = curves.iter().filter_map(|c| c.get(k).map(pick)).collect();
+            let _ = write!(t, " {}{unit} |", spread(&xs, 1.0, digits));
+        }
+        t.push('\n');
+    }
 }
 
 fn bit_flip_table(bits: &[u32], seeds: u64, out: &std::path::Path) -> Result<String> {
