@@ -652,10 +652,11 @@ fn lesson_2obj(hindsight: bool) -> TrainConfig {
     c
 }
 
-/// Our recommended settings for (2,6): one-hot input, masking, a 128-128 critic, HER
-/// (`future`, k = 4) with the shaped reward, γ 0.8, Huber loss, learn rate 1e-3, τ 0.01, ε decay
-/// 5e-4 to 0.02, up to 6,000 episodes of 30 steps, stopping once greedy evaluation solves all
-/// of 300 starts. Chosen from the sweep the README describes; its figures are there.
+/// Our recommended settings for (2,6): one-hot input, masking, a 128-128 critic, the shaped
+/// reward with a plain memory (with the shaped reward HER measured slightly worse here; it is
+/// the sparse reward that needs it — see the README), γ 0.8, Huber loss, learn rate 1e-3,
+/// τ 0.01, ε decay 5e-4 to 0.02, up to 12,000 episodes of 30 steps, stopping once greedy
+/// evaluation solves all of 1,000 starts (seeds 101..1100; every 25 episodes).
 fn fast_2obj() -> TrainConfig {
     let mut c = TrainConfig {
         name: "fast-2obj".into(),
@@ -671,7 +672,6 @@ fn fast_2obj() -> TrainConfig {
     c.agent.mask_invalid_actions = true;
     c.agent.target_smooth_factor = 1e-2;
     c.agent.experience_buffer_length = 50_000;
-    c.agent.hindsight = Some(HindsightConfig::default());
     c.agent.epsilon_greedy = EpsilonGreedy {
         epsilon: 1.0,
         epsilon_min: 0.02,
@@ -679,7 +679,7 @@ fn fast_2obj() -> TrainConfig {
     };
     c.agent.optimizer.learn_rate = 1e-3;
     c.training = TrainingOptions {
-        max_episodes: 6000,
+        max_episodes: 12_000,
         max_steps_per_episode: 30,
         score_averaging_window_length: 50,
         stop_training_criteria: Criterion::SuccessRate,
@@ -687,8 +687,8 @@ fn fast_2obj() -> TrainConfig {
         ..TrainingOptions::default()
     };
     c.evaluator = Some(EvaluatorConfig {
-        evaluation_frequency: 50,
-        num_episodes: 300,
+        evaluation_frequency: 25,
+        num_episodes: 1000,
         random_seeds: vec![101],
         evaluation_statistic_type: Statistic::Mean,
     });

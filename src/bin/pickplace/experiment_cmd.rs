@@ -11,6 +11,7 @@ use pickplace_rl::config::{TrainConfig, bit_flip};
 use pickplace_rl::env::{BitFlip, RewardKind};
 use pickplace_rl::eval::{evaluate, holdout_seeds};
 use pickplace_rl::policy::Greedy;
+use pickplace_rl::replay::hindsight::HindsightConfig;
 use pickplace_rl::run::write_atomic;
 use pickplace_rl::train::Event;
 
@@ -31,8 +32,8 @@ pub enum ExperimentCommand {
         /// Override the episode count.
         #[arg(long)]
         episodes: Option<u64>,
-        /// Whose settings: "lesson" (lesson-2obj-dqn / -her exactly) or "fast" (fast-2obj
-        /// with and without its hindsight memory).
+        /// Whose settings: "lesson" (lesson-2obj-dqn / -her exactly) or "fast" (fast-2obj,
+        /// with a plain memory and with HER: future, k = 4).
         #[arg(long, default_value = "lesson")]
         settings: String,
         /// Folder for the runs and results.md.
@@ -118,9 +119,7 @@ fn lesson_claim(
         let (mut curves, mut finals) = (Vec::new(), Vec::new());
         for seed in 0..seeds {
             let mut config = TrainConfig::preset(preset)?;
-            if !hindsight {
-                config.agent.hindsight = None;
-            }
+            config.agent.hindsight = hindsight.then(HindsightConfig::default);
             let tag = if hindsight { "her" } else { "dqn" };
             config.env.reward = reward;
             config.seed = seed;
