@@ -3,6 +3,7 @@
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use std::io::Write as _;
 
@@ -149,7 +150,11 @@ pub fn run_config(
     });
     let max = config.training.max_episodes;
     let mut last_eval = String::new();
-    let mut evaluations = 0u32;
+    let (mut evaluations, mut refreshes) = (0u64, 0u64);
+    let mut last_refresh = Instant::now();
+    let expected_evaluations = config.evaluator.as_ref().map_or(0, |ev| {
+        config.training.max_episodes / ev.evaluation_frequency
+    });
     let outcome: TrainOutcome = train::<anyhow::Error>(config, |event| {
         extra(&event)?;
         match event {
@@ -180,26 +185,36 @@ pub fn run_config(
             }
             Event::Evaluation { record: r, agent } => {
                 dir.record_evaluation(r);
-                dir.flush()?;
-                // The last good checkpoint, refreshed at every evaluation, and the pictures
-                // every fourth, so a user can open them mid-run.
-                Agent::new(config, agent.clone(), r.episode).save(&dir.root.join("agent"))?;
                 evaluations += 1;
-                if evaluations % 4 == 1 {
-                    plots(&dir.root);
+                // The last good checkpoint and the CSVs, refreshed at an evaluation once two
+                // seconds have passed since the last refresh (fsync'd writes cost milliseconds;
+                // a run with an evaluation every few episodes would spend its time on them),
+                // and the pictures at every fourth refresh, so a user can open them mid-run.
+                if last_refresh.elapsed() >= Duration::from_secs(2) {
+                    last_refresh = Instant::now();
+                    dir.flush()?;
+                    Agent::new(config, agent.clone(), r.episode).save(&dir.root.join("agent"))?;
+                    refreshes += 1;
+                    if refreshes % 4 == 1 {
+                        plots(&dir.root);
+                    }
                 }
                 last_eval = format!(" | eval success {:.0} %", 100.0 * r.success_rate);
-                let line = format!(
-                    "Evaluation after episode {}: statistic {:.3}, success {:.0} %, mean steps {:.2}",
-                    r.episode,
-                    r.statistic,
-                    100.0 * r.success_rate,
-                    r.mean_steps
-                );
-                match &bar {
-                    Some(bar) => bar.println(line),
-                    None if !quiet => eprintln!("{line}"),
-                    None => {}
+                // About twenty evaluation lines per run (the summary repeats the last).
+                let every = (expected_evaluations / 20).max(1);
+                if evaluations % every == 0 {
+                    let line = format!(
+                        "Evaluation after episode {}: statistic {:.3}, success {:.0} %, mean steps {:.2}",
+                        r.episode,
+                        r.statistic,
+                        100.0 * r.success_rate,
+                        r.mean_steps
+                    );
+                    match &bar {
+                        Some(bar) => bar.println(line),
+                        None if !quiet => eprintln!("{line}"),
+                        None => {}
+                    }
                 }
             }
             Event::SaveAgent { episode, agent } => {
