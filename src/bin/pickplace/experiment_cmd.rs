@@ -185,7 +185,7 @@ fn lesson_claim(
     curve_table(&mut t, &curve_rows, max_points, checkpoint, |p| p.1, 1, "");
     let _ = writeln!(
         t,
-        "\nAfter training (the lesson's 3,000 × 45 budget; optimal mean steps 8.16):\n\n| variant | held-out success | mean steps (successful) | env steps | wall time (s) |\n|---|---|---|---|---|"
+        "\nAfter training (optimal mean steps: 8.16):\n\n| variant | held-out success | mean steps (successful) | env steps | wall time (s) |\n|---|---|---|---|---|"
     );
     for (label, finals) in &final_rows {
         let col = |f: &dyn Fn(&Final) -> f64| {
