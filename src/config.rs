@@ -304,6 +304,15 @@ impl EvaluatorConfig {
     }
 }
 
+/// Widest hidden layer a config may ask for.
+pub const MAX_WIDTH: usize = 16_384;
+/// Most weights between hidden layers (about 200 MB of parameters and optimiser state).
+pub const MAX_HIDDEN_WEIGHTS: usize = 16_777_216;
+/// Largest mini-batch.
+pub const MAX_BATCH: usize = 65_536;
+/// Largest experience buffer, in transitions.
+pub const MAX_BUFFER: usize = 10_000_000;
+
 fn invalid(field: &'static str, value: impl ToString, expected: &str) -> ConfigError {
     ConfigError::Invalid {
         field,
@@ -366,11 +375,19 @@ impl TrainConfig {
             )?;
         }
         let a = &self.agent;
+        // Bounds that keep a typo from asking for more memory than the machine has.
         check(
-            !a.hidden.is_empty() && a.hidden.iter().all(|&w| w > 0),
+            !a.hidden.is_empty() && a.hidden.iter().all(|&w| (1..=MAX_WIDTH).contains(&w)),
             "agent.hidden",
             format!("{:?}", a.hidden),
-            "one or more positive widths",
+            &format!("one or more widths between 1 and {MAX_WIDTH}"),
+        )?;
+        let weights: usize = a.hidden.windows(2).map(|w| w[0] * w[1]).sum();
+        check(
+            weights <= MAX_HIDDEN_WEIGHTS,
+            "agent.hidden",
+            format!("{:?} ({weights} weights between hidden layers)", a.hidden),
+            &format!("at most {MAX_HIDDEN_WEIGHTS} weights between hidden layers"),
         )?;
         check(
             (0.0..=1.0).contains(&a.discount_factor),
@@ -391,16 +408,17 @@ impl TrainConfig {
             "an integer >= 1",
         )?;
         check(
-            a.mini_batch_size >= 1,
+            (1..=MAX_BATCH).contains(&a.mini_batch_size),
             "agent.mini_batch_size",
             a.mini_batch_size,
-            "an integer >= 1",
+            &format!("an integer between 1 and {MAX_BATCH}"),
         )?;
         check(
-            a.experience_buffer_length >= a.mini_batch_size,
+            a.experience_buffer_length >= a.mini_batch_size
+                && a.experience_buffer_length <= MAX_BUFFER,
             "agent.experience_buffer_length",
             a.experience_buffer_length,
-            "at least mini_batch_size",
+            &format!("at least mini_batch_size and at most {MAX_BUFFER}"),
         )?;
         let e = &a.epsilon_greedy;
         check(
@@ -823,6 +841,12 @@ mod tests {
         assert!(err("[env]\nobjects = 2\nlocations = 2").contains("number of locations"));
         assert!(err("[agent]\ndiscount_factor = 1.5").contains("agent.discount_factor = 1.5"));
         assert!(err("[agent]\nhiden = [3]").contains("unknown field `hiden`"));
+        assert!(err("[agent]\nhidden = [100000, 100000]").contains("agent.hidden = [100000"));
+        assert!(err("[agent]\nhidden = [10000, 10000]").contains("100000000 weights"));
+        assert!(
+            err("[agent]\nexperience_buffer_length = 1000000000000").contains("at most 10000000")
+        );
+        assert!(err("[agent.optimizer]\nlearn_rate = nan").contains("learn_rate = NaN"));
         assert!(err("[agent]\nloss = \"l1\"").contains("unknown variant `l1`"));
         assert!(
             err("[training]\nstop_training_criteria = \"success-rate\"")

@@ -36,7 +36,7 @@ pub struct EvalArgs {
     #[arg(long, default_value = "shaped")]
     reward: RewardKind,
     /// Number of held-out starts.
-    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
     episodes: u64,
     /// First reset seed; start i uses SEED + i (default 1000000000, never used in training).
     #[arg(long)]

@@ -35,7 +35,7 @@ pub struct SimArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Number of episodes (the lesson's sim loop runs 10).
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     episodes: u64,
     /// Steps per episode before truncation (the lesson's rlSimulationOptions(MaxSteps=15)).
     #[arg(long, default_value_t = 15, value_parser = clap::value_parser!(u32).range(1..))]

@@ -36,8 +36,8 @@ pub struct TrainArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Held-out greedy evaluation episodes after training (0: none).
-    #[arg(long, default_value_t = 1000)]
-    holdout: usize,
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(0..=10_000_000))]
+    holdout: u64,
     /// No progress bar or per-evaluation lines; only the final summary.
     #[arg(long)]
     quiet: bool,
@@ -105,7 +105,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(&config.name));
-    let report = run_config(&config, &root, args.quiet, args.holdout, |_| Ok(()))?;
+    let report = run_config(
+        &config,
+        &root,
+        args.quiet,
+        args.holdout as usize,
+        |_| Ok(()),
+    )?;
     print_summary(&report)
 }
 
