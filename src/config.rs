@@ -312,6 +312,8 @@ pub const MAX_HIDDEN_WEIGHTS: usize = 16_777_216;
 pub const MAX_BATCH: usize = 65_536;
 /// Largest experience buffer, in transitions.
 pub const MAX_BUFFER: usize = 10_000_000;
+/// Largest experience buffer, in bytes of stored observations.
+pub const MAX_BUFFER_BYTES: usize = 4 << 30;
 
 fn invalid(field: &'static str, value: impl ToString, expected: &str) -> ConfigError {
     ConfigError::Invalid {
@@ -355,6 +357,14 @@ impl TrainConfig {
 
     /// Checks every field; the error names the field, the value and what was expected.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        // TOML integers are i64: larger values could not be written back to config.toml.
+        const TOML_MAX: u64 = i64::MAX as u64;
+        check(
+            self.seed <= TOML_MAX,
+            "seed",
+            self.seed,
+            &format!("0..={TOML_MAX}"),
+        )?;
         match self.env.kind {
             EnvKind::PickPlace => {
                 self.task()?;
@@ -402,7 +412,7 @@ impl TrainConfig {
             "0 < value <= 1",
         )?;
         check(
-            a.target_update_frequency >= 1,
+            (1..=TOML_MAX).contains(&a.target_update_frequency),
             "agent.target_update_frequency",
             a.target_update_frequency,
             "an integer >= 1",
@@ -419,6 +429,24 @@ impl TrainConfig {
             "agent.experience_buffer_length",
             a.experience_buffer_length,
             &format!("at least mini_batch_size and at most {MAX_BUFFER}"),
+        )?;
+        let obs_len = match self.env.kind {
+            EnvKind::PickPlace => self.env.encoding.len(self.task()?),
+            EnvKind::BitFlip => 2 * self.env.bits as usize,
+        };
+        let buffer_bytes = a.experience_buffer_length as u128 * obs_len as u128 * 8;
+        check(
+            buffer_bytes <= MAX_BUFFER_BYTES as u128,
+            "agent.experience_buffer_length",
+            format!(
+                "{} ({} MiB of observations)",
+                a.experience_buffer_length,
+                buffer_bytes >> 20
+            ),
+            &format!(
+                "at most {} MiB of observations (s and s', f32)",
+                MAX_BUFFER_BYTES >> 20
+            ),
         )?;
         let e = &a.epsilon_greedy;
         check(
@@ -471,14 +499,14 @@ impl TrainConfig {
             "0 <= value < 1",
         )?;
         check(
-            o.epsilon > 0.0,
+            o.epsilon > 0.0 && o.epsilon.is_finite(),
             "agent.optimizer.epsilon",
             o.epsilon,
             "a positive number",
         )?;
         let t = &self.training;
         check(
-            t.max_episodes >= 1,
+            (1..=TOML_MAX).contains(&t.max_episodes),
             "training.max_episodes",
             t.max_episodes,
             "an integer >= 1",
@@ -490,11 +518,17 @@ impl TrainConfig {
             "an integer >= 1",
         )?;
         check(
-            t.score_averaging_window_length >= 1,
+            (1..=10_000_000).contains(&t.score_averaging_window_length),
             "training.score_averaging_window_length",
             t.score_averaging_window_length,
-            "an integer >= 1",
+            "1..=10000000",
         )?;
+        for (field, v) in [
+            ("training.stop_training_value", t.stop_training_value),
+            ("training.save_agent_value", t.save_agent_value),
+        ] {
+            check(!v.is_nan(), field, v, "a number")?;
+        }
         let needs_eval =
             |c: Criterion| matches!(c, Criterion::EvaluationStatistic | Criterion::SuccessRate);
         for (field, c) in [
@@ -510,16 +544,22 @@ impl TrainConfig {
         }
         if let Some(ev) = &self.evaluator {
             check(
-                ev.evaluation_frequency >= 1,
+                ev.random_seeds.iter().all(|&s| s <= TOML_MAX),
+                "evaluator.random_seeds",
+                format!("{:?}", ev.random_seeds),
+                &format!("seeds in 0..={TOML_MAX}"),
+            )?;
+            check(
+                (1..=TOML_MAX).contains(&ev.evaluation_frequency),
                 "evaluator.evaluation_frequency",
                 ev.evaluation_frequency,
                 "an integer >= 1",
             )?;
             check(
-                ev.num_episodes >= 1,
+                (1..=10_000_000).contains(&ev.num_episodes),
                 "evaluator.num_episodes",
                 ev.num_episodes,
-                "an integer >= 1",
+                "1..=10000000",
             )?;
             check(
                 ev.random_seeds.len() == 1 || ev.random_seeds.len() == ev.num_episodes,
@@ -847,6 +887,14 @@ mod tests {
             err("[agent]\nexperience_buffer_length = 1000000000000").contains("at most 10000000")
         );
         assert!(err("[agent.optimizer]\nlearn_rate = nan").contains("learn_rate = NaN"));
+        assert!(
+            err("seed = 1\n[training]\nstop_training_value = nan")
+                .contains("stop_training_value = NaN")
+        );
+        assert!(err("[env]\nobjects = 8\nlocations = 250\nencoding = \"one-hot\"\n[agent]\nexperience_buffer_length = 10000000").contains("MiB of observations"));
+        assert!(
+            err("[evaluator]\nnum_episodes = 10000000000000").contains("evaluator.num_episodes")
+        );
         assert!(err("[agent]\nloss = \"l1\"").contains("unknown variant `l1`"));
         assert!(
             err("[training]\nstop_training_criteria = \"success-rate\"")

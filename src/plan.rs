@@ -69,7 +69,8 @@ impl Plan {
 
     /// Sum of rewards, in order (as an episode sums them).
     pub fn total_return(&self) -> f64 {
-        self.rewards.iter().sum()
+        // From +0.0: an empty f64 `sum()` is −0.0.
+        self.rewards.iter().fold(0.0, |a, r| a + r)
     }
 }
 
@@ -358,12 +359,11 @@ fn best_episode_return(
     let truncated = max_steps as f64 * max_non_final_reward(planner.reward);
     let plan = planner.plan(start, Objective::Return)?;
     let fits = plan.steps() <= max_steps as usize;
-    let ret = plan.total_return();
-    Ok(match (fits, ret >= truncated) {
-        (true, true) => (ret, true),
-        (true, false) => (truncated, false),
-        (false, _) => (truncated, false),
-    })
+    let best = plan.total_return();
+    // No successful episode beats the best-return plan, however long, and no truncated one
+    // beats `truncated`: the larger of the two is an upper bound, exact when the plan fits
+    // and beats every truncated episode.
+    Ok((best.max(truncated), fits && best >= truncated))
 }
 
 /// For stop criteria that compare a return (average reward, episode reward, evaluation

@@ -97,12 +97,14 @@ impl Session {
             "reset" => {
                 let seed = match obj.get("seed") {
                     None | Some(Value::Null) => None,
-                    Some(_) => Some(u64::try_from(int_field(&obj, "seed")?).map_err(|_| {
-                        format!(
-                            "field \"seed\" must be a non-negative integer, got {}",
-                            obj["seed"]
-                        )
-                    })?),
+                    // Any u64, or an integral float within i64 (as `as_int` reads it).
+                    Some(v) => Some(
+                        v.as_u64()
+                            .or_else(|| as_int(v).and_then(|i| u64::try_from(i).ok()))
+                            .ok_or_else(|| {
+                                format!("field \"seed\" must be a non-negative integer, got {v}")
+                            })?,
+                    ),
                 };
                 let state = self.env.reset(seed);
                 self.started = true;
@@ -277,6 +279,10 @@ mod tests {
                 .contains("Arm at Location 1")
         );
         assert!(s.handle(r#"{"cmd":"fly"}"#).contains("unknown cmd"));
+        assert!(
+            !s.handle(r#"{"cmd":"reset","seed":18446744073709551615}"#)
+                .contains("error")
+        );
         assert!(
             s.handle(r#"{"cmd":"reset","seed":-1}"#)
                 .contains("non-negative")

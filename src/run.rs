@@ -228,6 +228,24 @@ impl Agent {
                 meta.objects, meta.locations, meta.encoding
             )));
         }
+        // The limits a config has, checked before anything is allocated.
+        let (max_width, max_hidden) = (crate::config::MAX_WIDTH, crate::config::MAX_HIDDEN_WEIGHTS);
+        let hidden = &sizes[1..sizes.len() - 1];
+        let between: usize = hidden
+            .windows(2)
+            .map(|w| w[0].saturating_mul(w[1]))
+            .fold(0, usize::saturating_add);
+        if hidden.iter().any(|&w| w > max_width) || between > max_hidden {
+            return Err(mismatch(format!(
+                "layer sizes {sizes:?} exceed the limits (hidden widths <= {max_width}, at most \
+                 {max_hidden} weights between hidden layers)"
+            )));
+        }
+        if meta.max_steps_per_episode == 0 {
+            return Err(mismatch(
+                "max_steps_per_episode = 0, expected at least 1".into(),
+            ));
+        }
         let mut net = Mlp::zeros(sizes);
         for (l, layer) in net.layers().to_vec().into_iter().enumerate() {
             for (name, shape, range) in [
@@ -414,6 +432,16 @@ mod tests {
         other.save(&dir).unwrap();
         let e = Agent::load(&dir).unwrap_err().to_string();
         assert!(e.contains("written by pickplace-rl 0.0.1"), "{e}");
+
+        // Metadata asking for an absurd network is refused before anything is allocated.
+        let (inputs, outputs) = (a.meta.sizes[0], *a.meta.sizes.last().unwrap());
+        for hidden in [vec![1 << 50], vec![1 << 62, 1 << 62]] {
+            let mut other = a.clone();
+            other.meta.sizes = [vec![inputs], hidden, vec![outputs]].concat();
+            other.save(&dir).unwrap();
+            let e = Agent::load(&dir).unwrap_err().to_string();
+            assert!(e.contains("exceed the limits"), "{e}");
+        }
 
         let mut other = a.clone();
         other.meta.objects = 2;

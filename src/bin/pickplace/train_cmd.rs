@@ -26,11 +26,11 @@ pub struct TrainArgs {
     /// A TOML config file (see configs/reference.toml).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Override the run seed.
-    #[arg(long)]
+    /// Override the run seed (0..=9223372036854775807: it is written to config.toml).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(0..=i64::MAX as u64))]
     seed: Option<u64>,
     /// Override training.max_episodes.
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=i64::MAX as u64))]
     episodes: Option<u64>,
     /// Run folder (default: runs/<name>).
     #[arg(long)]
