@@ -153,7 +153,8 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
     let (agent, opts) = (&config.agent, &config.training);
     let (mask, batch_size) = (agent.mask_invalid_actions, agent.mini_batch_size);
     let (obs_len, n) = (env.obs_len(), env.num_actions());
-    let mut eval_env = TimeLimit::new(env.clone(), opts.max_steps_per_episode);
+    // `evaluate` enforces the step limit itself.
+    let mut eval_env = env.clone();
     let mut env = TimeLimit::new(env, opts.max_steps_per_episode);
     let mut dqn = Dqn::new(
         config.dqn_settings(obs_len, n),
@@ -186,17 +187,21 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
         let (mut reward, mut steps, mut loss_sum, mut losses) = (0.0f64, 0u32, 0.0f32, 0u32);
         let mut q0 = None;
         let success = loop {
-            env.encode(&state, &mut obs);
             if mask {
                 env.valid_actions(&state, &mut valid);
             }
-            dqn.q_values(&obs, &mut q);
-            let greedy = greedy_index(&q, mask.then_some(&valid[..]));
-            q0.get_or_insert(q[greedy]);
-            let action = if explore.random::<f64>() < epsilon {
-                random_index(&mut explore, n, mask.then_some(&valid[..]))
+            let valid_only = mask.then_some(&valid[..]);
+            let exploring = explore.random::<f64>() < epsilon;
+            // The critic runs only when its answer is used: the greedy action, or Q0.
+            if !exploring || q0.is_none() {
+                env.encode(&state, &mut obs);
+                dqn.q_values(&obs, &mut q);
+                q0.get_or_insert(q[greedy_index(&q, valid_only)]);
+            }
+            let action = if exploring {
+                random_index(&mut explore, n, valid_only)
             } else {
-                greedy
+                greedy_index(&q, valid_only)
             };
             let step = env.step(action);
             let t = StateTransition {
