@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use rand::{Rng as _, RngCore as _};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::config::{Criterion, EnvKind, TrainConfig};
 use crate::env::{BitFlip, Env, GoalEnv, PickPlace, TimeLimit};
@@ -20,7 +20,7 @@ use crate::replay::{Batch, ReplayBuffer};
 use crate::seed::{self, Stream};
 
 /// One row of `episodes.csv`: what MATLAB's training monitor shows, and a little more.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeRecord {
     /// Episode number, from 1.
     pub episode: u64,
@@ -47,7 +47,7 @@ pub struct EpisodeRecord {
 }
 
 /// One row of `evaluations.csv`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvaluationRecord {
     /// Training episode after which the evaluation ran.
     pub episode: u64,
