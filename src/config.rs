@@ -213,6 +213,14 @@ pub enum Criterion {
     SuccessRate,
 }
 
+impl std::fmt::Display for Criterion {
+    /// The config's kebab-case name (`success-rate`), as users write it.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let name = serde_json::to_value(self).expect("a unit variant serialises");
+        f.write_str(name.as_str().expect("as a string"))
+    }
+}
+
 /// `rlTrainingOptions`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -538,7 +546,7 @@ impl TrainConfig {
             check(
                 !needs_eval(c) || self.evaluator.is_some(),
                 field,
-                format!("{c:?}"),
+                c.to_string(),
                 "an [evaluator] section for an evaluation criterion",
             )?;
         }

@@ -3,6 +3,8 @@
 //! evaluation and save to an observer; it writes no files itself (the run folder does).
 
 use std::collections::VecDeque;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use rand::{Rng as _, RngCore as _};
@@ -88,12 +90,37 @@ pub enum Event<'a> {
     },
 }
 
+/// A request to stop training at the next episode boundary, shared between the loop and
+/// whoever may ask (the CLI's signal handler, the monitor's Stop button, a Python callback).
+/// The library never installs signal handlers: its caller decides what sets the flag.
+#[derive(Clone, Debug, Default)]
+pub struct StopFlag(Arc<AtomicBool>);
+
+impl StopFlag {
+    /// A flag nobody has raised yet.
+    pub fn new() -> StopFlag {
+        StopFlag::default()
+    }
+
+    /// Asks training to stop after the episode under way.
+    pub fn request(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+
+    /// Whether a stop was asked for.
+    pub fn is_requested(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
 /// Why training ended.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", tag = "kind")]
 pub enum StopReason {
     /// `max_episodes` ran.
     MaxEpisodes,
+    /// A stop was requested ([`StopFlag`]); the episode under way was finished first.
+    Interrupted,
     /// The stop criterion was met.
     Criterion {
         /// Which.
@@ -124,22 +151,24 @@ pub struct TrainOutcome {
     pub update_time: Duration,
 }
 
-/// Trains a DQN agent on the task `config` describes (PickPlace or bit-flip). Every random
-/// stream derives from `config.seed`, so the same config gives the same records (but for wall
-/// times).
+/// Trains a DQN agent on the task `config` describes (PickPlace or bit-flip), telling `on` of
+/// every episode, evaluation and save, and stopping early at an episode boundary once `stop` is
+/// raised. Every random stream derives from `config.seed`, so the same config gives the same
+/// records (but for wall times).
 pub fn train<Err: From<ConfigError>>(
     config: &TrainConfig,
+    stop: &StopFlag,
     on: impl FnMut(Event<'_>) -> Result<(), Err>,
 ) -> Result<TrainOutcome, Err> {
     config.validate()?;
     match config.env.kind {
         EnvKind::PickPlace => {
             let env = PickPlace::new(config.task()?, config.env.reward, config.env.encoding);
-            train_env(config, env, on)
+            train_env(config, env, stop, on)
         }
         EnvKind::BitFlip => {
             let env = BitFlip::new(config.env.bits).expect("validated bit count");
-            train_env(config, env, on)
+            train_env(config, env, stop, on)
         }
     }
 }
@@ -148,6 +177,7 @@ pub fn train<Err: From<ConfigError>>(
 pub fn train_env<E: GoalEnv + Clone, Err>(
     config: &TrainConfig,
     env: E,
+    stop_flag: &StopFlag,
     mut on: impl FnMut(Event<'_>) -> Result<(), Err>,
 ) -> Result<TrainOutcome, Err> {
     let (agent, opts) = (&config.agent, &config.training);
@@ -297,6 +327,10 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
             };
             break;
         }
+        if stop_flag.is_requested() && episode < opts.max_episodes {
+            stop = StopReason::Interrupted;
+            break;
+        }
     }
     Ok(TrainOutcome {
         episodes,
@@ -362,7 +396,7 @@ mod tests {
             let mut c = small_config();
             c.seed = seed;
             let mut rows = Vec::new();
-            train::<ConfigError>(&c, |e| {
+            train::<ConfigError>(&c, &StopFlag::new(), |e| {
                 if let Event::Episode { record: r, .. } = e {
                     rows.push(EpisodeRecord {
                         wall_seconds: 0.0,
@@ -393,7 +427,7 @@ mod tests {
             ..Default::default()
         });
         let (mut episodes, mut evals, mut saves) = (0, Vec::new(), Vec::new());
-        let out = train::<ConfigError>(&c, |e| {
+        let out = train::<ConfigError>(&c, &StopFlag::new(), |e| {
             match e {
                 Event::Episode { .. } => episodes += 1,
                 Event::Evaluation { record, .. } => evals.push(record.episode),
@@ -423,7 +457,7 @@ mod tests {
         c.evaluator = None;
         c.training.stop_training_criteria = Criterion::None;
         let mut rows = Vec::new();
-        train::<ConfigError>(&c, |e| {
+        train::<ConfigError>(&c, &StopFlag::new(), |e| {
             if let Event::Episode { record: r, .. } = e {
                 rows.push(r.clone());
             }

@@ -5,7 +5,7 @@ use pickplace_rl::error::ConfigError;
 use pickplace_rl::eval::{evaluate, holdout_seeds};
 use pickplace_rl::policy::Greedy;
 use pickplace_rl::run::Agent;
-use pickplace_rl::train::train;
+use pickplace_rl::train::{StopFlag, train};
 
 /// `fast-1obj` (one-hot 64-64 critic, masking) trains in well under a second and solves
 /// ≥ 95 % of 1,000 held-out (1,3) starts for each of three training seeds. (Measured: 100 % for
@@ -15,7 +15,7 @@ fn fast_1obj_solves_held_out_starts() {
     for seed in 0..3 {
         let mut config = TrainConfig::preset("fast-1obj").unwrap();
         config.seed = seed;
-        let outcome = train::<ConfigError>(&config, |_| Ok(())).unwrap();
+        let outcome = train::<ConfigError>(&config, &StopFlag::new(), |_| Ok(())).unwrap();
         let agent = Agent::new(&config, outcome.agent, outcome.episodes);
         let mut env = agent.env();
         let mut policy = Greedy::new(&agent.net, agent.meta.mask_invalid_actions);
@@ -47,7 +47,7 @@ fn hindsight_solves_bit_flip_where_plain_dqn_does_worse() {
         config.agent.mini_batch_size = 32;
         config.training.max_episodes = 600;
         config.evaluator = None;
-        let outcome = train::<ConfigError>(&config, |_| Ok(())).unwrap();
+        let outcome = train::<ConfigError>(&config, &StopFlag::new(), |_| Ok(())).unwrap();
         let mut env = BitFlip::new(8).unwrap();
         let mut policy = Greedy::new(&outcome.agent, false);
         evaluate(&mut env, &mut policy, &holdout_seeds(None, 500), 8).success_rate

@@ -13,9 +13,8 @@ use pickplace_rl::eval::{evaluate, holdout_seeds};
 use pickplace_rl::policy::Greedy;
 use pickplace_rl::replay::hindsight::HindsightConfig;
 use pickplace_rl::run::write_atomic;
+use pickplace_rl::session::{self, Observer, RunOptions};
 use pickplace_rl::train::Event;
-
-use crate::train_cmd::run_config;
 
 #[derive(Subcommand)]
 pub enum ExperimentCommand {
@@ -128,27 +127,25 @@ fn lesson_claim(
                 config.training.max_episodes = e;
             }
             let root = out.join(&config.name).join(format!("seed-{seed}"));
-            let mut points: Vec<(f64, f64)> = Vec::new();
-            let mut next = checkpoint;
-            let mut eval_env =
-                pickplace_rl::env::PickPlace::new(config.task()?, reward, config.env.encoding);
             let max_steps = config.training.max_steps_per_episode;
-            let report = run_config(&config, &root, true, 1000, |event| {
-                if let Event::Episode { record, agent } = event
-                    && record.total_steps >= next
-                {
-                    next += checkpoint;
-                    let s = evaluate(
-                        &mut eval_env,
-                        &mut Greedy::new(agent, config.agent.mask_invalid_actions),
-                        &held_out,
-                        max_steps,
-                    );
-                    points.push((s.success_rate, s.mean_steps));
-                }
-                Ok(())
-            })?;
-            let h = report.holdout.expect("held-out evaluation requested");
+            let mut curve = Curve {
+                every: checkpoint,
+                next: checkpoint,
+                env: pickplace_rl::env::PickPlace::new(config.task()?, reward, config.env.encoding),
+                mask: config.agent.mask_invalid_actions,
+                held_out: &held_out,
+                max_steps,
+                points: Vec::new(),
+            };
+            let options = RunOptions::new(&root);
+            let report = session::run(&config, &options, &mut [&mut curve])?;
+            let mut points = curve.points;
+            let h = &report
+                .summary
+                .holdout
+                .as_ref()
+                .expect("held-out evaluation requested")
+                .summary;
             // A run that stopped early keeps its last agent: carry its figures forward.
             let last = (h.success_rate, h.mean_steps);
             let total = (config.training.max_episodes * max_steps as u64) / checkpoint;
@@ -207,6 +204,36 @@ fn lesson_claim(
     Ok(t)
 }
 
+/// Greedy success and mean steps on held-out starts every `every` environment steps: the
+/// learning curve of one run.
+struct Curve<'a> {
+    every: u64,
+    next: u64,
+    env: pickplace_rl::env::PickPlace,
+    mask: bool,
+    held_out: &'a [u64],
+    max_steps: u32,
+    points: Vec<(f64, f64)>,
+}
+
+impl Observer for Curve<'_> {
+    fn on_event(&mut self, event: &Event<'_>) -> Result<()> {
+        if let Event::Episode { record, agent } = *event
+            && record.total_steps >= self.next
+        {
+            self.next += self.every;
+            let s = evaluate(
+                &mut self.env,
+                &mut Greedy::new(agent, self.mask),
+                self.held_out,
+                self.max_steps,
+            );
+            self.points.push((s.success_rate, s.mean_steps));
+        }
+        Ok(())
+    }
+}
+
 /// A markdown table: one row per variant, one column per checkpoint, each cell the spread over
 /// seeds of `pick` of the (success, mean steps) point.
 fn curve_table(
@@ -250,7 +277,11 @@ fn bit_flip_table(bits: &[u32], seeds: u64, out: &std::path::Path) -> Result<Str
                 let mut config = bit_flip(n, hindsight);
                 config.seed = seed;
                 let root = out.join(&config.name).join(format!("seed-{seed}"));
-                let report = run_config(&config, &root, true, 0, |_| Ok(()))?;
+                let options = RunOptions {
+                    holdout: 0,
+                    ..RunOptions::new(&root)
+                };
+                let report = session::run(&config, &options, &mut [])?;
                 let mut env = BitFlip::new(n).expect("1..=64 bits");
                 let mut policy = Greedy::new(&report.outcome.agent, false);
                 success.push(evaluate(&mut env, &mut policy, &held_out, n).success_rate);

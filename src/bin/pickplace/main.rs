@@ -78,6 +78,14 @@ fn main() -> ExitCode {
     }
 }
 
+/// A run stopped by a signal: its files were saved, and the process exits with 130.
+#[derive(Debug, thiserror::Error)]
+#[error("interrupted: {saved}")]
+pub struct Interrupted {
+    /// What was saved, and where.
+    pub saved: String,
+}
+
 /// A failure to write a run's files exits with 1; a closed pipe (`pickplace sim | head`) is a
 /// normal way to stop reading and exits with 0; everything else is bad input (a flag, a config,
 /// a checkpoint, a value) and exits with 2.
@@ -88,6 +96,10 @@ fn exit_for(err: &anyhow::Error) -> ExitCode {
         .any(|io| io.kind() == std::io::ErrorKind::BrokenPipe);
     if broken_pipe {
         return ExitCode::SUCCESS;
+    }
+    if let Some(i) = err.downcast_ref::<Interrupted>() {
+        eprintln!("{i}");
+        return ExitCode::from(130);
     }
     eprintln!("error: {err:#}");
     if err
