@@ -314,6 +314,8 @@ impl EvaluatorConfig {
 
 /// Widest hidden layer a config may ask for.
 pub const MAX_WIDTH: usize = 16_384;
+/// Most hidden layers.
+pub const MAX_LAYERS: usize = 16;
 /// Most weights between hidden layers (about 200 MB of parameters and optimiser state).
 pub const MAX_HIDDEN_WEIGHTS: usize = 16_777_216;
 /// Largest mini-batch.
@@ -322,6 +324,21 @@ pub const MAX_BATCH: usize = 65_536;
 pub const MAX_BUFFER: usize = 10_000_000;
 /// Largest experience buffer, in bytes of stored observations.
 pub const MAX_BUFFER_BYTES: usize = 4 << 30;
+/// Most hindsight goals per transition.
+pub const MAX_GOAL_SAMPLES: usize = 256;
+/// Most training episodes.
+pub const MAX_EPISODES: u64 = 1_000_000_000;
+/// Longest episode, in steps (training, evaluation and checkpoints alike).
+pub const MAX_STEPS: u32 = 1_000_000;
+/// Longest averaging window, in episodes.
+pub const MAX_WINDOW: usize = 1_000_000;
+/// Most evaluation episodes.
+pub const MAX_EVAL_EPISODES: usize = 1_000_000;
+/// Largest integer TOML can hold (an i64): seeds and counts must be written back to
+/// `config.toml`.
+const TOML_MAX: u64 = i64::MAX as u64;
+/// Longest run name.
+const MAX_NAME: usize = 100;
 
 fn invalid(field: &'static str, value: impl ToString, expected: &str) -> ConfigError {
     ConfigError::Invalid {
@@ -344,6 +361,259 @@ fn check(
     }
 }
 
+/// The range check every bounded field goes through: `lo <= value <= hi`.
+fn in_range<T: PartialOrd + std::fmt::Display>(
+    field: &'static str,
+    value: T,
+    lo: T,
+    hi: T,
+) -> Result<(), ConfigError> {
+    let expected = format!("{lo}..={hi}");
+    check(lo <= value && value <= hi, field, value, &expected)
+}
+
+/// A float the learner uses as f32: finite and a normal f32 (so it neither rounds to 0 nor to
+/// infinity), or exactly 0 where `zero_ok` (0 means "off"), inside `lo..=hi`.
+fn f32_param(
+    field: &'static str,
+    value: f64,
+    zero_ok: bool,
+    lo: f64,
+    hi: f64,
+) -> Result<(), ConfigError> {
+    let as_f32 = value as f32;
+    let ok = (zero_ok && value == 0.0)
+        || (value.is_finite() && as_f32.is_normal() && lo <= value && value <= hi);
+    let zero = if zero_ok { "0, or " } else { "" };
+    check(
+        ok,
+        field,
+        value,
+        &format!(
+            "{zero}a number in {lo}..={hi} that is a normal f32 (magnitude at least {:e})",
+            f32::MIN_POSITIVE
+        ),
+    )
+}
+
+impl EnvConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        match self.kind {
+            EnvKind::PickPlace => {
+                Task::new(self.objects, self.locations)?;
+            }
+            EnvKind::BitFlip => in_range("env.bits", self.bits, 1, 64)?,
+        }
+        Ok(())
+    }
+
+    /// Length of the network input for this task and encoding.
+    pub fn obs_len(&self) -> Result<usize, ConfigError> {
+        Ok(match self.kind {
+            EnvKind::PickPlace => self.encoding.len(Task::new(self.objects, self.locations)?),
+            EnvKind::BitFlip => 2 * self.bits as usize,
+        })
+    }
+}
+
+impl AgentConfig {
+    fn validate(&self, obs_len: usize) -> Result<(), ConfigError> {
+        // Bounds that keep a typo from asking for more memory than the machine has.
+        check(
+            (1..=MAX_LAYERS).contains(&self.hidden.len())
+                && self.hidden.iter().all(|&w| (1..=MAX_WIDTH).contains(&w)),
+            "agent.hidden",
+            format!("{:?}", self.hidden),
+            &format!("1 to {MAX_LAYERS} widths, each between 1 and {MAX_WIDTH}"),
+        )?;
+        let weights: usize = self.hidden.windows(2).map(|w| w[0] * w[1]).sum();
+        check(
+            weights <= MAX_HIDDEN_WEIGHTS,
+            "agent.hidden",
+            format!(
+                "{:?} ({weights} weights between hidden layers)",
+                self.hidden
+            ),
+            &format!("at most {MAX_HIDDEN_WEIGHTS} weights between hidden layers"),
+        )?;
+        in_range("agent.discount_factor", self.discount_factor, 0.0, 1.0)?;
+        f32_param(
+            "agent.target_smooth_factor",
+            self.target_smooth_factor,
+            false,
+            0.0,
+            1.0,
+        )?;
+        in_range(
+            "agent.target_update_frequency",
+            self.target_update_frequency,
+            1,
+            TOML_MAX,
+        )?;
+        in_range("agent.mini_batch_size", self.mini_batch_size, 1, MAX_BATCH)?;
+        check(
+            self.experience_buffer_length >= self.mini_batch_size
+                && self.experience_buffer_length <= MAX_BUFFER,
+            "agent.experience_buffer_length",
+            self.experience_buffer_length,
+            &format!("at least mini_batch_size and at most {MAX_BUFFER}"),
+        )?;
+        let buffer_bytes = self.experience_buffer_length as u128 * obs_len as u128 * 8;
+        check(
+            buffer_bytes <= MAX_BUFFER_BYTES as u128,
+            "agent.experience_buffer_length",
+            format!(
+                "{} ({} MiB of observations)",
+                self.experience_buffer_length,
+                buffer_bytes >> 20
+            ),
+            &format!(
+                "at most {} MiB of observations (s and s', f32)",
+                MAX_BUFFER_BYTES >> 20
+            ),
+        )?;
+        if let Some(h) = &self.hindsight {
+            in_range(
+                "agent.hindsight.num_goal_samples",
+                h.num_goal_samples,
+                1,
+                MAX_GOAL_SAMPLES,
+            )?;
+        }
+        let e = &self.epsilon_greedy;
+        in_range("agent.epsilon_greedy.epsilon", e.epsilon, 0.0, 1.0)?;
+        in_range("agent.epsilon_greedy.epsilon_min", e.epsilon_min, 0.0, 1.0)?;
+        check(
+            (0.0..1.0).contains(&e.epsilon_decay),
+            "agent.epsilon_greedy.epsilon_decay",
+            e.epsilon_decay,
+            "0 <= value < 1",
+        )?;
+        self.optimizer.validate()
+    }
+}
+
+impl OptimizerOptions {
+    fn validate(&self) -> Result<(), ConfigError> {
+        f32_param(
+            "agent.optimizer.learn_rate",
+            self.learn_rate,
+            false,
+            0.0,
+            1e6,
+        )?;
+        if self.gradient_threshold != f64::INFINITY {
+            f32_param(
+                "agent.optimizer.gradient_threshold",
+                self.gradient_threshold,
+                false,
+                0.0,
+                f32::MAX as f64,
+            )
+            .map_err(|_| {
+                invalid(
+                    "agent.optimizer.gradient_threshold",
+                    self.gradient_threshold,
+                    "inf (no clipping) or a positive number that is a normal f32",
+                )
+            })?;
+        }
+        f32_param(
+            "agent.optimizer.l2_regularization_factor",
+            self.l2_regularization_factor,
+            true,
+            0.0,
+            1e6,
+        )?;
+        for (field, v) in [
+            (
+                "agent.optimizer.gradient_decay_factor",
+                self.gradient_decay_factor,
+            ),
+            (
+                "agent.optimizer.squared_gradient_decay_factor",
+                self.squared_gradient_decay_factor,
+            ),
+        ] {
+            check((0.0..1.0).contains(&v), field, v, "0 <= value < 1")?;
+        }
+        f32_param("agent.optimizer.epsilon", self.epsilon, false, 0.0, 1.0)
+    }
+}
+
+impl TrainingOptions {
+    fn validate(&self) -> Result<(), ConfigError> {
+        in_range("training.max_episodes", self.max_episodes, 1, MAX_EPISODES)?;
+        in_range(
+            "training.max_steps_per_episode",
+            self.max_steps_per_episode,
+            1,
+            MAX_STEPS,
+        )?;
+        in_range(
+            "training.score_averaging_window_length",
+            self.score_averaging_window_length,
+            1,
+            MAX_WINDOW,
+        )?;
+        for (field, v) in [
+            ("training.stop_training_value", self.stop_training_value),
+            ("training.save_agent_value", self.save_agent_value),
+        ] {
+            check(!v.is_nan(), field, v, "a number")?;
+        }
+        Ok(())
+    }
+}
+
+impl EvaluatorConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        check(
+            self.random_seeds.iter().all(|&s| s <= TOML_MAX),
+            "evaluator.random_seeds",
+            format!("{:?}", self.random_seeds),
+            &format!("seeds in 0..={TOML_MAX}"),
+        )?;
+        in_range(
+            "evaluator.evaluation_frequency",
+            self.evaluation_frequency,
+            1,
+            TOML_MAX,
+        )?;
+        in_range(
+            "evaluator.num_episodes",
+            self.num_episodes,
+            1,
+            MAX_EVAL_EPISODES,
+        )?;
+        check(
+            self.random_seeds.len() == 1 || self.random_seeds.len() == self.num_episodes,
+            "evaluator.random_seeds",
+            format!("{} seeds", self.random_seeds.len()),
+            "one seed or num_episodes seeds",
+        )
+    }
+}
+
+/// Whether `name` can name a run folder: a plain file name, never a path.
+fn check_name(name: &str) -> Result<(), ConfigError> {
+    let plain = !name.is_empty()
+        && name.len() <= MAX_NAME
+        && !name.starts_with('.')
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.' | '+'));
+    check(
+        plain,
+        "name",
+        format!("{name:?}"),
+        &format!(
+            "a plain name of 1 to {MAX_NAME} letters, digits, '-', '_', '.' or '+', not starting \
+             with '.' (it names the run folder runs/<name>)"
+        ),
+    )
+}
+
 impl TrainConfig {
     /// Reads a TOML config; unknown fields are errors (a typo should not be silently ignored).
     pub fn from_toml(text: &str) -> Result<TrainConfig, ConfigError> {
@@ -363,217 +633,34 @@ impl TrainConfig {
         Ok(Task::new(self.env.objects, self.env.locations)?)
     }
 
-    /// Checks every field; the error names the field, the value and what was expected.
+    /// Checks every field; the error names the field, the value and what was expected. An
+    /// accepted config runs in bounded memory and every loop of a run has a bounded count.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        // TOML integers are i64: larger values could not be written back to config.toml.
-        const TOML_MAX: u64 = i64::MAX as u64;
-        check(
-            self.seed <= TOML_MAX,
-            "seed",
-            self.seed,
-            &format!("0..={TOML_MAX}"),
-        )?;
-        match self.env.kind {
-            EnvKind::PickPlace => {
-                self.task()?;
-            }
-            EnvKind::BitFlip => check(
-                (1..=64).contains(&self.env.bits),
-                "env.bits",
-                self.env.bits,
-                "1..=64",
-            )?,
-        }
-        if let Some(h) = &self.agent.hindsight {
-            check(
-                h.num_goal_samples >= 1,
-                "agent.hindsight.num_goal_samples",
-                h.num_goal_samples,
-                "an integer >= 1",
-            )?;
-        }
-        let a = &self.agent;
-        // Bounds that keep a typo from asking for more memory than the machine has.
-        check(
-            !a.hidden.is_empty() && a.hidden.iter().all(|&w| (1..=MAX_WIDTH).contains(&w)),
-            "agent.hidden",
-            format!("{:?}", a.hidden),
-            &format!("one or more widths between 1 and {MAX_WIDTH}"),
-        )?;
-        let weights: usize = a.hidden.windows(2).map(|w| w[0] * w[1]).sum();
-        check(
-            weights <= MAX_HIDDEN_WEIGHTS,
-            "agent.hidden",
-            format!("{:?} ({weights} weights between hidden layers)", a.hidden),
-            &format!("at most {MAX_HIDDEN_WEIGHTS} weights between hidden layers"),
-        )?;
-        check(
-            (0.0..=1.0).contains(&a.discount_factor),
-            "agent.discount_factor",
-            a.discount_factor,
-            "0 <= value <= 1",
-        )?;
-        check(
-            a.target_smooth_factor > 0.0 && a.target_smooth_factor <= 1.0,
-            "agent.target_smooth_factor",
-            a.target_smooth_factor,
-            "0 < value <= 1",
-        )?;
-        check(
-            (1..=TOML_MAX).contains(&a.target_update_frequency),
-            "agent.target_update_frequency",
-            a.target_update_frequency,
-            "an integer >= 1",
-        )?;
-        check(
-            (1..=MAX_BATCH).contains(&a.mini_batch_size),
-            "agent.mini_batch_size",
-            a.mini_batch_size,
-            &format!("an integer between 1 and {MAX_BATCH}"),
-        )?;
-        check(
-            a.experience_buffer_length >= a.mini_batch_size
-                && a.experience_buffer_length <= MAX_BUFFER,
-            "agent.experience_buffer_length",
-            a.experience_buffer_length,
-            &format!("at least mini_batch_size and at most {MAX_BUFFER}"),
-        )?;
-        let obs_len = match self.env.kind {
-            EnvKind::PickPlace => self.env.encoding.len(self.task()?),
-            EnvKind::BitFlip => 2 * self.env.bits as usize,
-        };
-        let buffer_bytes = a.experience_buffer_length as u128 * obs_len as u128 * 8;
-        check(
-            buffer_bytes <= MAX_BUFFER_BYTES as u128,
-            "agent.experience_buffer_length",
-            format!(
-                "{} ({} MiB of observations)",
-                a.experience_buffer_length,
-                buffer_bytes >> 20
-            ),
-            &format!(
-                "at most {} MiB of observations (s and s', f32)",
-                MAX_BUFFER_BYTES >> 20
-            ),
-        )?;
-        let e = &a.epsilon_greedy;
-        check(
-            (0.0..=1.0).contains(&e.epsilon),
-            "agent.epsilon_greedy.epsilon",
-            e.epsilon,
-            "0 <= value <= 1",
-        )?;
-        check(
-            (0.0..=1.0).contains(&e.epsilon_min),
-            "agent.epsilon_greedy.epsilon_min",
-            e.epsilon_min,
-            "0 <= value <= 1",
-        )?;
-        check(
-            (0.0..1.0).contains(&e.epsilon_decay),
-            "agent.epsilon_greedy.epsilon_decay",
-            e.epsilon_decay,
-            "0 <= value < 1",
-        )?;
-        let o = &a.optimizer;
-        check(
-            o.learn_rate > 0.0 && o.learn_rate.is_finite(),
-            "agent.optimizer.learn_rate",
-            o.learn_rate,
-            "a positive number",
-        )?;
-        check(
-            o.gradient_threshold > 0.0,
-            "agent.optimizer.gradient_threshold",
-            o.gradient_threshold,
-            "a positive number or inf",
-        )?;
-        check(
-            o.l2_regularization_factor >= 0.0 && o.l2_regularization_factor.is_finite(),
-            "agent.optimizer.l2_regularization_factor",
-            o.l2_regularization_factor,
-            "a number >= 0",
-        )?;
-        check(
-            (0.0..1.0).contains(&o.gradient_decay_factor),
-            "agent.optimizer.gradient_decay_factor",
-            o.gradient_decay_factor,
-            "0 <= value < 1",
-        )?;
-        check(
-            (0.0..1.0).contains(&o.squared_gradient_decay_factor),
-            "agent.optimizer.squared_gradient_decay_factor",
-            o.squared_gradient_decay_factor,
-            "0 <= value < 1",
-        )?;
-        check(
-            o.epsilon > 0.0 && o.epsilon.is_finite(),
-            "agent.optimizer.epsilon",
-            o.epsilon,
-            "a positive number",
-        )?;
-        let t = &self.training;
-        check(
-            (1..=TOML_MAX).contains(&t.max_episodes),
-            "training.max_episodes",
-            t.max_episodes,
-            "an integer >= 1",
-        )?;
-        check(
-            t.max_steps_per_episode >= 1,
-            "training.max_steps_per_episode",
-            t.max_steps_per_episode,
-            "an integer >= 1",
-        )?;
-        check(
-            (1..=10_000_000).contains(&t.score_averaging_window_length),
-            "training.score_averaging_window_length",
-            t.score_averaging_window_length,
-            "1..=10000000",
-        )?;
-        for (field, v) in [
-            ("training.stop_training_value", t.stop_training_value),
-            ("training.save_agent_value", t.save_agent_value),
-        ] {
-            check(!v.is_nan(), field, v, "a number")?;
+        check_name(&self.name)?;
+        in_range("seed", self.seed, 0, TOML_MAX)?;
+        self.env.validate()?;
+        self.agent.validate(self.env.obs_len()?)?;
+        self.training.validate()?;
+        if let Some(ev) = &self.evaluator {
+            ev.validate()?;
         }
         let needs_eval =
             |c: Criterion| matches!(c, Criterion::EvaluationStatistic | Criterion::SuccessRate);
         for (field, c) in [
-            ("training.stop_training_criteria", t.stop_training_criteria),
-            ("training.save_agent_criteria", t.save_agent_criteria),
+            (
+                "training.stop_training_criteria",
+                self.training.stop_training_criteria,
+            ),
+            (
+                "training.save_agent_criteria",
+                self.training.save_agent_criteria,
+            ),
         ] {
             check(
                 !needs_eval(c) || self.evaluator.is_some(),
                 field,
-                c.to_string(),
+                c,
                 "an [evaluator] section for an evaluation criterion",
-            )?;
-        }
-        if let Some(ev) = &self.evaluator {
-            check(
-                ev.random_seeds.iter().all(|&s| s <= TOML_MAX),
-                "evaluator.random_seeds",
-                format!("{:?}", ev.random_seeds),
-                &format!("seeds in 0..={TOML_MAX}"),
-            )?;
-            check(
-                (1..=TOML_MAX).contains(&ev.evaluation_frequency),
-                "evaluator.evaluation_frequency",
-                ev.evaluation_frequency,
-                "an integer >= 1",
-            )?;
-            check(
-                (1..=10_000_000).contains(&ev.num_episodes),
-                "evaluator.num_episodes",
-                ev.num_episodes,
-                "1..=10000000",
-            )?;
-            check(
-                ev.random_seeds.len() == 1 || ev.random_seeds.len() == ev.num_episodes,
-                "evaluator.random_seeds",
-                format!("{} seeds", ev.random_seeds.len()),
-                "one seed or num_episodes seeds",
             )?;
         }
         Ok(())
@@ -604,245 +691,30 @@ impl TrainConfig {
         }
     }
 
-    /// A named preset.
+    /// A named preset (the TOML files of `configs/presets/`, embedded in the binary), named
+    /// after itself.
     pub fn preset(name: &str) -> Result<TrainConfig, ConfigError> {
-        let config = match name {
-            "lesson-1obj-dqn" => lesson_1obj_dqn(),
-            "fast-1obj" => fast_1obj(),
-            "lesson-1obj-her" => lesson_1obj_her(),
-            "lesson-2obj-dqn" => lesson_2obj(false),
-            "lesson-2obj-her" => lesson_2obj(true),
-            "fast-2obj" => fast_2obj(),
-            "bit-flip-dqn" => bit_flip(10, false),
-            "bit-flip-her" => bit_flip(10, true),
-            _ => {
-                return Err(ConfigError::UnknownPreset {
-                    name: name.into(),
-                    known: PRESETS.join(", "),
-                });
-            }
-        };
+        let text = preset_text(name)?;
+        let mut config: TrainConfig =
+            toml::from_str(text).map_err(|e| ConfigError::Parse(format!("preset {name}: {e}")))?;
+        config.name = name.into();
         config.validate()?;
         Ok(config)
     }
 }
 
-/// Names of the presets, for `--preset` and its error message.
-pub const PRESETS: &[&str] = &[
-    "lesson-1obj-dqn",
-    "lesson-1obj-her",
-    "lesson-2obj-dqn",
-    "lesson-2obj-her",
-    "fast-1obj",
-    "fast-2obj",
-    "bit-flip-dqn",
-    "bit-flip-her",
-];
-
-/// The lesson's first experiment exactly: `PickPlaceDiscreteEnv2(1, 3)`, `rlDQNAgent` with its
-/// default critic, ε 1 / 0.01 / 1e-4, mini-batch 32, learn rate 5e-4, gradient threshold 10,
-/// 100 episodes × 20 steps, window 100, stop on evaluation statistic 1.9, evaluator every 50
-/// episodes over 10 episodes with seeds 101..110.
-fn lesson_1obj_dqn() -> TrainConfig {
-    let mut c = TrainConfig {
-        name: "lesson-1obj-dqn".into(),
-        ..TrainConfig::default()
-    };
-    c.agent.epsilon_greedy = EpsilonGreedy {
-        epsilon: 1.0,
-        epsilon_min: 0.01,
-        epsilon_decay: 1e-4,
-    };
-    c.agent.mini_batch_size = 32;
-    c.agent.optimizer.learn_rate = 5e-4;
-    c.agent.optimizer.gradient_threshold = 10.0;
-    c.training = TrainingOptions {
-        max_episodes: 100,
-        max_steps_per_episode: 20,
-        score_averaging_window_length: 100,
-        stop_training_criteria: Criterion::EvaluationStatistic,
-        stop_training_value: 1.9,
-        ..TrainingOptions::default()
-    };
-    c.evaluator = Some(lesson_evaluator());
-    c
-}
-
-/// The lesson's HER run on (1,3): the same options as `lesson-1obj-dqn`, with
-/// `rlHindsightReplayMemory(..., bufferLength = 5e4)` (the lesson sets no goal-sampling
-/// strategy; ours defaults to `future` with k = 4).
-fn lesson_1obj_her() -> TrainConfig {
-    let mut c = lesson_1obj_dqn();
-    c.name = "lesson-1obj-her".into();
-    c.agent.experience_buffer_length = 50_000;
-    c.agent.hindsight = Some(HindsightConfig::default());
-    c
-}
-
-/// The lesson's two-object run exactly: `PickPlaceDiscreteEnv2(2, 6)`, ε 1 / 0.005 / 8e-4,
-/// mini-batch 32, learn rate 5e-4, gradient threshold ∞, 3,000 episodes × 45 steps, window
-/// 100, stop on evaluation statistic 1.9, evaluator every 50 episodes over 10 (seeds 101..110),
-/// HER buffer 50,000 — or, without `hindsight`, the same with a plain buffer of 50,000 (the
-/// "DQN alone" side of the lesson's claim).
-fn lesson_2obj(hindsight: bool) -> TrainConfig {
-    let mut c = TrainConfig {
-        name: if hindsight {
-            "lesson-2obj-her"
-        } else {
-            "lesson-2obj-dqn"
-        }
-        .into(),
-        ..TrainConfig::default()
-    };
-    c.env.objects = 2;
-    c.env.locations = 6;
-    c.agent.epsilon_greedy = EpsilonGreedy {
-        epsilon: 1.0,
-        epsilon_min: 0.005,
-        epsilon_decay: 8e-4,
-    };
-    c.agent.mini_batch_size = 32;
-    c.agent.optimizer.learn_rate = 5e-4;
-    c.agent.optimizer.gradient_threshold = f64::INFINITY;
-    c.agent.experience_buffer_length = 50_000;
-    c.agent.hindsight = hindsight.then(HindsightConfig::default);
-    c.training = TrainingOptions {
-        max_episodes: 3000,
-        max_steps_per_episode: 45,
-        score_averaging_window_length: 100,
-        stop_training_criteria: Criterion::EvaluationStatistic,
-        stop_training_value: 1.9,
-        ..TrainingOptions::default()
-    };
-    c.evaluator = Some(lesson_evaluator());
-    c
-}
-
-/// Our recommended settings for (2,6): one-hot input, masking, a 128-128 critic, the shaped
-/// reward with a plain memory (with the shaped reward HER measured slightly worse here; it is
-/// the sparse reward that needs it — see the README), γ 0.8, Huber loss, learn rate 1e-3,
-/// τ 0.01, ε decay 5e-4 to 0.02, up to 12,000 episodes of 30 steps, stopping once greedy
-/// evaluation solves all of 1,000 starts (seeds 101..1100; every 25 episodes).
-fn fast_2obj() -> TrainConfig {
-    let mut c = TrainConfig {
-        name: "fast-2obj".into(),
-        ..TrainConfig::default()
-    };
-    c.env.objects = 2;
-    c.env.locations = 6;
-    c.env.encoding = Encoding::OneHot;
-    c.agent.hidden = vec![128, 128];
-    c.agent.discount_factor = 0.8;
-    c.agent.loss = Loss::Huber;
-    c.agent.mini_batch_size = 64;
-    c.agent.mask_invalid_actions = true;
-    c.agent.target_smooth_factor = 1e-2;
-    c.agent.experience_buffer_length = 50_000;
-    c.agent.epsilon_greedy = EpsilonGreedy {
-        epsilon: 1.0,
-        epsilon_min: 0.02,
-        epsilon_decay: 5e-4,
-    };
-    c.agent.optimizer.learn_rate = 1e-3;
-    c.training = TrainingOptions {
-        max_episodes: 12_000,
-        max_steps_per_episode: 30,
-        score_averaging_window_length: 50,
-        stop_training_criteria: Criterion::SuccessRate,
-        stop_training_value: 1.0,
-        ..TrainingOptions::default()
-    };
-    c.evaluator = Some(EvaluatorConfig {
-        evaluation_frequency: 25,
-        num_episodes: 1000,
-        random_seeds: vec![101],
-        evaluation_statistic_type: Statistic::Mean,
-    });
-    c
-}
-
-/// The HER paper's bit-flipping experiment (§4.1) on `bits` bits, with or without hindsight
-/// (`future`, k = 4): a critic with one hidden layer of 256, Adam 1e-3, γ 0.98, τ 0.05,
-/// constant ε 0.2 as the paper, mini-batch 128, episodes of `bits` steps, 100 · `bits`
-/// episodes, greedy evaluation on 100 starts every 100 episodes.
-pub fn bit_flip(bits: u32, hindsight: bool) -> TrainConfig {
-    let mut c = TrainConfig {
-        name: format!("bit-flip-{}-{bits}", if hindsight { "her" } else { "dqn" }),
-        ..TrainConfig::default()
-    };
-    c.env.kind = EnvKind::BitFlip;
+/// The HER paper's bit-flipping experiment (§4.1) on `bits` bits, with or without hindsight:
+/// the preset `bit-flip-her` or `bit-flip-dqn` (10 bits) with env.bits = n, episodes of n steps
+/// and 100 · n episodes, named `bit-flip-<her|dqn>-<n>`.
+pub fn bit_flip(bits: u32, hindsight: bool) -> Result<TrainConfig, ConfigError> {
+    let tag = if hindsight { "her" } else { "dqn" };
+    let mut c = TrainConfig::preset(&format!("bit-flip-{tag}"))?;
+    c.name = format!("bit-flip-{tag}-{bits}");
     c.env.bits = bits;
-    c.agent.hidden = vec![256];
-    c.agent.discount_factor = 0.98;
-    c.agent.target_smooth_factor = 0.05;
-    c.agent.mini_batch_size = 128;
-    c.agent.experience_buffer_length = 100_000;
-    c.agent.epsilon_greedy = EpsilonGreedy {
-        epsilon: 0.2,
-        epsilon_min: 0.2,
-        epsilon_decay: 0.0,
-    };
-    c.agent.optimizer.learn_rate = 1e-3;
-    c.agent.hindsight = hindsight.then(HindsightConfig::default);
-    c.training = TrainingOptions {
-        max_episodes: 100 * bits as u64,
-        max_steps_per_episode: bits,
-        score_averaging_window_length: 100,
-        stop_training_criteria: Criterion::None,
-        ..TrainingOptions::default()
-    };
-    c.evaluator = Some(EvaluatorConfig {
-        evaluation_frequency: 100,
-        num_episodes: 100,
-        random_seeds: vec![101],
-        evaluation_statistic_type: Statistic::Mean,
-    });
-    c
-}
-
-/// `rlEvaluator(EvaluationFrequency=50, NumEpisodes=10, RandomSeeds=101:110)`.
-pub fn lesson_evaluator() -> EvaluatorConfig {
-    EvaluatorConfig {
-        evaluation_frequency: 50,
-        num_episodes: 10,
-        random_seeds: (101..=110).collect(),
-        evaluation_statistic_type: Statistic::Mean,
-    }
-}
-
-/// Our recommended settings for (1,3): a smaller one-hot critic, masking, faster ε decay, and
-/// a stop once the lesson's evaluation starts are all solved. See the README for its figures.
-fn fast_1obj() -> TrainConfig {
-    let mut c = TrainConfig {
-        name: "fast-1obj".into(),
-        ..TrainConfig::default()
-    };
-    c.env.encoding = Encoding::OneHot;
-    c.agent.hidden = vec![64, 64];
-    c.agent.mini_batch_size = 32;
-    c.agent.mask_invalid_actions = true;
-    c.agent.target_smooth_factor = 1e-2;
-    c.agent.epsilon_greedy = EpsilonGreedy {
-        epsilon: 1.0,
-        epsilon_min: 0.01,
-        epsilon_decay: 2e-3,
-    };
-    c.agent.optimizer.learn_rate = 1e-3;
-    c.training = TrainingOptions {
-        max_episodes: 300,
-        max_steps_per_episode: 20,
-        score_averaging_window_length: 20,
-        stop_training_criteria: Criterion::SuccessRate,
-        stop_training_value: 1.0,
-        ..TrainingOptions::default()
-    };
-    c.evaluator = Some(EvaluatorConfig {
-        evaluation_frequency: 10,
-        num_episodes: 30,
-        random_seeds: vec![101],
-        evaluation_statistic_type: Statistic::Mean,
-    });
-    c
+    c.training.max_steps_per_episode = bits;
+    c.training.max_episodes = 100 * bits as u64;
+    c.validate()?;
+    Ok(c)
 }
 
 #[cfg(test)]
@@ -867,7 +739,7 @@ mod tests {
 
     #[test]
     fn presets_validate_and_round_trip_through_toml() {
-        for name in PRESETS {
+        for name in preset_names() {
             let c = TrainConfig::preset(name).unwrap();
             assert_eq!(TrainConfig::from_toml(&c.to_toml()).unwrap(), c, "{name}");
         }
@@ -904,6 +776,30 @@ mod tests {
             err("[evaluator]\nnum_episodes = 10000000000000").contains("evaluator.num_episodes")
         );
         assert!(err("[agent]\nloss = \"l1\"").contains("unknown variant `l1`"));
+        // Names are plain: a run folder never lands outside runs/.
+        for name in ["..", "../../x", "/tmp/x", "a/b", "", ".hidden", "a\\\\b"] {
+            let e = err(&format!("name = \"{name}\""));
+            assert!(e.contains("config field name = "), "{name}: {e}");
+        }
+        // Floats used as f32 must neither round to 0 nor to infinity.
+        assert!(err("[agent.optimizer]\nlearn_rate = 1e-50").contains("normal f32"));
+        assert!(
+            err("[agent.optimizer]\nlearn_rate = 1e39")
+                .contains("learn_rate = 1000000000000000000000000000000000000000")
+        );
+        assert!(err("[agent.optimizer]\ngradient_threshold = 1e39").contains("inf (no clipping)"));
+        assert!(
+            TrainConfig::from_toml(
+                "[agent.optimizer]\ngradient_threshold = inf\nl2_regularization_factor = 0.0"
+            )
+            .is_ok()
+        );
+        assert!(err("[agent.hindsight]\nnum_goal_samples = 1000000000").contains("1..=256"));
+        assert!(err("[training]\nmax_steps_per_episode = 4000000000").contains("1..=1000000"));
+        assert!(
+            err("[agent]\nhidden = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]")
+                .contains("1 to 16 widths")
+        );
         assert!(
             err("[training]\nstop_training_criteria = \"success-rate\"")
                 .contains("an [evaluator] section")
@@ -926,6 +822,47 @@ mod tests {
             ..EvaluatorConfig::default()
         };
         assert_eq!(ev.seeds(), [7, 8, 9]);
-        assert_eq!(lesson_evaluator().seeds(), (101..=110).collect::<Vec<_>>());
+        let lesson = TrainConfig::preset("lesson-1obj-dqn")
+            .unwrap()
+            .evaluator
+            .unwrap();
+        assert_eq!(lesson.seeds(), (101..=110).collect::<Vec<_>>());
     }
+}
+
+/// The presets, by name: TOML files under `configs/presets/`, embedded in the binary. A preset's
+/// name is its file's name and appears nowhere else.
+macro_rules! presets {
+    ($($name:literal),* $(,)?) => {
+        &[$(($name, include_str!(concat!("../configs/presets/", $name, ".toml")))),*]
+    };
+}
+
+/// Every preset: (name, TOML text).
+pub const PRESET_FILES: &[(&str, &str)] = presets!(
+    "lesson-1obj-dqn",
+    "lesson-1obj-her",
+    "lesson-2obj-dqn",
+    "lesson-2obj-her",
+    "fast-1obj",
+    "fast-2obj",
+    "bit-flip-dqn",
+    "bit-flip-her",
+);
+
+/// The TOML text of preset `name`.
+pub fn preset_text(name: &str) -> Result<&'static str, ConfigError> {
+    PRESET_FILES
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, text)| *text)
+        .ok_or_else(|| ConfigError::UnknownPreset {
+            name: name.into(),
+            known: preset_names().join(", "),
+        })
+}
+
+/// The names of the presets, in the table's order.
+pub fn preset_names() -> Vec<&'static str> {
+    PRESET_FILES.iter().map(|(n, _)| *n).collect()
 }

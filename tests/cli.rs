@@ -156,9 +156,9 @@ fn bad_configs_and_checkpoints_exit_2_naming_the_problem() {
         ),
         (
             vec!["train", "--preset", "nope"],
-            "unknown preset \"nope\": expected one of lesson-1obj-dqn, lesson-1obj-her",
+            "invalid value 'nope' for '--preset <PRESET>'\n  [possible values: lesson-1obj-dqn, lesson-1obj-her",
         ),
-        (vec!["train"], "--preset"),
+        (vec!["train"], "<--preset <PRESET>|--config <CONFIG>>"),
         (
             vec!["eval", "--agent", garbage.to_str().unwrap()],
             "not a valid agent checkpoint",

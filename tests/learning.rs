@@ -42,7 +42,7 @@ fn hindsight_solves_bit_flip_where_plain_dqn_does_worse() {
     use pickplace_rl::config::bit_flip;
     use pickplace_rl::env::BitFlip;
     let success = |hindsight: bool| {
-        let mut config = bit_flip(8, hindsight);
+        let mut config = bit_flip(8, hindsight).unwrap();
         config.agent.hidden = vec![64];
         config.agent.mini_batch_size = 32;
         config.training.max_episodes = 600;

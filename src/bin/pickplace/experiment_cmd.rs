@@ -274,7 +274,7 @@ fn bit_flip_table(bits: &[u32], seeds: u64, out: &std::path::Path) -> Result<Str
             let mut success = Vec::new();
             let mut wall = 0.0;
             for seed in 0..seeds {
-                let mut config = bit_flip(n, hindsight);
+                let mut config = bit_flip(n, hindsight)?;
                 config.seed = seed;
                 let root = out.join(&config.name).join(format!("seed-{seed}"));
                 let options = RunOptions {

@@ -6,19 +6,24 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use pickplace_rl::config::TrainConfig;
+use pickplace_rl::config::{TrainConfig, preset_names};
 use pickplace_rl::eval::HOLDOUT_SEED_BASE;
 use pickplace_rl::session::{self, Progress, ProgressMode, RunOptions, RunReport};
 use pickplace_rl::train::{StopFlag, StopReason};
 
 #[derive(Args)]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["preset", "config"])))]
 pub struct TrainArgs {
-    /// A named preset (lesson-1obj-dqn, fast-1obj).
-    #[arg(long, conflicts_with = "config", required_unless_present = "config")]
+    /// A named preset (configs/presets/<name>.toml, built in).
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(preset_names()))]
     preset: Option<String>,
-    /// A TOML config file (see configs/reference.toml).
+    /// A TOML config file (configs/reference.toml documents every field); its runs are named
+    /// after the file unless it sets `name`.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Print the resolved config (after --seed and --episodes) as TOML and exit without training.
+    #[arg(long)]
+    print_config: bool,
     /// Override the run seed (0..=9223372036854775807: it is written to config.toml).
     #[arg(long, value_parser = clap::value_parser!(u64).range(0..=i64::MAX as u64))]
     seed: Option<u64>,
@@ -39,14 +44,23 @@ pub struct TrainArgs {
     verbose: bool,
 }
 
+/// The preset `preset` or the config file `file` (named after the file unless it sets `name`).
 pub fn load_config(preset: Option<&str>, file: Option<&PathBuf>) -> Result<TrainConfig> {
     Ok(match (preset, file) {
         (Some(name), _) => TrainConfig::preset(name)?,
         (None, Some(path)) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read config {}", path.display()))?;
-            TrainConfig::from_toml(&text)
-                .with_context(|| format!("in config {}", path.display()))?
+            let mut config = TrainConfig::from_toml(&text)
+                .with_context(|| format!("in config {}", path.display()))?;
+            let names_itself = text
+                .parse::<toml::Table>()
+                .is_ok_and(|t| t.contains_key("name"));
+            if let (false, Some(stem)) = (names_itself, path.file_stem()) {
+                config.name = stem.to_string_lossy().into_owned();
+                config.validate()?;
+            }
+            config
         }
         (None, None) => unreachable!("clap requires --preset or --config"),
     })
@@ -62,6 +76,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     config.training.verbose |= args.verbose;
     config.validate()?;
+    if args.print_config {
+        write!(std::io::stdout(), "{}", config.to_toml())?;
+        return Ok(());
+    }
     let root = args
         .out
         .clone()
