@@ -265,6 +265,24 @@ pub enum Statistic {
     Max,
 }
 
+impl Statistic {
+    /// This statistic of `returns` (NaN when empty). The median of an even count is the mean of
+    /// the middle two, as MATLAB's `median`.
+    pub fn of(self, returns: &[f64]) -> f64 {
+        let mut sorted = returns.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let k = sorted.len();
+        match self {
+            _ if k == 0 => f64::NAN,
+            Statistic::Mean => returns.iter().sum::<f64>() / k as f64,
+            Statistic::Median if k % 2 == 1 => sorted[k / 2],
+            Statistic::Median => 0.5 * (sorted[k / 2 - 1] + sorted[k / 2]),
+            Statistic::Min => sorted[0],
+            Statistic::Max => sorted[k - 1],
+        }
+    }
+}
+
 /// `rlEvaluator`: greedy episodes every `evaluation_frequency` training episodes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

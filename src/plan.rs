@@ -1,20 +1,20 @@
-//! plan: the exact optimal planner, beside the learner between env and train/eval. Every
-//! PickPlace task is a finite deterministic MDP, so from any state A* finds a shortest plan or
-//! a best-return plan exactly, searching from that state only. Also: the optimal discounted
-//! value V*(s) (value iteration over the states reachable from s), the planner as a [`Policy`],
-//! and bounds on the best achievable value of a training stop criterion.
+//! plan: the exact optimal planner, beside the learner between env and train/eval, depending
+//! on env only. Every PickPlace task is a finite deterministic MDP, so from any state A* finds a
+//! shortest plan or a best-return plan exactly, searching from that state only. Also: the
+//! optimal discounted value V*(s) (value iteration over the states reachable from s) and the
+//! planner as a [`Policy`]. Comparing agents with the optimum, and the stop-value bounds, sit
+//! above this and `eval`, in `optimum`.
 
 use std::cmp::Reverse;
 use std::collections::{BinaryHeap, HashMap, VecDeque};
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Criterion, Statistic, TrainConfig};
 use crate::env::pick_place::{
     self, Action, State, Task, is_done, transition, valid_pick, valid_place,
 };
+use crate::env::policy::Policy;
 use crate::env::{PickPlace, RewardKind};
-use crate::policy::Policy;
 
 /// What a plan optimises.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -292,13 +292,15 @@ impl Planner {
     }
 }
 
-/// The planner as a policy: it follows an optimal plan from the state it is asked about, and
-/// plans anew whenever the state is not the one its plan expected.
+/// The planner as a policy: it follows an optimal plan from the observation it is asked about,
+/// step by step (by the step index `t`), and plans anew whenever the observation is not the
+/// state its plan expected at `t` — or when a new episode starts ([`Policy::reset`] drops the
+/// plan).
 pub struct PlannerPolicy {
     planner: Planner,
     objective: Objective,
-    plan: Option<Plan>,
-    position: usize,
+    /// The plan being followed and the step index its first action was taken at.
+    plan: Option<(Plan, u32)>,
 }
 
 impl PlannerPolicy {
@@ -308,173 +310,34 @@ impl PlannerPolicy {
             planner,
             objective,
             plan: None,
-            position: 0,
         }
+    }
+
+    /// The position in the current plan of step `t` when `obs` is the state the plan expects
+    /// there and an action remains.
+    fn position(&self, obs: &State, t: u32) -> Option<usize> {
+        let (plan, first) = self.plan.as_ref()?;
+        let k = t.checked_sub(*first)? as usize;
+        (k < plan.steps() && plan.states[k] == *obs).then_some(k)
     }
 }
 
 impl Policy<PickPlace> for PlannerPolicy {
-    fn act(&mut self, _env: &PickPlace, state: &State) -> usize {
-        let on_plan = self
-            .plan
-            .as_ref()
-            .is_some_and(|p| self.position < p.steps() && p.states[self.position] == *state);
-        if !on_plan {
+    fn reset(&mut self, _env: &PickPlace, _obs: &State) {
+        self.plan = None;
+    }
+
+    fn act(&mut self, _env: &PickPlace, obs: &State, t: u32) -> usize {
+        if self.position(obs, t).is_none() {
             // A search that exceeds the memory bound falls back to staying put (a move to the
             // arm's own location), which the evaluation counts as a failure.
-            self.plan = self.planner.plan(state, self.objective).ok();
-            self.position = 0;
+            self.plan = self.planner.plan(obs, self.objective).ok().map(|p| (p, t));
         }
-        match &self.plan {
-            Some(p) if self.position < p.steps() => {
-                self.position += 1;
-                p.actions[self.position - 1].index()
-            }
-            _ => Action::MoveTo(state.arm_pos).index(),
+        match self.position(obs, t) {
+            Some(k) => self.plan.as_ref().unwrap().0.actions[k].index(),
+            None => Action::MoveTo(obs.arm_pos).index(),
         }
     }
-}
-
-/// The best value a stop criterion could reach, for the unreachable-goal warning.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct StopBound {
-    /// The criterion.
-    pub criterion: Criterion,
-    /// The best achievable value (or an upper bound on it).
-    pub best: f64,
-    /// `best` is exactly achievable, not only an upper bound.
-    pub exact: bool,
-    /// Where it comes from.
-    pub basis: String,
-}
-
-/// The best return an episode from `start` can have within `max_steps` steps: the best-return
-/// plan's return if it fits (exact when that beats every truncated episode), else the bound on
-/// a truncated episode, `max_steps` × the largest non-final reward.
-fn best_episode_return(
-    planner: &Planner,
-    start: &State,
-    max_steps: u32,
-) -> Result<(f64, bool), PlanError> {
-    let truncated = max_steps as f64 * max_non_final_reward(planner.reward);
-    let plan = planner.plan(start, Objective::Return)?;
-    let fits = plan.steps() <= max_steps as usize;
-    let best = plan.total_return();
-    // No successful episode beats the best-return plan, however long, and no truncated one
-    // beats `truncated`: the larger of the two is an upper bound, exact when the plan fits
-    // and beats every truncated episode.
-    Ok((best.max(truncated), fits && best >= truncated))
-}
-
-/// For stop criteria that compare a return (average reward, episode reward, evaluation
-/// statistic): the best value training could ever reach. Exact on tasks whose starts can be
-/// enumerated (and for the evaluation statistic, whose starts are the evaluator's seeds);
-/// otherwise an upper bound from the fewest steps any start needs (4 per object: the arm never
-/// starts on an object). `None` for other criteria.
-pub fn stop_bound(config: &TrainConfig) -> Result<Option<StopBound>, crate::error::ConfigError> {
-    let criterion = config.training.stop_training_criteria;
-    if config.env.kind != crate::config::EnvKind::PickPlace {
-        return Ok(None);
-    }
-    let task = config.task()?;
-    let planner = Planner::new(task, config.env.reward);
-    let max_steps = config.training.max_steps_per_episode;
-    let general = 2.0 + max_non_final_reward(config.env.reward) * (4 * task.objects() - 1) as f64;
-    let bound = match criterion {
-        Criterion::AverageReward | Criterion::EpisodeReward => match task.starts(20_000) {
-            Some(starts) => {
-                let mut best = f64::NEG_INFINITY;
-                let mut exact = true;
-                for (s, _) in &starts {
-                    match best_episode_return(&planner, s, max_steps) {
-                        Ok((r, e)) => {
-                            best = best.max(r);
-                            exact &= e;
-                        }
-                        Err(_) => return Ok(Some(general_bound(criterion, general))),
-                    }
-                }
-                StopBound {
-                    criterion,
-                    best,
-                    exact,
-                    basis: format!(
-                        "the best-return plan of every one of the {} possible starts",
-                        starts.len()
-                    ),
-                }
-            }
-            None => general_bound(criterion, general),
-        },
-        Criterion::EvaluationStatistic => {
-            let Some(ev) = &config.evaluator else {
-                return Ok(None);
-            };
-            let env = PickPlace::new(task, config.env.reward, config.env.encoding);
-            let mut returns = Vec::new();
-            let mut exact = true;
-            for seed in ev.seeds() {
-                let mut e = env.clone();
-                let start = crate::env::Env::reset(&mut e, Some(seed));
-                match best_episode_return(&planner, &start, max_steps) {
-                    Ok((r, x)) => {
-                        returns.push(r);
-                        exact &= x;
-                    }
-                    Err(_) => return Ok(Some(general_bound(criterion, general))),
-                }
-            }
-            let summary = crate::eval::EvalSummary::new(
-                returns
-                    .iter()
-                    .map(|&reward| crate::eval::EpisodeResult {
-                        seed: 0,
-                        steps: 0,
-                        reward,
-                        success: true,
-                        invalid_actions: 0,
-                    })
-                    .collect(),
-            );
-            let stat: Statistic = ev.evaluation_statistic_type;
-            StopBound {
-                criterion,
-                best: summary.statistic(stat),
-                exact,
-                basis: format!(
-                    "the best-return plans of the evaluator's {} starts (seeds {:?}…)",
-                    returns.len(),
-                    ev.seeds().first().copied().unwrap_or_default()
-                ),
-            }
-        }
-        _ => return Ok(None),
-    };
-    Ok(Some(bound))
-}
-
-fn general_bound(criterion: Criterion, best: f64) -> StopBound {
-    StopBound {
-        criterion,
-        best,
-        exact: false,
-        basis: "every start needs at least 4 steps per object".into(),
-    }
-}
-
-/// The warning `train` prints when the stop value can never be reached.
-pub fn unreachable_warning(config: &TrainConfig, bound: &StopBound) -> Option<String> {
-    let value = config.training.stop_training_value;
-    (value > bound.best + 1e-9).then(|| {
-        format!(
-            "stop_training_value {value} ({:?}) can never be reached: the best achievable value is {} {:.4}, from {}; training will run all {} episodes",
-            bound.criterion,
-            if bound.exact { "exactly" } else { "at most" },
-            bound.best,
-            bound.basis,
-            config.training.max_episodes
-        )
-    })
 }
 
 #[cfg(test)]
@@ -579,40 +442,36 @@ mod tests {
         assert!((p.optimal_value(&s, 1.0 - 1e-9).unwrap() - -1.0).abs() < 1e-6);
     }
 
+    /// The policy replays its plan by step index, replans when the observation leaves the plan
+    /// (here: one step of a different action put in by hand), and drops its plan on `reset`.
     #[test]
-    fn the_planner_policy_solves_every_start_optimally() {
+    fn the_planner_policy_follows_replans_and_resets() {
         let p = planner(2, 6);
-        let mut policy = PlannerPolicy::new(p.clone(), Objective::Steps);
         let mut env = PickPlace::new(p.task, RewardKind::Shaped, Encoding::Raw);
-        let s = crate::eval::evaluate(
-            &mut env,
-            &mut policy,
-            &crate::eval::holdout_seeds(None, 300),
-            45,
+        let start = env.reset(Some(7));
+        let plan = p.plan(&start, Objective::Steps).unwrap();
+        let mut policy = PlannerPolicy::new(p.clone(), Objective::Steps);
+        policy.reset(&env, &start);
+        for (t, s) in plan.states[..plan.steps()].iter().enumerate() {
+            assert_eq!(policy.act(&env, s, t as u32), plan.actions[t].index());
+        }
+        // Off the plan at step 1 (a move the plan does not make first): it plans from the
+        // state it sees.
+        let off = (1..=6u8)
+            .map(Action::MoveTo)
+            .find(|&a| a != Action::MoveTo(start.arm_pos) && a != plan.actions[0])
+            .unwrap();
+        let detour = transition(&start, off);
+        assert_ne!(detour, plan.states[1]);
+        let replanned = p.plan(&detour, Objective::Steps).unwrap();
+        assert_eq!(policy.act(&env, &detour, 1), replanned.actions[0].index());
+        assert_eq!(
+            policy.act(&env, &replanned.states[1], 2),
+            replanned.actions[1].index()
         );
-        assert_eq!(s.success_rate, 1.0);
-        assert_eq!(s.invalid_action_rate, 0.0);
-    }
-
-    #[test]
-    fn the_warning_fires_for_the_lessons_presets_only() {
-        let lesson = TrainConfig::preset("lesson-1obj-dqn").unwrap();
-        let bound = stop_bound(&lesson).unwrap().unwrap();
-        assert_eq!(bound.best, -1.0);
-        assert!(bound.exact);
-        let warning = unreachable_warning(&lesson, &bound).unwrap();
-        assert!(
-            warning.contains("exactly -1.0000") && warning.contains("all 100 episodes"),
-            "{warning}"
-        );
-        let mut reachable = lesson.clone();
-        reachable.training.stop_training_value = -1.0;
-        assert_eq!(unreachable_warning(&reachable, &bound), None);
-        let mut average = lesson;
-        average.training.stop_training_criteria = Criterion::AverageReward;
-        let b = stop_bound(&average).unwrap().unwrap();
-        assert_eq!(b.best, -1.0);
-        average.training.stop_training_criteria = Criterion::EpisodeCount;
-        assert_eq!(stop_bound(&average).unwrap(), None);
+        // A new episode drops the plan; from the same start at step 0 it plans the same again.
+        policy.reset(&env, &start);
+        assert!(policy.plan.is_none());
+        assert_eq!(policy.act(&env, &start, 0), plan.actions[0].index());
     }
 }

@@ -8,6 +8,7 @@
 pub mod bit_flip;
 pub mod check;
 pub mod pick_place;
+pub mod policy;
 
 pub use bit_flip::BitFlip;
 pub use pick_place::{Action, Encoding, PickPlace, RewardKind, State, Task};

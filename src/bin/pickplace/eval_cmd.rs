@@ -7,8 +7,9 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use clap::Args;
 use pickplace_rl::env::{Encoding, PickPlace, RewardKind, Task};
-use pickplace_rl::eval::{
-    HOLDOUT_SEED_BASE, all_starts, evaluate_against_optimum, holdout_seeds, seeded_starts,
+use pickplace_rl::eval::{HOLDOUT_SEED_BASE, holdout_seeds};
+use pickplace_rl::optimum::{
+    Critic, OptimumEvaluation, all_starts, evaluate_against_optimum, seeded_starts,
 };
 use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
 use pickplace_rl::policy::Greedy;
@@ -94,13 +95,21 @@ pub fn run(args: EvalArgs) -> Result<()> {
             Some(first),
         )
     };
-    let (s, opt, reports) = match &agent {
+    let OptimumEvaluation {
+        summary: s,
+        optimum: opt,
+        starts: reports,
+    } = match &agent {
         Some(a) => {
             let discount = pickplace_rl::config::TrainConfig::from_toml(&a.meta.config)
                 .map(|c| c.agent.discount_factor)
                 .unwrap_or(0.99);
             let mut policy = Greedy::new(&a.net, a.meta.mask_invalid_actions);
-            let critic = Some((&a.net, a.meta.mask_invalid_actions, discount));
+            let critic = Some(Critic {
+                net: &a.net,
+                mask_invalid: a.meta.mask_invalid_actions,
+                discount,
+            });
             evaluate_against_optimum(&mut env, &mut policy, &starts, max_steps, &planner, critic)?
         }
         None => {

@@ -64,7 +64,7 @@ struct Summary<'a> {
     wall_over_update_time: f64,
     last_evaluation: &'a Option<pickplace_rl::train::EvaluationRecord>,
     /// The best value the stop criterion could reach (return criteria only).
-    stop_bound: &'a Option<pickplace_rl::plan::StopBound>,
+    stop_bound: &'a Option<pickplace_rl::optimum::StopBound>,
     /// The unreachable-goal warning, if the stop value is above that bound.
     warning: &'a Option<String>,
     holdout: Option<Holdout<'a>>,
@@ -135,10 +135,10 @@ pub fn run_config(
     holdout_n: usize,
     mut extra: impl FnMut(&Event<'_>) -> Result<()>,
 ) -> Result<RunReport> {
-    let bound = pickplace_rl::plan::stop_bound(config)?;
+    let bound = pickplace_rl::optimum::stop_bound(config)?;
     let warning = bound
         .as_ref()
-        .and_then(|b| pickplace_rl::plan::unreachable_warning(config, b));
+        .and_then(|b| pickplace_rl::optimum::unreachable_warning(config, b));
     if let Some(w) = &warning {
         eprintln!("warning: {w}");
     }

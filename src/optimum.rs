@@ -1,0 +1,471 @@
+//! optimum: agents measured against the exact optimum, above `plan` and `eval` in the flow
+//! (env → … → train/eval → optimum → run → …). It runs a policy from a set of starts — sampled
+//! by reset seed or every start the reset can draw, weighted by its probability — and compares
+//! each episode with the planner's shortest and best-return plans (the optimality gap, the
+//! share solved optimally, Episode Q0 against V*), and it bounds the best value a training stop
+//! criterion can reach so that `train` can warn when the stop value is out of reach.
+
+use serde::Serialize;
+
+use crate::config::{Criterion, EnvKind, TrainConfig};
+use crate::env::{Env, PickPlace, State, Task};
+use crate::error::ConfigError;
+use crate::eval::{EvalSummary, run_episode_with};
+use crate::learner::qnet::Mlp;
+use crate::plan::{Objective, PlanError, Planner, max_non_final_reward};
+use crate::policy::{Greedy, Policy};
+
+/// One start of an evaluation against the optimum.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Start {
+    /// Its reset seed, or its index in an exhaustive list.
+    pub id: u64,
+    /// The starting state.
+    pub state: State,
+    /// Its weight (1 for sampled starts, the reset probability for exhaustive ones).
+    pub weight: f64,
+}
+
+/// The starts reset seeds `seeds` give, weight 1 each.
+pub fn seeded_starts(env: &mut PickPlace, seeds: &[u64]) -> Vec<Start> {
+    seeds
+        .iter()
+        .map(|&id| Start {
+            id,
+            state: env.reset(Some(id)),
+            weight: 1.0,
+        })
+        .collect()
+}
+
+/// Every start the reset can draw, weighted by its probability; `None` when there are more
+/// than `limit` of them.
+pub fn all_starts(task: Task, limit: usize) -> Option<Vec<Start>> {
+    let starts = task.starts(limit)?;
+    Some(
+        starts
+            .into_iter()
+            .enumerate()
+            .map(|(i, (state, weight))| Start {
+                id: i as u64,
+                state,
+                weight,
+            })
+            .collect(),
+    )
+}
+
+/// An agent's critic, for comparing its Episode Q0 with the true V*(s0).
+#[derive(Clone, Copy, Debug)]
+pub struct Critic<'a> {
+    /// The Q-network.
+    pub net: &'a Mlp,
+    /// The agent masks invalid actions (its Q0 is the max over valid ones).
+    pub mask_invalid: bool,
+    /// The training discount γ that V* is computed under.
+    pub discount: f64,
+}
+
+/// One start of an evaluation against the optimum, as `eval --json --per-start` lists it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StartReport {
+    /// Reset seed or exhaustive index.
+    pub id: u64,
+    /// The lesson's state vector of the start.
+    pub state: Vec<i64>,
+    /// Its weight.
+    pub weight: f64,
+    /// Steps the policy took.
+    pub steps: u32,
+    /// It reached the goal.
+    pub success: bool,
+    /// Its return.
+    pub reward: f64,
+    /// Steps of a shortest plan.
+    pub optimal_steps: usize,
+    /// Return of a best-return plan.
+    pub optimal_return: f64,
+    /// The agent's max_a Q(s0, a), when the policy is an agent.
+    pub q0: Option<f32>,
+    /// The optimal discounted return V*(s0) under the training discount (None if too large).
+    pub v_star: Option<f64>,
+}
+
+/// How far a policy is from optimal over a set of starts (weighted means throughout).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct OptimumSummary {
+    /// Mean steps of shortest plans.
+    pub optimal_mean_steps: f64,
+    /// Mean return of best-return plans.
+    pub optimal_mean_return: f64,
+    /// Σ agent steps ÷ Σ optimal steps over the successful episodes (1 = optimal).
+    pub optimality_gap: f64,
+    /// Share of episodes solved in exactly the optimal number of steps.
+    pub optimal_share: f64,
+    /// Mean Episode Q0 (agents only).
+    pub q0_mean: Option<f64>,
+    /// Mean V*(s0) under the training discount.
+    pub v_star_mean: Option<f64>,
+    /// Mean |Q0 − V*|.
+    pub q0_mean_abs_error: Option<f64>,
+}
+
+/// What [`evaluate_against_optimum`] measured.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OptimumEvaluation {
+    /// The evaluation figures of the policy's episodes (weighted by the starts' weights).
+    pub summary: EvalSummary,
+    /// The comparison with the optimum.
+    pub optimum: OptimumSummary,
+    /// Every start.
+    pub starts: Vec<StartReport>,
+}
+
+/// Runs `policy` from each start, at most `max_steps` steps each, and compares with the
+/// planner's optimum. With a `critic` it also compares the critic's Q0 with V*(s0).
+pub fn evaluate_against_optimum(
+    env: &mut PickPlace,
+    policy: &mut impl Policy<PickPlace>,
+    starts: &[Start],
+    max_steps: u32,
+    planner: &Planner,
+    critic: Option<Critic<'_>>,
+) -> Result<OptimumEvaluation, PlanError> {
+    let mut results = Vec::with_capacity(starts.len());
+    let mut reports = Vec::with_capacity(starts.len());
+    let mut q_policy = critic.map(|c| Greedy::new(c.net, c.mask_invalid));
+    let value_planner = Planner {
+        max_states: 200_000,
+        ..planner.clone()
+    };
+    for start in starts {
+        let r = run_episode_with(
+            env,
+            policy,
+            start.id,
+            |e| {
+                e.set_state(start.state).expect("starts are valid states");
+                start.state
+            },
+            max_steps,
+            |_| {},
+        );
+        let shortest = planner.plan(&start.state, Objective::Steps)?;
+        let best = planner.plan(&start.state, Objective::Return)?;
+        let q0 = q_policy.as_mut().map(|g| g.max_q(env, &start.state));
+        let v_star =
+            critic.and_then(|c| value_planner.optimal_value(&start.state, c.discount).ok());
+        reports.push(StartReport {
+            id: start.id,
+            state: env.task.state_vec(&start.state),
+            weight: start.weight,
+            steps: r.steps,
+            success: r.success,
+            reward: r.reward,
+            optimal_steps: shortest.steps(),
+            optimal_return: best.total_return(),
+            q0,
+            v_star,
+        });
+        results.push(r);
+    }
+    let weights: Vec<f64> = starts.iter().map(|s| s.weight).collect();
+    let total: f64 = weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+    let wmean = |f: &dyn Fn(&StartReport) -> f64| {
+        reports.iter().map(|r| r.weight * f(r)).sum::<f64>() / total
+    };
+    let all_some = |f: &dyn Fn(&StartReport) -> Option<f64>| {
+        reports
+            .iter()
+            .map(f)
+            .collect::<Option<Vec<f64>>>()
+            .filter(|v| !v.is_empty())
+            .map(|v| v.iter().zip(&weights).map(|(x, w)| x * w).sum::<f64>() / total)
+    };
+    let solved = reports.iter().filter(|r| r.success);
+    let (agent_steps, optimal_steps) = solved.fold((0.0, 0.0), |(a, o), r| {
+        (
+            a + r.weight * r.steps as f64,
+            o + r.weight * r.optimal_steps as f64,
+        )
+    });
+    let summary = EvalSummary::weighted(results, &weights);
+    let optimal_mean_steps = wmean(&|r| r.optimal_steps as f64);
+    let optimum = OptimumSummary {
+        optimal_mean_steps,
+        optimal_mean_return: wmean(&|r| r.optimal_return),
+        optimality_gap: if optimal_steps > 0.0 {
+            agent_steps / optimal_steps
+        } else {
+            f64::NAN
+        },
+        optimal_share: wmean(&|r| (r.success && r.steps as usize == r.optimal_steps) as u8 as f64),
+        q0_mean: all_some(&|r| r.q0.map(f64::from)),
+        v_star_mean: all_some(&|r| r.v_star),
+        q0_mean_abs_error: all_some(&|r| Some((r.q0? as f64 - r.v_star?).abs())),
+    };
+    Ok(OptimumEvaluation {
+        summary,
+        optimum,
+        starts: reports,
+    })
+}
+
+/// The best value a stop criterion could reach, for the unreachable-goal warning.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StopBound {
+    /// The criterion.
+    pub criterion: Criterion,
+    /// The best achievable value (or an upper bound on it).
+    pub best: f64,
+    /// `best` is exactly achievable, not only an upper bound.
+    pub exact: bool,
+    /// Where it comes from.
+    pub basis: String,
+}
+
+/// The best return an episode from a start can have within a step limit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct BestReturn {
+    /// The best return, or an upper bound on it.
+    value: f64,
+    /// `value` is exactly achievable.
+    exact: bool,
+}
+
+/// The best return an episode from `start` can have within `max_steps` steps: the best-return
+/// plan's return if it fits (exact when that beats every truncated episode), else the bound on
+/// a truncated episode, `max_steps` × the largest non-final reward.
+fn best_episode_return(
+    planner: &Planner,
+    start: &State,
+    max_steps: u32,
+) -> Result<BestReturn, PlanError> {
+    let truncated = max_steps as f64 * max_non_final_reward(planner.reward);
+    let plan = planner.plan(start, Objective::Return)?;
+    let fits = plan.steps() <= max_steps as usize;
+    let best = plan.total_return();
+    // No successful episode beats the best-return plan, however long, and no truncated one
+    // beats `truncated`: the larger of the two is an upper bound, exact when the plan fits
+    // and beats every truncated episode.
+    Ok(BestReturn {
+        value: best.max(truncated),
+        exact: fits && best >= truncated,
+    })
+}
+
+/// For stop criteria that compare a return (average reward, episode reward, evaluation
+/// statistic): the best value training could ever reach. Exact on tasks whose starts can be
+/// enumerated (and for the evaluation statistic, whose starts are the evaluator's seeds: the
+/// evaluator's [`crate::config::Statistic`] of their best returns); otherwise an upper bound
+/// from the fewest steps any start needs (4 per object: the arm never starts on an object).
+/// `None` for other criteria.
+pub fn stop_bound(config: &TrainConfig) -> Result<Option<StopBound>, ConfigError> {
+    let criterion = config.training.stop_training_criteria;
+    if config.env.kind != EnvKind::PickPlace {
+        return Ok(None);
+    }
+    let task = config.task()?;
+    let planner = Planner::new(task, config.env.reward);
+    let max_steps = config.training.max_steps_per_episode;
+    let general = 2.0 + max_non_final_reward(config.env.reward) * (4 * task.objects() - 1) as f64;
+    let bound = match criterion {
+        Criterion::AverageReward | Criterion::EpisodeReward => match task.starts(20_000) {
+            Some(starts) => {
+                let mut best = f64::NEG_INFINITY;
+                let mut exact = true;
+                for (s, _) in &starts {
+                    match best_episode_return(&planner, s, max_steps) {
+                        Ok(b) => {
+                            best = best.max(b.value);
+                            exact &= b.exact;
+                        }
+                        Err(_) => return Ok(Some(general_bound(criterion, general))),
+                    }
+                }
+                StopBound {
+                    criterion,
+                    best,
+                    exact,
+                    basis: format!(
+                        "the best-return plan of every one of the {} possible starts",
+                        starts.len()
+                    ),
+                }
+            }
+            None => general_bound(criterion, general),
+        },
+        Criterion::EvaluationStatistic => {
+            let Some(ev) = &config.evaluator else {
+                return Ok(None);
+            };
+            let mut env = PickPlace::new(task, config.env.reward, config.env.encoding);
+            let mut returns = Vec::new();
+            let mut exact = true;
+            for seed in ev.seeds() {
+                let start = env.reset(Some(seed));
+                match best_episode_return(&planner, &start, max_steps) {
+                    Ok(b) => {
+                        returns.push(b.value);
+                        exact &= b.exact;
+                    }
+                    Err(_) => return Ok(Some(general_bound(criterion, general))),
+                }
+            }
+            StopBound {
+                criterion,
+                best: ev.evaluation_statistic_type.of(&returns),
+                exact,
+                basis: format!(
+                    "the best-return plans of the evaluator's {} starts (seeds {:?}…)",
+                    returns.len(),
+                    ev.seeds().first().copied().unwrap_or_default()
+                ),
+            }
+        }
+        _ => return Ok(None),
+    };
+    Ok(Some(bound))
+}
+
+fn general_bound(criterion: Criterion, best: f64) -> StopBound {
+    StopBound {
+        criterion,
+        best,
+        exact: false,
+        basis: "every start needs at least 4 steps per object".into(),
+    }
+}
+
+/// The warning `train` prints when the stop value can never be reached.
+pub fn unreachable_warning(config: &TrainConfig, bound: &StopBound) -> Option<String> {
+    let value = config.training.stop_training_value;
+    (value > bound.best + 1e-9).then(|| {
+        format!(
+            "stop_training_value {value} ({:?}) can never be reached: the best achievable value is {} {:.4}, from {}; training will run all {} episodes",
+            bound.criterion,
+            if bound.exact { "exactly" } else { "at most" },
+            bound.best,
+            bound.basis,
+            config.training.max_episodes
+        )
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Statistic;
+    use crate::env::{Encoding, RewardKind};
+    use crate::eval::{evaluate, holdout_seeds};
+    use crate::plan::PlannerPolicy;
+
+    fn planner(n: usize, m: usize) -> Planner {
+        Planner::new(Task::new(n, m).unwrap(), RewardKind::Shaped)
+    }
+
+    #[test]
+    fn the_planner_policy_solves_every_start_optimally() {
+        let p = planner(2, 6);
+        let mut policy = PlannerPolicy::new(p.clone(), Objective::Steps);
+        let mut env = PickPlace::new(p.task, RewardKind::Shaped, Encoding::Raw);
+        let s = evaluate(&mut env, &mut policy, &holdout_seeds(None, 300), 45);
+        assert_eq!(s.success_rate, 1.0);
+        assert_eq!(s.invalid_action_rate, 0.0);
+    }
+
+    /// The planner against itself: gap 1, every episode optimal; exhaustive weights sum to 1.
+    /// Reference (lesson, see `plan`): 8.16 steps expected over (2,6) resets.
+    #[test]
+    fn the_planner_is_optimal_over_every_start() {
+        let task = Task::new(2, 6).unwrap();
+        let planner = Planner::new(task, RewardKind::Shaped);
+        let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
+        let starts = all_starts(task, 10_000).unwrap();
+        assert!((starts.iter().map(|s| s.weight).sum::<f64>() - 1.0).abs() < 1e-12);
+        let mut policy = PlannerPolicy::new(planner.clone(), Objective::Return);
+        let OptimumEvaluation {
+            summary: s,
+            optimum: opt,
+            starts: reports,
+        } = evaluate_against_optimum(&mut env, &mut policy, &starts, 45, &planner, None).unwrap();
+        assert_eq!(s.success_rate, 1.0);
+        assert!((opt.optimality_gap - 1.0).abs() < 1e-12);
+        assert!((opt.optimal_share - 1.0).abs() < 1e-12);
+        assert!((opt.optimal_mean_steps - 8.16).abs() < 1e-9);
+        assert!((s.mean_steps - 8.16).abs() < 1e-9);
+        assert_eq!(reports.len(), 2520);
+        assert_eq!(opt.q0_mean, None);
+    }
+
+    #[test]
+    fn the_warning_fires_for_the_lessons_presets_only() {
+        let lesson = TrainConfig::preset("lesson-1obj-dqn").unwrap();
+        let bound = stop_bound(&lesson).unwrap().unwrap();
+        assert_eq!(bound.best, -1.0);
+        assert!(bound.exact);
+        let warning = unreachable_warning(&lesson, &bound).unwrap();
+        assert!(
+            warning.contains("exactly -1.0000") && warning.contains("all 100 episodes"),
+            "{warning}"
+        );
+        let mut reachable = lesson.clone();
+        reachable.training.stop_training_value = -1.0;
+        assert_eq!(unreachable_warning(&reachable, &bound), None);
+        let mut average = lesson;
+        average.training.stop_training_criteria = Criterion::AverageReward;
+        let b = stop_bound(&average).unwrap().unwrap();
+        assert_eq!(b.best, -1.0);
+        average.training.stop_training_criteria = Criterion::EpisodeCount;
+        assert_eq!(stop_bound(&average).unwrap(), None);
+    }
+
+    /// The evaluation-statistic bound is the evaluator's statistic of its starts' best returns.
+    /// By hand from the lesson's reference: a (2,6) start's best return is −12.0, or −26.51 for
+    /// a swap start (target 1 on object 2's start and target 2 on object 1's). With T = 60 both
+    /// plans fit and beat any truncated episode (at most 60 · −0.5 = −30), so the bound is exact.
+    #[test]
+    fn the_evaluation_statistic_bound_takes_the_evaluators_statistic() {
+        let mut config = TrainConfig::preset("lesson-1obj-dqn").unwrap();
+        config.env.objects = 2;
+        config.env.locations = 6;
+        config.training.max_steps_per_episode = 60;
+        let ev = config.evaluator.as_mut().unwrap();
+        ev.num_episodes = 50;
+        ev.random_seeds = vec![1];
+        let seeds = ev.seeds();
+        let mut env = PickPlace::new(config.task().unwrap(), RewardKind::Shaped, Encoding::Raw);
+        let returns: Vec<f64> = seeds
+            .iter()
+            .map(|&seed| {
+                let s = env.reset(Some(seed));
+                let swap =
+                    s.target_pos[0] == s.objects_pos[1] && s.target_pos[1] == s.objects_pos[0];
+                if swap { -26.51 } else { -12.0 }
+            })
+            .collect();
+        let swaps = returns.iter().filter(|&&r| r != -12.0).count();
+        assert!(
+            swaps > 0,
+            "seeds 1..=50 hold a swap start, so min and max differ"
+        );
+        for (stat, expected) in [
+            (Statistic::Max, -12.0),
+            (Statistic::Median, -12.0),
+            (Statistic::Min, if swaps > 0 { -26.51 } else { -12.0 }),
+            (
+                Statistic::Mean,
+                (-12.0 * (50 - swaps) as f64 - 26.51 * swaps as f64) / 50.0,
+            ),
+        ] {
+            config.evaluator.as_mut().unwrap().evaluation_statistic_type = stat;
+            let b = stop_bound(&config).unwrap().unwrap();
+            assert!(
+                (b.best - expected).abs() < 1e-9,
+                "{stat:?}: {} vs {expected}",
+                b.best
+            );
+            assert!(b.exact);
+        }
+    }
+}
