@@ -98,7 +98,8 @@ pub struct OptimumSummary {
     pub optimal_mean_steps: f64,
     /// Mean return of best-return plans.
     pub optimal_mean_return: f64,
-    /// Σ agent steps ÷ Σ optimal steps over the successful episodes (1 = optimal).
+    /// [`optimality_gap`]: mean steps with failures counted at the step limit ÷ optimal mean
+    /// steps, over the same starts (1 = optimal).
     pub optimality_gap: f64,
     /// Share of episodes solved in exactly the optimal number of steps.
     pub optimal_share: f64,
@@ -119,6 +120,18 @@ pub struct OptimumEvaluation {
     pub optimum: OptimumSummary,
     /// Every start.
     pub starts: Vec<StartReport>,
+}
+
+/// The optimality gap: `mean_steps` (over all episodes, a failed one counted at the step limit
+/// T) ÷ `optimal_mean_steps` (the shortest plans' mean over the same starts, weighted alike).
+/// 1 is optimal; failures raise it. It can fall below 1 only when T is shorter than some
+/// start's shortest plan. NaN when the optimal mean is 0 (every start already solved).
+pub fn optimality_gap(mean_steps: f64, optimal_mean_steps: f64) -> f64 {
+    if optimal_mean_steps > 0.0 {
+        mean_steps / optimal_mean_steps
+    } else {
+        f64::NAN
+    }
 }
 
 /// Runs `policy` from each start, at most `max_steps` steps each, and compares with the
@@ -182,23 +195,12 @@ pub fn evaluate_against_optimum(
             .filter(|v| !v.is_empty())
             .map(|v| v.iter().zip(&weights).map(|(x, w)| x * w).sum::<f64>() / total)
     };
-    let solved = reports.iter().filter(|r| r.success);
-    let (agent_steps, optimal_steps) = solved.fold((0.0, 0.0), |(a, o), r| {
-        (
-            a + r.weight * r.steps as f64,
-            o + r.weight * r.optimal_steps as f64,
-        )
-    });
     let summary = EvalSummary::weighted(results, &weights);
     let optimal_mean_steps = wmean(&|r| r.optimal_steps as f64);
     let optimum = OptimumSummary {
         optimal_mean_steps,
         optimal_mean_return: wmean(&|r| r.optimal_return),
-        optimality_gap: if optimal_steps > 0.0 {
-            agent_steps / optimal_steps
-        } else {
-            f64::NAN
-        },
+        optimality_gap: optimality_gap(summary.mean_steps, optimal_mean_steps),
         optimal_share: wmean(&|r| (r.success && r.steps as usize == r.optimal_steps) as u8 as f64),
         q0_mean: all_some(&|r| r.q0.map(f64::from)),
         v_star_mean: all_some(&|r| r.v_star),
@@ -356,7 +358,7 @@ pub fn unreachable_warning(config: &TrainConfig, bound: &StopBound) -> Option<St
 mod tests {
     use super::*;
     use crate::config::Statistic;
-    use crate::env::{Encoding, RewardKind};
+    use crate::env::{Action, Encoding, RewardKind};
     use crate::eval::{evaluate, holdout_seeds};
     use crate::plan::PlannerPolicy;
 
@@ -396,6 +398,40 @@ mod tests {
         assert!((s.mean_steps - 8.16).abs() < 1e-9);
         assert_eq!(reports.len(), 2520);
         assert_eq!(opt.q0_mean, None);
+    }
+
+    /// Failures count at the step limit. By hand from the lesson's reference: on (2,6) with
+    /// T = 10 the planner solves every start in 8 steps except the swap starts (probability
+    /// 1/25, 12 steps), which fail and count 10: mean steps 0.96·8 + 0.04·10 = 8.08 against
+    /// the optimal 8.16, gap 8.08 / 8.16. A policy that never solves (1,3) (optimum 4 steps
+    /// from every start) has gap T / 4.
+    #[test]
+    fn the_gap_counts_failures_at_the_step_limit() {
+        let task = Task::new(2, 6).unwrap();
+        let p = Planner::new(task, RewardKind::Shaped);
+        let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
+        let starts = all_starts(task, 10_000).unwrap();
+        let mut policy = PlannerPolicy::new(p.clone(), Objective::Steps);
+        let e = evaluate_against_optimum(&mut env, &mut policy, &starts, 10, &p, None).unwrap();
+        assert!((e.summary.success_rate - 0.96).abs() < 1e-12);
+        assert!((e.summary.mean_steps - 8.08).abs() < 1e-9);
+        assert!((e.optimum.optimality_gap - 8.08 / 8.16).abs() < 1e-9);
+        assert!((e.optimum.optimal_share - 0.96).abs() < 1e-12);
+
+        struct Stay;
+        impl Policy<PickPlace> for Stay {
+            fn act(&mut self, _env: &PickPlace, obs: &State, _t: u32) -> usize {
+                Action::MoveTo(obs.arm_pos).index()
+            }
+        }
+        let task = Task::new(1, 3).unwrap();
+        let p = Planner::new(task, RewardKind::Shaped);
+        let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
+        let starts = all_starts(task, 100).unwrap();
+        let e = evaluate_against_optimum(&mut env, &mut Stay, &starts, 10, &p, None).unwrap();
+        assert_eq!(e.summary.success_rate, 0.0);
+        assert!((e.optimum.optimality_gap - 2.5).abs() < 1e-12);
+        assert_eq!(e.optimum.optimal_share, 0.0);
     }
 
     #[test]

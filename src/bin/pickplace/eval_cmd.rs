@@ -172,7 +172,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     )?;
     writeln!(
         out,
-        "optimality gap:      {:.4} (agent steps ÷ optimal steps, successful episodes)",
+        "optimality gap:      {:.4} (mean steps, failures at {max_steps}, ÷ optimal mean steps)",
         opt.optimality_gap
     )?;
     writeln!(
