@@ -6,9 +6,8 @@
 use serde::Serialize;
 
 use crate::config::Statistic;
-use crate::env::Env;
-use crate::env::Step;
 use crate::env::policy::Policy;
+use crate::env::{Env, Step};
 
 /// What one episode did.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
