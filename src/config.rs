@@ -273,6 +273,24 @@ pub enum Statistic {
     Max,
 }
 
+impl Statistic {
+    /// This statistic of `returns` (NaN when empty). The median of an even count is the mean of
+    /// the middle two, as MATLAB's `median`.
+    pub fn of(self, returns: &[f64]) -> f64 {
+        let mut sorted = returns.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let k = sorted.len();
+        match self {
+            _ if k == 0 => f64::NAN,
+            Statistic::Mean => returns.iter().sum::<f64>() / k as f64,
+            Statistic::Median if k % 2 == 1 => sorted[k / 2],
+            Statistic::Median => 0.5 * (sorted[k / 2 - 1] + sorted[k / 2]),
+            Statistic::Min => sorted[0],
+            Statistic::Max => sorted[k - 1],
+        }
+    }
+}
+
 /// `rlEvaluator`: greedy episodes every `evaluation_frequency` training episodes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -717,6 +735,43 @@ pub fn bit_flip(bits: u32, hindsight: bool) -> Result<TrainConfig, ConfigError> 
     Ok(c)
 }
 
+/// The presets, by name: TOML files under `configs/presets/`, embedded in the binary. A preset's
+/// name is its file's name and appears nowhere else.
+macro_rules! presets {
+    ($($name:literal),* $(,)?) => {
+        &[$(($name, include_str!(concat!("../configs/presets/", $name, ".toml")))),*]
+    };
+}
+
+/// Every preset: (name, TOML text).
+pub const PRESET_FILES: &[(&str, &str)] = presets!(
+    "lesson-1obj-dqn",
+    "lesson-1obj-her",
+    "lesson-2obj-dqn",
+    "lesson-2obj-her",
+    "fast-1obj",
+    "fast-2obj",
+    "bit-flip-dqn",
+    "bit-flip-her",
+);
+
+/// The TOML text of preset `name`.
+pub fn preset_text(name: &str) -> Result<&'static str, ConfigError> {
+    PRESET_FILES
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, text)| *text)
+        .ok_or_else(|| ConfigError::UnknownPreset {
+            name: name.into(),
+            known: preset_names().join(", "),
+        })
+}
+
+/// The names of the presets, in the table's order.
+pub fn preset_names() -> Vec<&'static str> {
+    PRESET_FILES.iter().map(|(n, _)| *n).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -828,41 +883,4 @@ mod tests {
             .unwrap();
         assert_eq!(lesson.seeds(), (101..=110).collect::<Vec<_>>());
     }
-}
-
-/// The presets, by name: TOML files under `configs/presets/`, embedded in the binary. A preset's
-/// name is its file's name and appears nowhere else.
-macro_rules! presets {
-    ($($name:literal),* $(,)?) => {
-        &[$(($name, include_str!(concat!("../configs/presets/", $name, ".toml")))),*]
-    };
-}
-
-/// Every preset: (name, TOML text).
-pub const PRESET_FILES: &[(&str, &str)] = presets!(
-    "lesson-1obj-dqn",
-    "lesson-1obj-her",
-    "lesson-2obj-dqn",
-    "lesson-2obj-her",
-    "fast-1obj",
-    "fast-2obj",
-    "bit-flip-dqn",
-    "bit-flip-her",
-);
-
-/// The TOML text of preset `name`.
-pub fn preset_text(name: &str) -> Result<&'static str, ConfigError> {
-    PRESET_FILES
-        .iter()
-        .find(|(n, _)| *n == name)
-        .map(|(_, text)| *text)
-        .ok_or_else(|| ConfigError::UnknownPreset {
-            name: name.into(),
-            known: preset_names().join(", "),
-        })
-}
-
-/// The names of the presets, in the table's order.
-pub fn preset_names() -> Vec<&'static str> {
-    PRESET_FILES.iter().map(|(n, _)| *n).collect()
 }

@@ -18,7 +18,7 @@ use serde::Serialize;
 use crate::config::{EnvKind, TrainConfig};
 use crate::env::BitFlip;
 use crate::eval::{EvalSummary, HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
-use crate::plan::{StopBound, stop_bound, unreachable_warning};
+use crate::optimum::{StopBound, stop_bound, unreachable_warning};
 use crate::policy::Greedy;
 use crate::run::{Agent, RunDir};
 use crate::train::{EvaluationRecord, Event, StopFlag, StopReason, TrainOutcome, train};
