@@ -12,8 +12,8 @@ use std::path::{Path, PathBuf};
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{EnvKind, TrainConfig};
-use crate::env::{Encoding, PickPlace, RewardKind, Task};
+use crate::config::{EnvConfig, EnvKind, TrainConfig};
+use crate::env::{PickPlace, Task};
 use crate::error::{CheckpointError, WriteError};
 use crate::learner::qnet::Mlp;
 use crate::train::{EpisodeRecord, EvaluationRecord};
@@ -46,47 +46,43 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
     result.map_err(err)
 }
 
-/// What a checkpoint says about its agent, besides the weights.
+/// What a checkpoint says about its agent, besides the weights: its format, the episode after
+/// which it was saved, its layer sizes, the run's resolved config (the one source of truth for
+/// the task, the step limit, the discount and the masking) and a checksum.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AgentMeta {
-    /// Always [`AGENT_FORMAT`].
-    pub format: String,
-    /// The pickplace-rl version that wrote it.
+    /// The checkpoint format, [`AGENT_FORMAT`] when written by this build.
+    pub format: u32,
+    /// The pickplace-rl version that wrote it (for information: the format decides what loads).
     pub crate_version: String,
-    /// The environment: `pick-place` or `bit-flip`.
-    #[serde(default)]
-    pub kind: EnvKind,
-    /// Bit-flip only: the number of bits.
-    #[serde(default)]
-    pub bits: u32,
-    /// N.
-    pub objects: usize,
-    /// M.
-    pub locations: usize,
-    /// The reward it was trained with.
-    pub reward: RewardKind,
-    /// How it reads states.
-    pub encoding: Encoding,
-    /// Whether it acts only among valid actions.
-    pub mask_invalid_actions: bool,
-    /// Layer widths: observation length, hidden…, actions.
-    pub sizes: Vec<usize>,
-    /// The training episode limit (the default step limit of `eval` and `sim`).
-    pub max_steps_per_episode: u32,
     /// The training episode after which it was saved.
     pub episode: u64,
-    /// The run's resolved config, as TOML.
+    /// Layer widths: observation length, hidden…, actions.
+    pub sizes: Vec<usize>,
+    /// The run's resolved config, as TOML (`config.toml` of its run folder).
     pub config: String,
+    /// SHA-256 (hex) of this metadata with an empty `sha256`, then every tensor's name and
+    /// bytes in name order: any change to the weights or the metadata is found on load.
+    pub sha256: String,
 }
 
-/// The `format` of agent checkpoints.
-pub const AGENT_FORMAT: &str = "pickplace-rl agent v1";
+/// The checkpoint format this build writes. Version 1 (`"pickplace-rl agent v1"`, with the
+/// task's fields copied beside the config and no checksum) still loads; newer versions are
+/// refused with a message saying so.
+pub const AGENT_FORMAT: u32 = 2;
+/// The `format` string of version-1 checkpoints.
+const AGENT_FORMAT_V1: &str = "pickplace-rl agent v1";
+/// The largest checkpoint file read: bigger files are refused before reading (the largest
+/// network a config may ask for is a few hundred MB).
+pub const MAX_CHECKPOINT_BYTES: u64 = 1 << 30;
 
-/// A trained agent: its critic and what it needs to act.
+/// A trained agent: its critic, its run's config and what it needs to act.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Agent {
     /// The metadata.
     pub meta: AgentMeta,
+    /// The run's config, parsed from `meta.config`.
+    pub config: TrainConfig,
     /// The critic.
     pub net: Mlp,
 }
@@ -96,33 +92,42 @@ impl Agent {
     pub fn new(config: &TrainConfig, net: Mlp, episode: u64) -> Agent {
         Agent {
             meta: AgentMeta {
-                format: AGENT_FORMAT.into(),
+                format: AGENT_FORMAT,
                 crate_version: env!("CARGO_PKG_VERSION").into(),
-                kind: config.env.kind,
-                bits: config.env.bits,
-                objects: config.env.objects,
-                locations: config.env.locations,
-                reward: config.env.reward,
-                encoding: config.env.encoding,
-                mask_invalid_actions: config.agent.mask_invalid_actions,
-                sizes: net.sizes().to_vec(),
-                max_steps_per_episode: config.training.max_steps_per_episode,
                 episode,
+                sizes: net.sizes().to_vec(),
                 config: config.to_toml(),
+                sha256: String::new(),
             },
+            config: config.clone(),
             net,
         }
     }
 
-    /// The task it was trained on.
-    pub fn task(&self) -> Task {
-        Task::new(self.meta.objects, self.meta.locations).expect("checked when loaded")
+    /// The task it was trained on (PickPlace agents; bit-flip agents have no `Task`).
+    pub fn env_config(&self) -> &EnvConfig {
+        &self.config.env
     }
 
-    /// A PickPlace agent's environment; an error naming the kind for other agents.
-    pub fn pick_place(&self) -> Result<PickPlace, CheckpointError> {
-        match self.meta.kind {
-            EnvKind::PickPlace => Ok(self.env()),
+    /// Whether it acts only among valid actions.
+    pub fn mask_invalid_actions(&self) -> bool {
+        self.config.agent.mask_invalid_actions
+    }
+
+    /// Its training step limit (the default step limit of `eval` and `sim`).
+    pub fn max_steps(&self) -> u32 {
+        self.config.training.max_steps_per_episode
+    }
+
+    /// Its training discount (for V* against Q0).
+    pub fn discount(&self) -> f64 {
+        self.config.agent.discount_factor
+    }
+
+    /// The PickPlace task it was trained on; an error naming the kind for other agents.
+    pub fn task(&self) -> Result<Task, CheckpointError> {
+        match self.config.env.kind {
+            EnvKind::PickPlace => Ok(self.config.task().expect("checked when loaded")),
             other => Err(CheckpointError::Mismatch {
                 path: "the agent".into(),
                 detail: format!("it was trained on {other:?}, not PickPlace"),
@@ -130,17 +135,16 @@ impl Agent {
         }
     }
 
-    /// An environment it can act in (PickPlace agents).
-    pub fn env(&self) -> PickPlace {
-        PickPlace::new(self.task(), self.meta.reward, self.meta.encoding)
+    /// A PickPlace agent's environment; an error naming the kind for other agents.
+    pub fn pick_place(&self) -> Result<PickPlace, CheckpointError> {
+        let env = &self.config.env;
+        Ok(PickPlace::new(self.task()?, env.reward, env.encoding))
     }
 
-    /// Writes `agent.safetensors` (weights, metadata in its header) and a readable copy of the
-    /// metadata, `agent.json`, into `dir`. Tensors are named `layers.{l}.weight` (shape
-    /// `[out, in]`, as PyTorch's `nn.Linear`) and `layers.{l}.bias`.
-    pub fn save(&self, dir: &Path) -> Result<(), WriteError> {
-        let json = serde_json::to_string_pretty(&self.meta).expect("metadata serialises");
-        let mut tensors: Vec<(String, Vec<u8>, Vec<usize>)> = Vec::new();
+    /// The tensors as safetensors wants them: `layers.{l}.weight` (shape `[out, in]`, as
+    /// PyTorch's `nn.Linear`) and `layers.{l}.bias`, in name order.
+    fn tensors(&self) -> Vec<(String, Vec<u8>, Vec<usize>)> {
+        let mut tensors = Vec::new();
         for (l, layer) in self.net.layers().iter().enumerate() {
             // Stored [in, out] for the forward pass; written [out, in].
             let w = &self.net.params[layer.weight.clone()];
@@ -161,6 +165,22 @@ impl Agent {
                 .collect();
             tensors.push((format!("layers.{l}.bias"), b, vec![layer.fan_out]));
         }
+        tensors.sort_by(|a, b| a.0.cmp(&b.0));
+        tensors
+    }
+
+    /// Writes `agent.safetensors` (weights, metadata and checksum in its header) and a
+    /// readable copy of the metadata, `agent.json`, into `dir`.
+    pub fn save(&self, dir: &Path) -> Result<(), WriteError> {
+        let tensors = self.tensors();
+        let meta = AgentMeta {
+            sha256: checksum(
+                &self.meta,
+                tensors.iter().map(|(n, b, _)| (n.as_str(), &b[..])),
+            ),
+            ..self.meta.clone()
+        };
+        let json = serde_json::to_string_pretty(&meta).expect("metadata serialises");
         let views = tensors.iter().map(|(name, bytes, shape)| {
             let view = TensorView::new(Dtype::F32, shape.clone(), bytes).expect("sizes agree");
             (name.clone(), view)
@@ -172,15 +192,16 @@ impl Agent {
     }
 
     /// Reads an agent from `agent.safetensors`, from a folder holding it, or from a run folder
-    /// (its `agent/`). Any mismatch — another format or crate version, a truncated file, weights
-    /// of other dimensions than the metadata says — is an error naming it.
+    /// (its `agent/`). Anything wrong — not a regular file, too large, truncated, another
+    /// format, a checksum that does not match, a config that does not parse, weights of other
+    /// dimensions than the metadata says, non-finite weights — is an error naming it.
     pub fn load(path: &Path) -> Result<Agent, CheckpointError> {
         let file = resolve_agent_path(path);
         let shown = file.display().to_string();
-        let bytes = fs::read(&file).map_err(|source| CheckpointError::Io {
+        let io = |source| CheckpointError::Io {
             path: shown.clone(),
             source,
-        })?;
+        };
         let corrupt = |detail: String| CheckpointError::Corrupt {
             path: shown.clone(),
             detail,
@@ -189,6 +210,18 @@ impl Agent {
             path: shown.clone(),
             detail,
         };
+        // A FIFO or a device would hang or never end; a huge file would be read whole.
+        let stat = fs::metadata(&file).map_err(io)?;
+        if !stat.is_file() {
+            return Err(mismatch("not a regular file".into()));
+        }
+        if stat.len() > MAX_CHECKPOINT_BYTES {
+            return Err(mismatch(format!(
+                "{} bytes, more than any agent checkpoint ({MAX_CHECKPOINT_BYTES} at most)",
+                stat.len()
+            )));
+        }
+        let bytes = fs::read(&file).map_err(io)?;
         let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| corrupt(e.to_string()))?;
         let tensors = SafeTensors::deserialize(&bytes).map_err(|e| corrupt(e.to_string()))?;
         let json = header
@@ -196,55 +229,65 @@ impl Agent {
             .as_ref()
             .and_then(|m| m.get("pickplace"))
             .ok_or_else(|| mismatch("no pickplace metadata: not a pickplace-rl agent".into()))?;
-        let meta: AgentMeta = serde_json::from_str(json)
+        let value: serde_json::Value = serde_json::from_str(json)
             .map_err(|e| mismatch(format!("unreadable pickplace metadata: {e}")))?;
-        if meta.format != AGENT_FORMAT {
-            return Err(mismatch(format!(
-                "format {:?}, expected {AGENT_FORMAT:?}",
-                meta.format
-            )));
-        }
-        if meta.crate_version != env!("CARGO_PKG_VERSION") {
-            return Err(CheckpointError::Version {
-                path: shown,
-                found: meta.crate_version,
-                expected: env!("CARGO_PKG_VERSION").into(),
-            });
-        }
-        let task = Task::new(meta.objects, meta.locations).map_err(|e| mismatch(e.to_string()))?;
-        let (obs, actions) = match meta.kind {
-            EnvKind::PickPlace => (meta.encoding.len(task), task.num_actions()),
-            EnvKind::BitFlip => (2 * meta.bits as usize, meta.bits as usize),
+        let meta = match &value["format"] {
+            serde_json::Value::String(f) if f == AGENT_FORMAT_V1 => upgrade_v1(&value)
+                .map_err(|e| mismatch(format!("unreadable version-1 metadata: {e}")))?,
+            serde_json::Value::Number(n) if n.as_u64() == Some(AGENT_FORMAT as u64) => {
+                let meta: AgentMeta = serde_json::from_value(value)
+                    .map_err(|e| mismatch(format!("unreadable pickplace metadata: {e}")))?;
+                let mut names: Vec<&str> = tensors.names();
+                names.sort();
+                let mut data = Vec::with_capacity(names.len());
+                for name in names {
+                    let t = tensors.tensor(name).map_err(|e| corrupt(e.to_string()))?;
+                    data.push((name, t.data()));
+                }
+                let expected = checksum(&meta, data.into_iter());
+                if meta.sha256 != expected {
+                    return Err(corrupt(format!(
+                        "checksum {:?} does not match the weights and metadata (sha256 {expected}): \
+                         the file was changed after it was written",
+                        meta.sha256
+                    )));
+                }
+                meta
+            }
+            serde_json::Value::Number(n) if n.as_u64().is_some_and(|v| v > AGENT_FORMAT as u64) => {
+                return Err(CheckpointError::Version {
+                    path: shown,
+                    found: format!("checkpoint format {n}"),
+                    expected: format!("format {AGENT_FORMAT} or older"),
+                });
+            }
+            other => {
+                return Err(mismatch(format!(
+                    "checkpoint format {other}, expected {AGENT_FORMAT} or {AGENT_FORMAT_V1:?}"
+                )));
+            }
+        };
+        let config = TrainConfig::from_toml(&meta.config)
+            .map_err(|e| mismatch(format!("its stored config does not load: {e}")))?;
+        let obs = config.env.obs_len().map_err(|e| mismatch(e.to_string()))?;
+        let actions = match config.env.kind {
+            EnvKind::PickPlace => config
+                .task()
+                .map_err(|e| mismatch(e.to_string()))?
+                .num_actions(),
+            EnvKind::BitFlip => config.env.bits as usize,
         };
         let sizes = &meta.sizes;
-        if sizes.len() < 2
-            || sizes[0] != obs
-            || sizes[sizes.len() - 1] != actions
-            || sizes.contains(&0)
-        {
+        let expected_sizes: Vec<usize> = std::iter::once(obs)
+            .chain(config.agent.hidden.iter().copied())
+            .chain(std::iter::once(actions))
+            .collect();
+        if *sizes != expected_sizes {
             return Err(mismatch(format!(
-                "layer sizes {sizes:?} do not fit {} objects on {} locations with {:?} encoding \
-                 (expected {obs} inputs and {actions} outputs)",
-                meta.objects, meta.locations, meta.encoding
+                "layer sizes {sizes:?} do not fit its config ({} objects on {} locations with \
+                 {:?} encoding and hidden layers {:?}: expected {expected_sizes:?})",
+                config.env.objects, config.env.locations, config.env.encoding, config.agent.hidden
             )));
-        }
-        // The limits a config has, checked before anything is allocated.
-        let (max_width, max_hidden) = (crate::config::MAX_WIDTH, crate::config::MAX_HIDDEN_WEIGHTS);
-        let hidden = &sizes[1..sizes.len() - 1];
-        let between: usize = hidden
-            .windows(2)
-            .map(|w| w[0].saturating_mul(w[1]))
-            .fold(0, usize::saturating_add);
-        if hidden.iter().any(|&w| w > max_width) || between > max_hidden {
-            return Err(mismatch(format!(
-                "layer sizes {sizes:?} exceed the limits (hidden widths <= {max_width}, at most \
-                 {max_hidden} weights between hidden layers)"
-            )));
-        }
-        if meta.max_steps_per_episode == 0 {
-            return Err(mismatch(
-                "max_steps_per_episode = 0, expected at least 1".into(),
-            ));
         }
         let mut net = Mlp::zeros(sizes);
         for (l, layer) in net.layers().to_vec().into_iter().enumerate() {
@@ -290,8 +333,43 @@ impl Agent {
         if net.params.iter().any(|p| !p.is_finite()) {
             return Err(corrupt("weights contain NaN or infinity".into()));
         }
-        Ok(Agent { meta, net })
+        Ok(Agent { meta, config, net })
     }
+}
+
+/// SHA-256 of `meta` (with its `sha256` emptied) and then each tensor's name and bytes.
+fn checksum<'a>(meta: &AgentMeta, tensors: impl Iterator<Item = (&'a str, &'a [u8])>) -> String {
+    use sha2::{Digest, Sha256};
+    let blank = AgentMeta {
+        sha256: String::new(),
+        ..meta.clone()
+    };
+    let mut h = Sha256::new();
+    h.update(serde_json::to_vec(&blank).expect("metadata serialises"));
+    for (name, bytes) in tensors {
+        h.update((name.len() as u64).to_le_bytes());
+        h.update(name.as_bytes());
+        h.update((bytes.len() as u64).to_le_bytes());
+        h.update(bytes);
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A version-1 checkpoint's metadata in today's form: its config and sizes (the task's copied
+/// fields were the config's own; it had no checksum).
+fn upgrade_v1(v: &serde_json::Value) -> Result<AgentMeta, String> {
+    let field = |k: &str| v.get(k).ok_or_else(|| format!("no field {k:?}"));
+    Ok(AgentMeta {
+        format: 1,
+        crate_version: field("crate_version")?.as_str().unwrap_or_default().into(),
+        episode: field("episode")?.as_u64().ok_or("episode is not a count")?,
+        sizes: serde_json::from_value(field("sizes")?.clone()).map_err(|e| e.to_string())?,
+        config: field("config")?
+            .as_str()
+            .ok_or("config is not a string")?
+            .into(),
+        sha256: String::new(),
+    })
 }
 
 fn resolve_agent_path(path: &Path) -> PathBuf {
@@ -408,8 +486,14 @@ mod tests {
         let dir = tmp("roundtrip");
         let a = agent();
         a.save(&dir).unwrap();
-        assert_eq!(Agent::load(&dir).unwrap(), a);
-        assert_eq!(Agent::load(&dir.join("agent.safetensors")).unwrap(), a);
+        // The loaded agent carries the checksum it was verified against; all else is equal.
+        let unsummed = |mut b: Agent| {
+            assert_eq!(b.meta.sha256.len(), 64);
+            b.meta.sha256.clear();
+            b
+        };
+        assert!(unsummed(Agent::load(&dir).unwrap()) == a);
+        assert!(unsummed(Agent::load(&dir.join("agent.safetensors")).unwrap()) == a);
         let json: serde_json::Value =
             serde_json::from_slice(&fs::read(dir.join("agent.json")).unwrap()).unwrap();
         assert_eq!(json["episode"], 12);
@@ -427,32 +511,124 @@ mod tests {
         let e = Agent::load(&dir).unwrap_err().to_string();
         assert!(e.contains("not a valid agent checkpoint"), "{e}");
 
+        // A newer format is refused with a message saying so.
         let mut other = a.clone();
-        other.meta.crate_version = "0.0.1".into();
+        other.meta.format = AGENT_FORMAT + 1;
         other.save(&dir).unwrap();
         let e = Agent::load(&dir).unwrap_err().to_string();
-        assert!(e.contains("written by pickplace-rl 0.0.1"), "{e}");
+        assert!(
+            e.contains("written by pickplace-rl checkpoint format 3"),
+            "{e}"
+        );
 
-        // Metadata asking for an absurd network is refused before anything is allocated.
+        // Metadata asking for an absurd network is refused before anything is allocated: the
+        // sizes must be the (bounded) sizes of its config.
         let (inputs, outputs) = (a.meta.sizes[0], *a.meta.sizes.last().unwrap());
         for hidden in [vec![1 << 50], vec![1 << 62, 1 << 62]] {
             let mut other = a.clone();
             other.meta.sizes = [vec![inputs], hidden, vec![outputs]].concat();
             other.save(&dir).unwrap();
             let e = Agent::load(&dir).unwrap_err().to_string();
-            assert!(e.contains("exceed the limits"), "{e}");
+            assert!(e.contains("do not fit its config"), "{e}");
         }
 
         let mut other = a.clone();
-        other.meta.objects = 2;
-        other.meta.locations = 6;
+        let mut config = other.config.clone();
+        config.env.objects = 2;
+        config.env.locations = 6;
+        other.meta.config = config.to_toml();
         other.save(&dir).unwrap();
         let e = Agent::load(&dir).unwrap_err().to_string();
-        assert!(e.contains("do not fit 2 objects on 6 locations"), "{e}");
+        assert!(
+            e.contains("do not fit its config (2 objects on 6 locations"),
+            "{e}"
+        );
+
+        // A stored config that does not parse is an error, never a silent default.
+        let mut other = a.clone();
+        other.meta.config = "[agent]\ndiscount_factor = \"high\"".into();
+        other.save(&dir).unwrap();
+        let e = Agent::load(&dir).unwrap_err().to_string();
+        assert!(e.contains("its stored config does not load"), "{e}");
 
         let e = Agent::load(&dir.join("missing")).unwrap_err().to_string();
         assert!(e.contains("cannot read"), "{e}");
         fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// One flipped bit in a weight, or one edited digit of the metadata, fails the checksum.
+    #[test]
+    fn changed_weights_or_metadata_fail_the_checksum() {
+        let dir = tmp("checksum");
+        agent().save(&dir).unwrap();
+        let file = dir.join("agent.safetensors");
+        let good = fs::read(&file).unwrap();
+        let mut flipped = good.clone();
+        *flipped.last_mut().unwrap() ^= 0x01;
+        fs::write(&file, &flipped).unwrap();
+        let e = Agent::load(&dir).unwrap_err().to_string();
+        assert!(e.contains("does not match the weights and metadata"), "{e}");
+
+        let needle = b"episode\\\": 12";
+        let at = good
+            .windows(needle.len())
+            .position(|w| w == needle)
+            .expect("the episode in the header");
+        let mut edited = good.clone();
+        edited[at + needle.len() - 1] = b'3';
+        fs::write(&file, &edited).unwrap();
+        let e = Agent::load(&dir).unwrap_err().to_string();
+        assert!(e.contains("does not match the weights and metadata"), "{e}");
+        fs::write(&file, &good).unwrap();
+        assert!(Agent::load(&dir).is_ok());
+        fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// A checkpoint of format 1 (written by the previous build: the task's fields copied
+    /// beside the config, no checksum) still loads, to the same agent.
+    #[test]
+    fn version_one_checkpoints_still_load() {
+        let dir = tmp("v1");
+        fs::create_dir_all(&dir).unwrap();
+        let a = agent();
+        let v1 = serde_json::json!({
+            "format": "pickplace-rl agent v1",
+            "crate_version": "0.1.0",
+            "kind": "pick-place",
+            "bits": 10,
+            "objects": 1,
+            "locations": 3,
+            "reward": "shaped",
+            "encoding": "one-hot",
+            "mask_invalid_actions": true,
+            "sizes": a.meta.sizes,
+            "max_steps_per_episode": 20,
+            "episode": 12,
+            "config": a.meta.config,
+        });
+        let tensors = a.tensors();
+        let views = tensors.iter().map(|(name, bytes, shape)| {
+            (
+                name.clone(),
+                TensorView::new(Dtype::F32, shape.clone(), bytes).unwrap(),
+            )
+        });
+        let info = HashMap::from([("pickplace".to_string(), v1.to_string())]);
+        let bytes = safetensors::serialize(views, Some(info)).unwrap();
+        fs::write(dir.join("agent.safetensors"), bytes).unwrap();
+        let loaded = Agent::load(&dir).unwrap();
+        assert_eq!(loaded.meta.format, 1);
+        assert_eq!((loaded.net, loaded.config), (a.net, a.config));
+        fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// A FIFO or a device is refused before it is read (either would hang or never end).
+    #[test]
+    fn non_regular_files_are_refused_before_reading() {
+        for path in ["/dev/zero", "/dev/null"] {
+            let e = Agent::load(Path::new(path)).unwrap_err().to_string();
+            assert!(e.contains("not a regular file"), "{path}: {e}");
+        }
     }
 
     #[test]

@@ -178,9 +178,12 @@ pub fn run(
 fn evaluate_holdout(config: &TrainConfig, agent: &Agent, count: usize) -> EvalSummary {
     let seeds = holdout_seeds(None, count);
     let max_steps = config.training.max_steps_per_episode;
-    let mut policy = Greedy::new(&agent.net, agent.meta.mask_invalid_actions);
+    let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
     match config.env.kind {
-        EnvKind::PickPlace => evaluate(&mut agent.env(), &mut policy, &seeds, max_steps),
+        EnvKind::PickPlace => {
+            let mut env = agent.pick_place().expect("a PickPlace config");
+            evaluate(&mut env, &mut policy, &seeds, max_steps)
+        }
         EnvKind::BitFlip => {
             let mut env = BitFlip::new(config.env.bits).expect("validated bit count");
             evaluate(&mut env, &mut policy, &seeds, max_steps)

@@ -17,8 +17,8 @@ fn fast_1obj_solves_held_out_starts() {
         config.seed = seed;
         let outcome = train::<ConfigError>(&config, &StopFlag::new(), |_| Ok(())).unwrap();
         let agent = Agent::new(&config, outcome.agent, outcome.episodes);
-        let mut env = agent.env();
-        let mut policy = Greedy::new(&agent.net, agent.meta.mask_invalid_actions);
+        let mut env = agent.pick_place().unwrap();
+        let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
         let s = evaluate(&mut env, &mut policy, &holdout_seeds(None, 1000), 20);
         assert!(
             s.success_rate >= 0.95,

@@ -59,21 +59,19 @@ pub struct EvalArgs {
 
 pub fn run(args: EvalArgs) -> Result<()> {
     let agent = args.agent.as_deref().map(Agent::load).transpose()?;
-    if let Some(a) = &agent {
-        a.pick_place()?; // eval measures PickPlace agents against the planner
-    }
-    let (task, reward, encoding) = match &agent {
-        Some(a) => (a.task(), a.meta.reward, a.meta.encoding),
+    // eval measures PickPlace agents against the planner.
+    let mut env = match &agent {
+        Some(a) => a.pick_place()?,
         None => {
             let (n, m) = (args.objects.unwrap_or(1), args.locations.unwrap_or(3));
-            (Task::new(n, m)?, args.reward, Encoding::Raw)
+            PickPlace::new(Task::new(n, m)?, args.reward, Encoding::Raw)
         }
     };
+    let (task, reward) = (env.task, env.reward);
     let max_steps = args.max_steps.unwrap_or(match &agent {
-        Some(a) => a.meta.max_steps_per_episode,
+        Some(a) => a.max_steps(),
         None => 10 * task.objects() as u32 + 10,
     });
-    let mut env = PickPlace::new(task, reward, encoding);
     let planner = Planner::new(task, reward);
     let (starts, first_seed) = if args.all_starts {
         match all_starts(task, 200_000) {
@@ -101,14 +99,11 @@ pub fn run(args: EvalArgs) -> Result<()> {
         starts: reports,
     } = match &agent {
         Some(a) => {
-            let discount = pickplace_rl::config::TrainConfig::from_toml(&a.meta.config)
-                .map(|c| c.agent.discount_factor)
-                .unwrap_or(0.99);
-            let mut policy = Greedy::new(&a.net, a.meta.mask_invalid_actions);
+            let mut policy = Greedy::new(&a.net, a.mask_invalid_actions());
             let critic = Some(Critic {
                 net: &a.net,
-                mask_invalid: a.meta.mask_invalid_actions,
-                discount,
+                mask_invalid: a.mask_invalid_actions(),
+                discount: a.discount(),
             });
             evaluate_against_optimum(&mut env, &mut policy, &starts, max_steps, &planner, critic)?
         }

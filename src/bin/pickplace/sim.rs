@@ -65,7 +65,7 @@ pub fn run(args: SimArgs) -> Result<()> {
     let agent = args.agent.as_deref().map(Agent::load).transpose()?;
     let env = match &agent {
         Some(agent) => {
-            let task = agent.task();
+            let task = agent.task()?;
             for (flag, given, own) in [
                 ("--objects", args.objects, task.objects()),
                 ("--locations", args.locations, task.locations()),
@@ -94,7 +94,7 @@ pub fn run(args: SimArgs) -> Result<()> {
     };
     match &agent {
         Some(agent) => {
-            let mut policy = Greedy::new(&agent.net, agent.meta.mask_invalid_actions);
+            let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
             simulate(&args, env, &mut policy, &policy_name)
         }
         None if args.planner => {
