@@ -17,7 +17,7 @@ use crate::env::policy::Policy;
 use crate::env::{PickPlace, RewardKind};
 
 /// What a plan optimises.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, clap::ValueEnum, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Objective {
     /// Fewest steps.

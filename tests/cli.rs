@@ -127,11 +127,19 @@ fn a_run_writes_its_folder_and_repeats_bit_for_bit() {
     assert_eq!(lines[3]["terminated"], true);
     assert_eq!(lines[3]["reward"], 2.0);
 
-    let wrong = pickplace(&["sim", "--agent", a.to_str().unwrap(), "--objects", "2"]);
+    // Flags that do not apply with an agent are refused, never silently ignored.
+    for cmd in ["sim", "eval"] {
+        let wrong = pickplace(&[cmd, "--agent", a.to_str().unwrap(), "--objects", "2"]);
+        assert_eq!(wrong.status.code(), Some(2), "{cmd}");
+        let stderr = String::from_utf8_lossy(&wrong.stderr);
+        assert!(
+            stderr.contains("--objects 2 does not apply with --agent"),
+            "{cmd}: {stderr}"
+        );
+    }
+    let wrong = pickplace(&["eval", "--agent", a.to_str().unwrap(), "--reward", "sparse"]);
     assert_eq!(wrong.status.code(), Some(2));
-    assert!(
-        String::from_utf8_lossy(&wrong.stderr).contains("--objects 2 does not match the agent")
-    );
+    assert!(String::from_utf8_lossy(&wrong.stderr).contains("cannot be used with"));
     for d in [a, b, c] {
         fs::remove_dir_all(d).unwrap();
     }

@@ -537,7 +537,17 @@ pub fn sparse_reward(s: &State, a: Action, next: &State) -> f64 {
 }
 
 /// Which reward function an environment uses.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    clap::ValueEnum,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum RewardKind {
     /// The lesson's `RewardFunc` ([`shaped_reward`]).
@@ -581,7 +591,17 @@ impl std::str::FromStr for RewardKind {
 }
 
 /// How a state is turned into a network input.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    clap::ValueEnum,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Encoding {
     /// The lesson's state vector as f32 (length 2 + 2N).

@@ -6,7 +6,9 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::Args;
-use pickplace_rl::env::{Encoding, PickPlace, RewardKind, Task};
+
+use crate::common::TaskArgs;
+use pickplace_rl::env::{Encoding, PickPlace, RewardKind};
 use pickplace_rl::eval::{HOLDOUT_SEED_BASE, holdout_seeds};
 use pickplace_rl::optimum::{
     Critic, OptimumEvaluation, all_starts, evaluate_against_optimum, seeded_starts,
@@ -17,25 +19,23 @@ use pickplace_rl::run::Agent;
 use serde_json::json;
 
 #[derive(Args)]
+#[command(group(clap::ArgGroup::new("policy").required(true).args(["agent", "planner"])))]
 pub struct EvalArgs {
     /// The agent: a run folder, its agent/ folder, or agent.safetensors.
-    #[arg(long, required_unless_present = "planner", conflicts_with = "planner")]
+    #[arg(long)]
     agent: Option<PathBuf>,
     /// Evaluate the optimal planner instead of an agent (needs --objects and --locations).
-    #[arg(long, requires_all = ["objects", "locations"])]
+    #[arg(long)]
     planner: bool,
-    /// Planner only: number of objects.
-    #[arg(long)]
-    objects: Option<usize>,
-    /// Planner only: number of locations.
-    #[arg(long)]
-    locations: Option<usize>,
-    /// Planner only: what it optimises, steps or return.
-    #[arg(long, default_value = "steps")]
-    objective: Objective,
-    /// Planner only: reward function (shaped or sparse).
-    #[arg(long, default_value = "shaped")]
-    reward: RewardKind,
+    /// Planner only (an agent brings its own task).
+    #[command(flatten)]
+    task: TaskArgs,
+    /// Planner only: what it optimises [default: steps].
+    #[arg(long, value_enum, conflicts_with = "agent")]
+    objective: Option<Objective>,
+    /// Planner only: reward function [default: shaped].
+    #[arg(long, value_enum, conflicts_with = "agent")]
+    reward: Option<RewardKind>,
     /// Number of held-out starts.
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
     episodes: u64,
@@ -61,12 +61,17 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let agent = args.agent.as_deref().map(Agent::load).transpose()?;
     // eval measures PickPlace agents against the planner.
     let mut env = match &agent {
-        Some(a) => a.pick_place()?,
-        None => {
-            let (n, m) = (args.objects.unwrap_or(1), args.locations.unwrap_or(3));
-            PickPlace::new(Task::new(n, m)?, args.reward, Encoding::Raw)
+        Some(a) => {
+            args.task.refuse("--agent")?;
+            a.pick_place()?
         }
+        None => PickPlace::new(
+            args.task.task(None)?,
+            args.reward.unwrap_or_default(),
+            Encoding::Raw,
+        ),
     };
+    let objective = args.objective.unwrap_or_default();
     let (task, reward) = (env.task, env.reward);
     let max_steps = args.max_steps.unwrap_or(match &agent {
         Some(a) => a.max_steps(),
@@ -108,7 +113,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             evaluate_against_optimum(&mut env, &mut policy, &starts, max_steps, &planner, critic)?
         }
         None => {
-            let mut policy = PlannerPolicy::new(planner.clone(), args.objective);
+            let mut policy = PlannerPolicy::new(planner.clone(), objective);
             evaluate_against_optimum(&mut env, &mut policy, &starts, max_steps, &planner, None)?
         }
     };
@@ -134,7 +139,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             p.display(),
             agent.as_ref().unwrap().meta.episode
         ),
-        None => format!("optimal planner ({:?})", args.objective),
+        None => format!("optimal planner ({objective:?})"),
     };
     writeln!(
         out,

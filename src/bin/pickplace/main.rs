@@ -2,6 +2,7 @@
 //! Errors print as `error: ...` with their causes; bad input exits with code 2.
 
 mod bench_cmd;
+mod common;
 mod env_cmd;
 mod eval_cmd;
 mod experiment_cmd;

@@ -4,34 +4,22 @@ use std::io::Write as _;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use pickplace_rl::env::{Encoding, Env, PickPlace, RewardKind, Task};
+
+use crate::common::{StartArgs, TaskArgs};
+use pickplace_rl::env::RewardKind;
 use pickplace_rl::plan::{Objective, Planner};
 
 #[derive(Args)]
 pub struct PlanArgs {
-    /// Number of objects N.
-    #[arg(long)]
-    objects: usize,
-    /// Number of locations M.
-    #[arg(long)]
-    locations: usize,
-    /// The start as the lesson's state vector, e.g. 1,0,2,3,3,2 for (2,6).
-    #[arg(
-        long,
-        conflicts_with = "seed",
-        required_unless_present = "seed",
-        value_delimiter = ',',
-        allow_negative_numbers = true
-    )]
-    state: Vec<i64>,
-    /// Plan from the start this reset seed gives instead.
-    #[arg(long)]
-    seed: Option<u64>,
+    #[command(flatten)]
+    task: TaskArgs,
+    #[command(flatten)]
+    start: StartArgs,
     /// What to optimise: steps (fewest) or return (largest undiscounted return).
-    #[arg(long, default_value = "steps")]
+    #[arg(long, value_enum, default_value_t = Objective::Steps)]
     objective: Objective,
-    /// Reward function the return is counted with (shaped or sparse).
-    #[arg(long, default_value = "shaped")]
+    /// Reward function the return is counted with.
+    #[arg(long, value_enum, default_value_t = RewardKind::Shaped)]
     reward: RewardKind,
     /// Most states the search may hold.
     #[arg(long, default_value_t = 5_000_000)]
@@ -48,13 +36,8 @@ pub struct PlanArgs {
 }
 
 pub fn run(args: PlanArgs) -> Result<()> {
-    let task = Task::new(args.objects, args.locations)?;
-    let start = match args.seed {
-        Some(seed) => PickPlace::new(task, args.reward, Encoding::Raw).reset(Some(seed)),
-        None => task
-            .state_from_slice(&args.state)
-            .with_context(|| format!("--state {:?}", args.state))?,
-    };
+    let task = args.task.task(None)?;
+    let start = args.start.state(task)?;
     let planner = Planner {
         max_states: args.max_states,
         ..Planner::new(task, args.reward)

@@ -4,9 +4,10 @@
 use std::io::Write as _;
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Args;
-use pickplace_rl::env::Task;
+
+use crate::common::{StartArgs, TaskArgs};
 use pickplace_rl::report::{XAxis, draw_frame, plot_runs};
 
 #[derive(Args)]
@@ -44,20 +45,10 @@ pub fn plot(args: PlotArgs) -> Result<()> {
 
 #[derive(Args)]
 pub struct RenderArgs {
-    /// Number of objects N.
-    #[arg(long)]
-    objects: usize,
-    /// Number of locations M.
-    #[arg(long)]
-    locations: usize,
-    /// The state as the lesson's vector, e.g. 1,0,2,3,1,2 for (2,6).
-    #[arg(
-        long,
-        value_delimiter = ',',
-        allow_negative_numbers = true,
-        required = true
-    )]
-    state: Vec<i64>,
+    #[command(flatten)]
+    task: TaskArgs,
+    #[command(flatten)]
+    start: StartArgs,
     /// Show "Current Reward: r" on the frame.
     #[arg(long, allow_negative_numbers = true)]
     reward: Option<f64>,
@@ -67,10 +58,8 @@ pub struct RenderArgs {
 }
 
 pub fn render(args: RenderArgs) -> Result<()> {
-    let task = Task::new(args.objects, args.locations)?;
-    let state = task
-        .state_from_slice(&args.state)
-        .with_context(|| format!("--state {:?}", args.state))?;
+    let task = args.task.task(None)?;
+    let state = args.start.state(task)?;
     draw_frame(task, &state, args.reward, &args.out)?;
     writeln!(std::io::stdout(), "wrote {}", args.out.display())?;
     Ok(())

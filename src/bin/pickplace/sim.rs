@@ -6,7 +6,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use pickplace_rl::env::{Action, Encoding, PickPlace, RewardKind, State, Task};
+
+use crate::common::TaskArgs;
+use pickplace_rl::env::{Action, Encoding, PickPlace, RewardKind, State};
 use pickplace_rl::eval::{StepInfo, run_episode};
 use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
 use pickplace_rl::policy::{Greedy, Policy, Random};
@@ -22,30 +24,28 @@ pub struct SimArgs {
     /// Run the optimal planner instead of a random policy.
     #[arg(long, conflicts_with = "agent")]
     planner: bool,
-    /// Planner only: what it optimises, steps or return.
-    #[arg(long, default_value = "steps")]
-    objective: Objective,
-    /// Number of objects N (>= 1; default 1, or the agent's).
-    #[arg(long)]
-    objects: Option<usize>,
-    /// Number of locations M (>= N + 1; default 3, or the agent's).
-    #[arg(long)]
-    locations: Option<usize>,
+    /// Planner only: what it optimises [default: steps].
+    #[arg(long, value_enum, requires = "planner")]
+    objective: Option<Objective>,
+    /// The task without an agent [default: 1 object, 3 locations]; an agent brings its own.
+    #[command(flatten)]
+    task: TaskArgs,
     /// Episode i (from 0) starts from reset seed SEED + i; a random policy is seeded by SEED.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Number of episodes (the lesson's sim loop runs 10).
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     episodes: u64,
-    /// Steps per episode before truncation (the lesson's rlSimulationOptions(MaxSteps=15)).
-    #[arg(long, default_value_t = 15, value_parser = clap::value_parser!(u32).range(1..))]
-    max_steps: u32,
+    /// Steps per episode before truncation [default: the agent's training limit; otherwise 15,
+    /// the lesson's rlSimulationOptions(MaxSteps=15)].
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    max_steps: Option<u32>,
     /// Reward function: shaped (the lesson's RewardFunc) or sparse (default: shaped, or the
     /// agent's).
-    #[arg(long)]
+    #[arg(long, value_enum)]
     reward: Option<RewardKind>,
     /// Random policy only: draw among the valid actions (default: among all M + 2 actions).
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["agent", "planner"])]
     valid_only: bool,
     /// Also write every step as a JSON line to this file.
     #[arg(long)]
@@ -65,49 +65,40 @@ pub fn run(args: SimArgs) -> Result<()> {
     let agent = args.agent.as_deref().map(Agent::load).transpose()?;
     let env = match &agent {
         Some(agent) => {
-            let task = agent.task()?;
-            for (flag, given, own) in [
-                ("--objects", args.objects, task.objects()),
-                ("--locations", args.locations, task.locations()),
-            ] {
-                if given.is_some_and(|g| g != own) {
-                    bail!(
-                        "{flag} {} does not match the agent, which was trained with {own}",
-                        given.unwrap()
-                    );
-                }
-            }
+            args.task.refuse("--agent")?;
             let mut env = agent.pick_place()?;
             env.reward = args.reward.unwrap_or(env.reward);
             env
         }
         None => {
-            let task = Task::new(args.objects.unwrap_or(1), args.locations.unwrap_or(3))?;
+            let task = args.task.task(Some((1, 3)))?;
             PickPlace::new(task, args.reward.unwrap_or_default(), Encoding::Raw)
         }
     };
+    let max_steps = max_steps_or_lesson(&args);
     let policy_name = match (&agent, args.planner, args.valid_only) {
         (Some(_), _, _) => format!("greedy agent {}", args.agent.as_ref().unwrap().display()),
-        (None, true, _) => format!("optimal planner ({:?})", args.objective),
+        (None, true, _) => format!("optimal planner ({:?})", args.objective.unwrap_or_default()),
         (None, false, true) => "random valid actions".into(),
         (None, false, false) => "random actions".into(),
     };
     match &agent {
         Some(agent) => {
             let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
-            simulate(&args, env, &mut policy, &policy_name)
+            let max_steps = args.max_steps.unwrap_or(agent.max_steps());
+            simulate(&args, env, &mut policy, &policy_name, max_steps)
         }
         None if args.planner => {
             let planner = Planner::new(env.task, env.reward);
-            let mut policy = PlannerPolicy::new(planner, args.objective);
-            simulate(&args, env, &mut policy, &policy_name)
+            let mut policy = PlannerPolicy::new(planner, args.objective.unwrap_or_default());
+            simulate(&args, env, &mut policy, &policy_name, max_steps)
         }
         None => {
             let mut policy = Random::new(
                 seed::stream(args.seed, seed::Stream::Policy),
                 args.valid_only,
             );
-            simulate(&args, env, &mut policy, &policy_name)
+            simulate(&args, env, &mut policy, &policy_name, max_steps)
         }
     }
 }
@@ -117,6 +108,7 @@ fn simulate(
     mut env: PickPlace,
     policy: &mut impl Policy<PickPlace>,
     name: &str,
+    max_steps: u32,
 ) -> Result<()> {
     let task = env.task;
     if !(args.fps > 0.0 && args.fps <= 50.0) {
@@ -135,7 +127,7 @@ fn simulate(
         task.objects(),
         task.locations(),
         env.reward,
-        args.max_steps
+        max_steps
     )?;
     let (mut solved, mut total_return, mut total_steps) = (0u64, 0.0f64, 0u64);
     for i in 0..args.episodes {
@@ -176,7 +168,7 @@ fn simulate(
                 lines.push('\n');
             }
         };
-        let result = run_episode(&mut env, policy, reset_seed, args.max_steps, &mut on_step);
+        let result = run_episode(&mut env, policy, reset_seed, max_steps, &mut on_step);
         for (k, (caption, frame)) in frames.iter().enumerate() {
             if animate {
                 // Redraw in place: cursor home, clear the screen.
@@ -228,6 +220,11 @@ fn simulate(
         write_atomic(path, lines.as_bytes()).context("writing the trajectories")?;
     }
     Ok(())
+}
+
+/// The step limit without an agent: `--max-steps`, or the lesson's 15.
+fn max_steps_or_lesson(args: &SimArgs) -> u32 {
+    args.max_steps.unwrap_or(15)
 }
 
 /// A return shown to 6 decimals without trailing zeros (sums of −0.01 terms pick up f64 noise).

@@ -1,0 +1,69 @@
+//! cli › common: the option sets several subcommands share (the task, a start state), parsed
+//! once and checked the same way everywhere.
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use pickplace_rl::env::{Encoding, Env, PickPlace, RewardKind, State, Task};
+
+/// `--objects N --locations M`: the task, for commands that run without a trained agent (with
+/// one, the agent's task is used and these flags are refused).
+#[derive(Args, Clone, Debug)]
+pub struct TaskArgs {
+    /// Number of objects N (1..=8).
+    #[arg(long)]
+    pub objects: Option<usize>,
+    /// Number of locations M (N + 1..=250).
+    #[arg(long)]
+    pub locations: Option<usize>,
+}
+
+impl TaskArgs {
+    /// The task the flags give, `default` filling in what is not given (`None`: both are
+    /// required, and the error says so).
+    pub fn task(&self, default: Option<(usize, usize)>) -> Result<Task> {
+        let (n, m) = match (self.objects, self.locations, default) {
+            (Some(n), Some(m), _) => (n, m),
+            (n, m, Some((dn, dm))) => (n.unwrap_or(dn), m.unwrap_or(dm)),
+            _ => bail!("the task is needed: give --objects N and --locations M"),
+        };
+        Ok(Task::new(n, m)?)
+    }
+
+    /// Refuses the flags when the task comes from somewhere else (`source`, e.g. an agent).
+    pub fn refuse(&self, source: &str) -> Result<()> {
+        for (flag, given) in [("--objects", self.objects), ("--locations", self.locations)] {
+            if let Some(v) = given {
+                bail!("{flag} {v} does not apply with {source}, whose own task is used");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `--state 1,0,2,3,3,2 | --seed S`: a start state, given as the lesson's vector or as the
+/// start a reset seed draws.
+#[derive(Args, Clone, Debug)]
+#[group(required = true, multiple = false)]
+pub struct StartArgs {
+    /// The state as the lesson's vector, e.g. 1,0,2,3,3,2 for (2,6).
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    pub state: Option<Vec<i64>>,
+    /// The start this reset seed draws (the same as `pickplace env serve`'s reset).
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+impl StartArgs {
+    /// The start state in `task`, checked.
+    pub fn state(&self, task: Task) -> Result<State> {
+        match (&self.state, self.seed) {
+            (Some(v), _) => task
+                .state_from_slice(v)
+                .with_context(|| format!("--state {v:?}")),
+            (None, Some(seed)) => {
+                Ok(PickPlace::new(task, RewardKind::Shaped, Encoding::Raw).reset(Some(seed)))
+            }
+            (None, None) => unreachable!("clap requires --state or --seed"),
+        }
+    }
+}
