@@ -518,7 +518,7 @@ impl OptimizerOptions {
             self.learn_rate,
             false,
             0.0,
-            1e6,
+            f32::MAX as f64,
         )?;
         if self.gradient_threshold != f64::INFINITY {
             f32_param(
@@ -840,7 +840,7 @@ mod tests {
         assert!(err("[agent.optimizer]\nlearn_rate = 1e-50").contains("normal f32"));
         assert!(
             err("[agent.optimizer]\nlearn_rate = 1e39")
-                .contains("learn_rate = 1000000000000000000000000000000000000000")
+                .contains("learn_rate = 1000000000000000000000000000000000000000 is invalid")
         );
         assert!(err("[agent.optimizer]\ngradient_threshold = 1e39").contains("inf (no clipping)"));
         assert!(

@@ -18,7 +18,9 @@ use crate::error::{CheckpointError, WriteError};
 use crate::learner::qnet::Mlp;
 use crate::train::{EpisodeRecord, EvaluationRecord};
 
-/// Writes `bytes` to `path` through a temporary file in the same folder and a rename.
+/// Writes `bytes` to `path` through a temporary file in the same folder and a rename. The
+/// temporary file is created exclusively under an unpredictable name (`tempfile`, from OS
+/// randomness: no result depends on it), so a planted file or link is never followed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
     let err = |source| WriteError {
         path: path.display().to_string(),
@@ -33,17 +35,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
         .file_name()
         .map(|n| n.to_string_lossy())
         .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result.map_err(err)
+    let mut tmp = tempfile::Builder::new()
+        .prefix(&format!(".{name}."))
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(err)?;
+    tmp.write_all(bytes).map_err(err)?;
+    tmp.as_file().sync_all().map_err(err)?;
+    tmp.persist(path).map_err(|e| err(e.error))?;
+    Ok(())
 }
 
 /// What a checkpoint says about its agent, besides the weights: its format, the episode after
@@ -629,6 +629,26 @@ mod tests {
             let e = Agent::load(Path::new(path)).unwrap_err().to_string();
             assert!(e.contains("not a regular file"), "{path}: {e}");
         }
+    }
+
+    /// A link planted where the file goes is replaced, never written through.
+    #[cfg(unix)]
+    #[test]
+    fn atomic_writes_never_follow_a_planted_link() {
+        let dir = tmp("link");
+        fs::create_dir_all(&dir).unwrap();
+        let victim = dir.join("victim.txt");
+        fs::write(&victim, b"precious").unwrap();
+        std::os::unix::fs::symlink(&victim, dir.join("a.txt")).unwrap();
+        write_atomic(&dir.join("a.txt"), b"new").unwrap();
+        assert_eq!(fs::read(&victim).unwrap(), b"precious");
+        assert!(
+            !fs::symlink_metadata(dir.join("a.txt"))
+                .unwrap()
+                .is_symlink()
+        );
+        assert_eq!(fs::read(dir.join("a.txt")).unwrap(), b"new");
+        fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]

@@ -121,6 +121,16 @@ pub enum StopReason {
     MaxEpisodes,
     /// A stop was requested ([`StopFlag`]); the episode under way was finished first.
     Interrupted,
+    /// Training diverged: a loss or a weight stopped being finite in `episode` at `step`. The
+    /// outcome's agent is the last finite one, from the end of the episode before.
+    Diverged {
+        /// The episode it happened in.
+        episode: u64,
+        /// The step of that episode (1-based; 0: found at the episode's end).
+        step: u32,
+        /// What was found.
+        detail: String,
+    },
     /// The stop criterion was met.
     Criterion {
         /// Which.
@@ -212,7 +222,10 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
     let (mut total_steps, mut update_time, started) = (0u64, Duration::ZERO, Instant::now());
     let (mut last_evaluation, mut stop, mut episodes) = (None, StopReason::MaxEpisodes, 0);
 
-    for episode in 1..=opts.max_episodes {
+    // The critic at the end of the last episode whose weights were all finite: what a run that
+    // diverges keeps. A copy per episode, into a buffer allocated once.
+    let mut last_finite = dqn.online.clone();
+    'episodes: for episode in 1..=opts.max_episodes {
         let mut state = env.reset((episode == 1).then_some(first_start));
         let (mut reward, mut steps, mut loss_sum, mut losses) = (0.0f64, 0u32, 0.0f32, 0u32);
         let mut q0 = None;
@@ -245,8 +258,17 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
             if memory.replay.len() >= batch_size {
                 memory.replay.sample(batch_size, &mut sampler, &mut batch);
                 let t = Instant::now();
-                loss_sum += dqn.update(&batch).loss;
+                let loss = dqn.update(&batch).loss;
                 update_time += t.elapsed();
+                if !loss.is_finite() {
+                    stop = StopReason::Diverged {
+                        episode,
+                        step: steps + 1,
+                        detail: format!("the loss is {loss}"),
+                    };
+                    break 'episodes;
+                }
+                loss_sum += loss;
                 losses += 1;
             }
             if epsilon > agent.epsilon_greedy.epsilon_min {
@@ -259,6 +281,15 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
             }
         };
         memory.end_episode(&env.env);
+        if let Some(i) = dqn.online.params.iter().position(|p| !p.is_finite()) {
+            stop = StopReason::Diverged {
+                episode,
+                step: 0,
+                detail: format!("weight {i} is {}", dqn.online.params[i]),
+            };
+            break;
+        }
+        last_finite.params.copy_from_slice(&dqn.online.params);
         episodes = episode;
         if window.len() == opts.score_averaging_window_length {
             window.pop_front();
@@ -332,6 +363,10 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
             break;
         }
     }
+    let agent = match stop {
+        StopReason::Diverged { .. } => last_finite,
+        _ => dqn.online,
+    };
     Ok(TrainOutcome {
         episodes,
         total_steps,
@@ -340,7 +375,7 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
         update_time,
         updates: dqn.updates,
         wall: started.elapsed(),
-        agent: dqn.online,
+        agent,
     })
 }
 
@@ -447,6 +482,30 @@ mod tests {
                 value: 7.0
             }
         );
+    }
+
+    /// A learn rate of 1e9 blows the weights up within a few episodes: training stops there,
+    /// naming the episode, and keeps the last critic whose weights were all finite.
+    #[test]
+    fn divergence_stops_training_and_keeps_the_last_finite_agent() {
+        let mut c = small_config();
+        c.agent.optimizer.learn_rate = 1e9;
+        c.training.stop_training_criteria = Criterion::None;
+        let mut rows = Vec::new();
+        let out = train::<ConfigError>(&c, &StopFlag::new(), |e| {
+            if let Event::Episode { record, .. } = e {
+                rows.push(record.clone());
+            }
+            Ok(())
+        })
+        .unwrap();
+        let StopReason::Diverged { episode, .. } = out.stop else {
+            panic!("expected divergence, got {:?}", out.stop);
+        };
+        assert!(episode < c.training.max_episodes, "{episode}");
+        assert_eq!(out.episodes, episode - 1);
+        assert_eq!(rows.len() as u64, episode - 1);
+        assert!(out.agent.params.iter().all(|p| p.is_finite()));
     }
 
     #[test]

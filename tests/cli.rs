@@ -445,3 +445,79 @@ fn pictures_from_the_command_line() {
     assert!(fs::read_to_string(&both).unwrap().contains("<svg"));
     fs::remove_dir_all(dir).unwrap();
 }
+
+/// Training twice never overwrites a run silently: the default folder gets a numbered sibling,
+/// an explicit --out that holds a run is refused unless --force, and --force clears only runs.
+#[test]
+fn a_second_run_goes_to_a_fresh_folder_or_is_refused() {
+    let work = tmp("twice");
+    fs::create_dir_all(&work).unwrap();
+    let run_here = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_pickplace"))
+            .args(args)
+            .current_dir(&work)
+            .output()
+            .unwrap()
+    };
+    let quick = [
+        "train",
+        "--preset",
+        "fast-1obj",
+        "--episodes",
+        "3",
+        "--holdout",
+        "0",
+        "--quiet",
+    ];
+    for expected in ["runs/fast-1obj", "runs/fast-1obj-2", "runs/fast-1obj-3"] {
+        let o = run_here(&quick);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            text.contains(&format!("run folder:   {expected}\n")),
+            "{text}"
+        );
+    }
+    let out = work.join("mine");
+    let with_out = |extra: &[&str]| {
+        let mut args = quick.to_vec();
+        args.extend_from_slice(&["--out", out.to_str().unwrap()]);
+        args.extend_from_slice(extra);
+        run_here(&args)
+    };
+    assert!(with_out(&[]).status.success());
+    fs::create_dir_all(out.join("saved/old")).unwrap();
+    let again = with_out(&[]);
+    assert_eq!(again.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already holds a run"));
+    assert!(with_out(&["--force"]).status.success());
+    assert!(!out.join("saved/old").exists(), "--force clears saved/ too");
+    // A folder with other things in it is never a run folder, and never cleared.
+    let other = work.join("notes");
+    fs::create_dir_all(&other).unwrap();
+    fs::write(other.join("todo.txt"), "keep me").unwrap();
+    let mut args = quick.to_vec();
+    args.extend_from_slice(&["--out", other.to_str().unwrap(), "--force"]);
+    let o = run_here(&args);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("holds no run"));
+    assert_eq!(
+        fs::read_to_string(other.join("todo.txt")).unwrap(),
+        "keep me"
+    );
+    // Nor is the config file being trained from deleted by --force.
+    fs::copy(out.join("config.toml"), out.join("my.toml")).unwrap();
+    let o = run_here(&[
+        "train",
+        "--config",
+        out.join("my.toml").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--force",
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("would delete the config file"));
+    assert!(out.join("my.toml").is_file());
+    fs::remove_dir_all(work).unwrap();
+}

@@ -87,6 +87,11 @@ pub struct Interrupted {
     pub saved: String,
 }
 
+/// A run that failed while running (e.g. training diverged): exit code 1.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct Failed(pub String);
+
 /// A failure to write a run's files exits with 1; a closed pipe (`pickplace sim | head`) is a
 /// normal way to stop reading and exits with 0; everything else is bad input (a flag, a config,
 /// a checkpoint, a value) and exits with 2.
@@ -105,7 +110,7 @@ fn exit_for(err: &anyhow::Error) -> ExitCode {
     eprintln!("error: {err:#}");
     if err
         .chain()
-        .any(|e| e.is::<pickplace_rl::error::WriteError>())
+        .any(|e| e.is::<pickplace_rl::error::WriteError>() || e.is::<Failed>())
     {
         ExitCode::from(1)
     } else {

@@ -1,10 +1,11 @@
 //! cli › train: `pickplace train`, MATLAB's `train(agent, env, trainOpts, Evaluator=...)` with a
 //! run folder, a progress bar or MATLAB's verbose lines, and a held-out evaluation at the end.
 
+use std::fs;
 use std::io::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 use pickplace_rl::config::{TrainConfig, preset_names};
 use pickplace_rl::eval::HOLDOUT_SEED_BASE;
@@ -30,9 +31,13 @@ pub struct TrainArgs {
     /// Override training.max_episodes.
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=i64::MAX as u64))]
     episodes: Option<u64>,
-    /// Run folder (default: runs/<name>).
+    /// Run folder [default: runs/<name>, or runs/<name>-2, -3, … when that exists]. A folder
+    /// that already holds a run is refused unless --force.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// With --out: clear the run already in that folder (saved/ included) and train anew.
+    #[arg(long, requires = "out")]
+    force: bool,
     /// Held-out greedy evaluation episodes after training (0: none).
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(0..=10_000_000))]
     holdout: u64,
@@ -80,10 +85,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
         write!(std::io::stdout(), "{}", config.to_toml())?;
         return Ok(());
     }
-    let root = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(&config.name));
+    let root = match &args.out {
+        Some(out) => prepare_out(out, args.force, args.config.as_deref())?,
+        None => fresh_sibling(&PathBuf::from("runs").join(&config.name)),
+    };
     let options = RunOptions {
         holdout: args.holdout as usize,
         ..RunOptions::new(root)
@@ -99,6 +104,25 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let mut progress = Progress::new(&config, mode);
     let report = session::run(&config, &options, &mut [&mut progress])?;
     print_summary(&report)?;
+    if let StopReason::Diverged {
+        episode,
+        step,
+        detail,
+    } = &report.outcome.stop
+    {
+        return Err(crate::Failed(format!(
+            "training diverged in episode {episode}{}: {detail}; the last finite agent (after \
+             episode {}) and the CSVs are in {}",
+            if *step > 0 {
+                format!(", step {step}")
+            } else {
+                String::new()
+            },
+            report.outcome.episodes,
+            report.root.display()
+        ))
+        .into());
+    }
     if report.outcome.stop == StopReason::Interrupted {
         return Err(crate::Interrupted {
             saved: format!(
@@ -110,6 +134,59 @@ pub fn run(args: TrainArgs) -> Result<()> {
         .into());
     }
     Ok(())
+}
+
+/// `base`, or the first of `base-2`, `base-3`, … that does not exist yet (as SB3 numbers its
+/// log folders), so the same command can be run twice.
+fn fresh_sibling(base: &Path) -> PathBuf {
+    if !base.exists() {
+        return base.to_path_buf();
+    }
+    let name = base.file_name().unwrap_or_default().to_string_lossy();
+    (2u64..)
+        .map(|k| base.with_file_name(format!("{name}-{k}")))
+        .find(|p| !p.exists())
+        .expect("some number is free")
+}
+
+/// Whether `dir` holds a run (its resolved config and episode records).
+fn holds_run(dir: &Path) -> bool {
+    dir.join("config.toml").is_file() && dir.join("episodes.csv").is_file()
+}
+
+/// Checks an explicit `--out`: a new or empty folder is used as it is; one that holds a run is
+/// refused unless `force`, which clears it (never a folder that is not a run, nor one holding
+/// the config file being trained from).
+fn prepare_out(out: &Path, force: bool, config: Option<&Path>) -> Result<PathBuf> {
+    let empty = fs::read_dir(out).map_or(true, |mut d| d.next().is_none());
+    if empty {
+        return Ok(out.to_path_buf());
+    }
+    if !holds_run(out) {
+        bail!(
+            "--out {}: the folder is not empty and holds no run; give a new or empty folder",
+            out.display()
+        );
+    }
+    if !force {
+        bail!(
+            "--out {} already holds a run; give another folder, or --force to clear it and train \
+             anew",
+            out.display()
+        );
+    }
+    if let Some(config) = config {
+        let (config, out_abs) = (fs::canonicalize(config)?, fs::canonicalize(out)?);
+        if config.starts_with(&out_abs) {
+            bail!(
+                "--force would delete the config file {} being trained from: copy it elsewhere \
+                 first",
+                config.display()
+            );
+        }
+    }
+    fs::remove_dir_all(out).with_context(|| format!("clearing {}", out.display()))?;
+    Ok(out.to_path_buf())
 }
 
 /// Ctrl-C or SIGTERM once: finish the episode under way, save, exit with 130. Twice: exit at
@@ -139,6 +216,7 @@ fn print_summary(report: &RunReport) -> Result<()> {
     let stop = match &outcome.stop {
         StopReason::MaxEpisodes => "max_episodes reached".to_string(),
         StopReason::Interrupted => "interrupted".to_string(),
+        StopReason::Diverged { episode, .. } => format!("diverged in episode {episode}"),
         StopReason::Criterion { criterion, value } => format!("{criterion} reached {value:.3}"),
     };
     writeln!(std::io::stdout(), "run folder:   {}", root.display())?;
