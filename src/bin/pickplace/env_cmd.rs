@@ -10,14 +10,14 @@ use pickplace_rl::protocol::{self, Session};
 #[derive(Subcommand)]
 pub enum EnvCommand {
     /// Stateless: each line {"n":N,"m":M,"state":[...],"action":A} is answered with
-    /// {"next_state":[...],"reward":R,"done":B}.
+    /// {"next_state":[...],"reward":R,"done":B}, as soon as it is read.
     Transition {
         /// Reward function: shaped (the lesson's RewardFunc) or sparse.
         #[arg(long, default_value = "shaped")]
         reward: RewardKind,
     },
     /// A session: {"cmd":"reset","seed":S}, {"cmd":"step","action":A}, {"cmd":"valid_actions"},
-    /// {"cmd":"render"}, one JSON answer line each.
+    /// {"cmd":"render"}, one JSON answer line each, as soon as it is read.
     Serve(ServeArgs),
 }
 
@@ -39,7 +39,9 @@ pub struct ServeArgs {
 
 pub fn run(cmd: EnvCommand) -> Result<()> {
     let stdin = io::stdin().lock();
-    let mut stdout = BufWriter::new(io::stdout().lock());
+    // Answers are flushed whenever the protocol waits for input (see `serve_lines`); the buffer
+    // only batches the answers to a piped batch.
+    let mut stdout = BufWriter::with_capacity(64 * 1024, io::stdout().lock());
     match cmd {
         EnvCommand::Transition { reward } => {
             protocol::serve_lines(stdin, &mut stdout, |line| {
