@@ -631,7 +631,7 @@ mod tests {
         for bad in ["-1", "18446744073709551616", "0.5", "\"7\""] {
             let got = s.handle(&format!(r#"{{"cmd":"reset","seed":{bad}}}"#));
             assert!(
-                got.contains(&format!("field \\\"seed\\\" must be an integer"))
+                got.contains("field \\\"seed\\\" must be an integer")
                     && got.contains(&format!("got {}", bad.replace('"', "\\\""))),
                 "{got}"
             );
