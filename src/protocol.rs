@@ -702,6 +702,27 @@ mod tests {
     }
 
     #[test]
+    fn deep_nesting_is_answered_not_recursed_into() {
+        let deep = format!("{}{}", "[".repeat(100_000), "]".repeat(100_000));
+        let t = |line: String| transition_line(&line, RewardKind::Shaped);
+        let state = t(format!(r#"{{"n":1,"m":3,"state":{deep},"action":1}}"#));
+        assert!(
+            state.contains("state(1) must be an integer, got [[[["),
+            "{state}"
+        );
+        assert!(state.len() < 400, "the value is quoted in part: {state}");
+        let ignored = t(format!(
+            r#"{{"n":1,"m":3,"state":[2,0,2,3],"action":1,"x":{deep}}}"#
+        ));
+        assert!(
+            ignored.starts_with(r#"{"next_state":[2,1,0,3]"#),
+            "{ignored}"
+        );
+        assert!(t(deep.clone()).contains("expected a JSON object"));
+        assert!(t("[".repeat(100_000)).contains("invalid JSON"));
+    }
+
+    #[test]
     fn quotes_are_cut_to_a_readable_length() {
         assert_eq!(quote("short"), "short");
         let long = "é".repeat(100);
