@@ -30,6 +30,7 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod learner;
+pub mod monitor;
 pub mod plan;
 pub mod policy;
 pub mod protocol;

@@ -1,0 +1,230 @@
+//! monitor › describe: what the page says about a run besides its records — the stop rule in
+//! words, the optimum to read the curves against (V*, a shortest plan's steps, a best plan's
+//! return, from the planner), and the lesson's figure of one greedy episode of an agent.
+
+use crate::config::{Criterion, EnvKind, TrainConfig};
+use crate::env::{Env, PickPlace};
+use crate::eval::{HOLDOUT_SEED_BASE, holdout_seeds, run_episode};
+use crate::learner::qnet::Mlp;
+use crate::plan::{Objective, Planner};
+use crate::policy::Greedy;
+
+use super::board::{EpisodeFrames, Reference};
+
+/// Most starts the reference lines average over.
+const REFERENCE_STARTS: usize = 20;
+/// Most states one value iteration may visit for the V* line (larger tasks get no line).
+const REFERENCE_MAX_STATES: usize = 50_000;
+
+/// The stop rule in words, e.g. "stop when the evaluation statistic (mean) >= 1.9, checked
+/// after each evaluation; else after 3000 episodes".
+pub fn stop_rule(config: &TrainConfig) -> String {
+    let t = &config.training;
+    let v = t.stop_training_value;
+    let statistic = config
+        .evaluator
+        .as_ref()
+        .map(|e| format!(" ({:?})", e.evaluation_statistic_type).to_lowercase())
+        .unwrap_or_default();
+    let what = match t.stop_training_criteria {
+        Criterion::None => None,
+        Criterion::AverageReward => Some(format!(
+            "the average reward over {} episodes >= {v}",
+            t.score_averaging_window_length
+        )),
+        Criterion::EpisodeReward => Some(format!("an episode's reward >= {v}")),
+        Criterion::AverageSteps => Some(format!(
+            "the average steps over {} episodes >= {v}",
+            t.score_averaging_window_length
+        )),
+        Criterion::GlobalStepCount => Some(format!("the total environment steps >= {v}")),
+        Criterion::EpisodeCount => Some(format!("the episode count >= {v}")),
+        Criterion::EvaluationStatistic => Some(format!(
+            "the evaluation statistic{statistic} >= {v}, checked after each evaluation"
+        )),
+        Criterion::SuccessRate => Some(format!(
+            "the evaluation success rate >= {v}, checked after each evaluation"
+        )),
+    };
+    let limit = format!("after {} episodes", t.max_episodes);
+    match what {
+        Some(w) => format!("stop when {w}; else {limit}"),
+        None => format!("stop {limit}"),
+    }
+}
+
+/// The starts the reference lines and the figure use: the evaluator's seeds (at most
+/// [`REFERENCE_STARTS`]), else as many held-out seeds; and how to name them.
+fn reference_seeds(config: &TrainConfig) -> (Vec<u64>, String) {
+    match &config.evaluator {
+        Some(ev) => {
+            let all = ev.seeds();
+            let seeds: Vec<u64> = all.iter().copied().take(REFERENCE_STARTS).collect();
+            let what = if seeds.len() == all.len() {
+                format!("the evaluator's {} starts", seeds.len())
+            } else {
+                format!("the first {} of the evaluator's starts", seeds.len())
+            };
+            (seeds, what)
+        }
+        None => (
+            holdout_seeds(None, REFERENCE_STARTS),
+            format!("{REFERENCE_STARTS} held-out starts (seeds {HOLDOUT_SEED_BASE}..)"),
+        ),
+    }
+}
+
+fn mean(values: &[f64]) -> Option<f64> {
+    (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
+}
+
+/// The optimum over the evaluator's starts (PickPlace only): mean V*(s₀) at the run's discount
+/// (what Episode Q0 estimates), and the mean steps and return of optimal plans. A line the
+/// planner cannot compute within its bounds is left out.
+pub fn reference(config: &TrainConfig) -> Option<Reference> {
+    if config.env.kind != EnvKind::PickPlace {
+        return None;
+    }
+    let task = config.task().ok()?;
+    let mut env = PickPlace::new(task, config.env.reward, config.env.encoding);
+    let (seeds, starts) = reference_seeds(config);
+    let planner = Planner::new(task, config.env.reward);
+    let value_planner = Planner {
+        max_states: REFERENCE_MAX_STATES,
+        ..planner.clone()
+    };
+    let (mut v, mut steps, mut returns) = (Vec::new(), Vec::new(), Vec::new());
+    let gamma = config.agent.discount_factor;
+    for &seed in &seeds {
+        let start = env.reset(Some(seed));
+        v.push(value_planner.optimal_value(&start, gamma).ok());
+        steps.push(
+            planner
+                .plan(&start, Objective::Steps)
+                .ok()
+                .map(|p| p.steps() as f64),
+        );
+        returns.push(
+            planner
+                .plan(&start, Objective::Return)
+                .ok()
+                .map(|p| p.total_return()),
+        );
+    }
+    let all = |xs: Vec<Option<f64>>| xs.into_iter().collect::<Option<Vec<f64>>>();
+    Some(Reference {
+        v_star_mean: all(v).and_then(|x| mean(&x)),
+        optimal_mean_steps: all(steps).and_then(|x| mean(&x)),
+        optimal_mean_return: all(returns).and_then(|x| mean(&x)),
+        starts,
+    })
+}
+
+/// One greedy episode of `net` from the evaluator's first start (PickPlace only), as frames
+/// for the lesson's figure — what the agent evaluated after `after_episode` does.
+pub fn greedy_frames(config: &TrainConfig, net: &Mlp, after_episode: u64) -> Option<EpisodeFrames> {
+    if config.env.kind != EnvKind::PickPlace {
+        return None;
+    }
+    let task = config.task().ok()?;
+    let mut env = PickPlace::new(task, config.env.reward, config.env.encoding);
+    if net.inputs() != env.obs_len() || net.outputs() != env.num_actions() {
+        return None;
+    }
+    let seed = reference_seeds(config).0[0];
+    let mut policy = Greedy::new(net, config.agent.mask_invalid_actions);
+    let start = env.reset(Some(seed));
+    let mut frames = EpisodeFrames {
+        objects: task.objects(),
+        locations: task.locations(),
+        seed,
+        after_episode,
+        states: vec![task.state_vec(&start)],
+        actions: Vec::new(),
+        rewards: Vec::new(),
+        success: false,
+    };
+    let result = run_episode(
+        &mut env,
+        &mut policy,
+        seed,
+        config.training.max_steps_per_episode,
+        |info| {
+            frames.states.push(task.state_vec(&info.step.state));
+            frames.actions.push(info.action + 1);
+            frames.rewards.push(info.step.reward);
+        },
+    );
+    frames.success = result.success;
+    Some(frames)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::seed;
+
+    #[test]
+    fn the_stop_rule_names_criterion_value_and_limit() {
+        let c = TrainConfig::preset("lesson-2obj-her").unwrap();
+        assert_eq!(
+            stop_rule(&c),
+            "stop when the evaluation statistic (mean) >= 1.9, checked after each evaluation; \
+             else after 3000 episodes"
+        );
+        let mut c = TrainConfig::preset("fast-1obj").unwrap();
+        c.training.stop_training_criteria = Criterion::None;
+        assert_eq!(
+            stop_rule(&c),
+            format!("stop after {} episodes", c.training.max_episodes)
+        );
+    }
+
+    /// Reference values from the planner's own tests (src/plan.rs), derived by hand from the
+    /// lesson's reward: on (1,3) every start needs 4 steps and returns −1.0 (−1.5, −1, −0.5,
+    /// +2), and V* at γ = 0.99 is −1.5 − 0.99·1 − 0.9801·0.5 + 0.970299·2 = −1.039452.
+    #[test]
+    fn the_reference_on_one_object_is_the_hand_derived_optimum() {
+        let mut c = TrainConfig::preset("lesson-1obj-dqn").unwrap();
+        c.agent.discount_factor = 0.99;
+        let r = reference(&c).unwrap();
+        assert_eq!(r.optimal_mean_steps, Some(4.0));
+        assert!((r.optimal_mean_return.unwrap() - -1.0).abs() < 1e-12);
+        assert!((r.v_star_mean.unwrap() - -1.039452).abs() < 1e-9, "{r:?}");
+        assert_eq!(r.starts, "the evaluator's 10 starts");
+
+        let mut bits = c.clone();
+        bits.env.kind = EnvKind::BitFlip;
+        assert_eq!(reference(&bits), None);
+    }
+
+    #[test]
+    fn greedy_frames_replay_the_environment() {
+        let c = TrainConfig::preset("fast-1obj").unwrap();
+        let task = c.task().unwrap();
+        let sizes = [c.env.encoding.len(task), 8, task.num_actions()];
+        let net = Mlp::new(&sizes, &mut seed::stream(3, seed::Stream::Init));
+        let f = greedy_frames(&c, &net, 7).unwrap();
+        assert_eq!(f.seed, c.evaluator.as_ref().unwrap().seeds()[0]);
+        assert_eq!(f.after_episode, 7);
+        assert_eq!(f.states.len(), f.actions.len() + 1);
+        assert_eq!(f.rewards.len(), f.actions.len());
+        assert!(
+            !f.actions.is_empty() && f.actions.len() <= c.training.max_steps_per_episode as usize
+        );
+        // Each frame is the lesson's transition of the one before, with its reward.
+        let mut env = PickPlace::new(task, c.env.reward, c.env.encoding);
+        let mut s = env.reset(Some(f.seed));
+        assert_eq!(task.state_vec(&s), f.states[0]);
+        for (k, &a) in f.actions.iter().enumerate() {
+            let step = env.step(a - 1);
+            assert_eq!(task.state_vec(&step.state), f.states[k + 1]);
+            assert_eq!(step.reward.to_bits(), f.rewards[k].to_bits());
+            s = step.state;
+        }
+        assert_eq!(f.success, s.misplaced() == 0);
+        // A network of another shape gets no figure rather than a panic.
+        let other = Mlp::new(&[3, 4, 2], &mut seed::stream(3, seed::Stream::Init));
+        assert_eq!(greedy_frames(&c, &other, 7), None);
+    }
+}
