@@ -287,17 +287,18 @@
         const data = this.data(name);
         if (!this.charts[name]) {
           plot.textContent = "";
-          this.charts[name] = new uPlot(chartOptions(spec, plot.clientWidth), data, plot);
+          const chart = new uPlot(chartOptions(spec, plot.clientWidth), data, plot);
+          this.charts[name] = chart;
+          // Follow the column's width as runs are added beside this one or the window changes.
+          let width = plot.clientWidth;
+          new ResizeObserver(() => {
+            if (plot.clientWidth === width) return;
+            width = plot.clientWidth;
+            chart.setSize({ width: Math.max(280, width), height: CHART_HEIGHT });
+          }).observe(plot);
         } else {
           this.charts[name].setData(data);
         }
-      }
-    }
-
-    resize() {
-      for (const name in this.charts) {
-        const plot = this.el.querySelector('[data-chart="' + name + '"] .plot');
-        this.charts[name].setSize({ width: Math.max(280, plot.clientWidth), height: CHART_HEIGHT });
       }
     }
 
@@ -411,12 +412,6 @@
       stopButton.textContent = "Stop training";
       conn.textContent = "stop failed: " + e.message;
     }
-  });
-
-  let resizeTimer = null;
-  window.addEventListener("resize", () => {
-    clearTimeout(resizeTimer);
-    resizeTimer = setTimeout(() => runs.forEach(r => r.resize()), 150);
   });
 
   poll();

@@ -5,6 +5,7 @@ mod bench_cmd;
 mod env_cmd;
 mod eval_cmd;
 mod experiment_cmd;
+mod monitor_cmd;
 mod plan_cmd;
 mod report_cmd;
 mod sim;
@@ -45,6 +46,8 @@ enum Command {
     Plot(report_cmd::PlotArgs),
     /// Draw one environment frame as the lesson's plot(env) does (PNG or SVG).
     Render(report_cmd::RenderArgs),
+    /// Show finished runs in the training monitor's web page, side by side (127.0.0.1 only).
+    Monitor(monitor_cmd::MonitorArgs),
     /// Measure the hot path on this machine (env steps/s, update µs, greedy-action µs).
     Bench(bench_cmd::BenchArgs),
 }
@@ -71,6 +74,7 @@ fn main() -> ExitCode {
         Command::Plot(args) => report_cmd::plot(args),
         Command::Render(args) => report_cmd::render(args),
         Command::Experiment(cmd) => experiment_cmd::run(cmd),
+        Command::Monitor(args) => monitor_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
