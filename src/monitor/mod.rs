@@ -15,11 +15,11 @@
 //! ```no_run
 //! use pickplace_rl::monitor::{Monitor, MonitorOptions, RunStatus};
 //!
-//! let monitor = Monitor::start(MonitorOptions { port: 0 })?;
+//! let monitor = Monitor::start(MonitorOptions { port: 0, ..Default::default() })?;
 //! println!("open {}", monitor.url());
 //! let feed = monitor.add_run("my-run");
 //! // feed.on_episode(&record); feed.on_evaluation(&record, frames); ...
-//! if monitor.stop_flag().load(std::sync::atomic::Ordering::Relaxed) { /* end the run */ }
+//! if monitor.stop_requested() { /* the page's Stop button: end the run */ }
 //! feed.finish(RunStatus::Finished("interrupted".into()));
 //! monitor.close(std::time::Duration::from_secs(1));
 //! # Ok::<(), pickplace_rl::monitor::MonitorError>(())
@@ -27,29 +27,33 @@
 
 pub mod board;
 pub mod describe;
+mod live;
 pub mod runs;
 mod server;
 
 use std::net::{SocketAddr, TcpListener};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crate::config::TrainConfig;
-use crate::train::{EpisodeRecord, EvaluationRecord};
+use crate::train::{EpisodeRecord, EvaluationRecord, StopFlag};
 
 pub use board::{EpisodeFrames, Reference, RunStatus};
 pub use describe::{greedy_frames, reference, stop_rule};
+pub use live::LiveRun;
 pub use runs::{FinishedRun, read_run, read_runs};
 
 use board::Board;
 
 /// How to start the server.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Debug, Default)]
 pub struct MonitorOptions {
     /// TCP port on 127.0.0.1; 0 picks a free one.
     pub port: u16,
+    /// Raised by the page's Stop button: pass the run's own flag (`RunOptions::stop`) so the
+    /// training loop ends at the next episode boundary, as an interrupt.
+    pub stop: StopFlag,
 }
 
 /// Why the monitor could not start or a run could not be shown.
@@ -86,7 +90,7 @@ fn lock(board: &SharedBoard) -> MutexGuard<'_, Board> {
 /// A running monitor: the server thread, the board it serves, and the stop flag its page sets.
 pub struct Monitor {
     board: SharedBoard,
-    stop: Arc<AtomicBool>,
+    stop: StopFlag,
     addr: SocketAddr,
     token: String,
     server: Arc<tiny_http::Server>,
@@ -121,7 +125,7 @@ impl Monitor {
                 .map_err(|e| MonitorError::Server(e.to_string()))?,
         );
         let board: SharedBoard = Arc::default();
-        let stop = Arc::new(AtomicBool::new(false));
+        let stop = options.stop;
         let thread = {
             let ctx = server::Context {
                 board: board.clone(),
@@ -155,9 +159,8 @@ impl Monitor {
         self.addr
     }
 
-    /// Set (once) when the page's Stop button is pressed; a training loop that watches it ends
-    /// its run as an interrupt.
-    pub fn stop_flag(&self) -> Arc<AtomicBool> {
+    /// Raised when the page's Stop button is pressed (the flag of [`MonitorOptions::stop`]).
+    pub fn stop_flag(&self) -> StopFlag {
         self.stop.clone()
     }
 
@@ -195,9 +198,9 @@ impl Monitor {
         }
     }
 
-    /// The stop flag was set from the page.
+    /// A stop was requested (from the page, or by whoever else holds the flag).
     pub fn stop_requested(&self) -> bool {
-        self.stop.load(Ordering::Relaxed)
+        self.stop.is_requested()
     }
 }
 
@@ -264,6 +267,15 @@ impl RunFeed {
         let mut b = lock(&self.board);
         let seq = b.next_seq();
         b.runs[self.id].frames = frames.map(|f| (seq, f));
+    }
+
+    /// Shows the run as stopping (a stop was requested other than from the page, e.g. by
+    /// Ctrl-C), unless it has already ended.
+    pub fn mark_stopping(&self) {
+        let mut b = lock(&self.board);
+        if b.runs[self.id].meta.status == RunStatus::Running {
+            b.update_meta(self.id, |m| m.status = RunStatus::Stopping);
+        }
     }
 
     /// The run ended (or is ending), as `status` says.

@@ -9,12 +9,10 @@
 //! | `/api/state?since=N` | GET | `X-Pickplace-Token` header or query | JSON: every change after N |
 //! | `/api/stop` | POST | `X-Pickplace-Token` header | sets the stop flag |
 
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-
 use tiny_http::{Header, Method, Request, Response};
 
 use super::{SharedBoard, lock};
+use crate::train::StopFlag;
 
 /// The header the page sends its token in. A custom header also means a cross-origin page
 /// cannot send the request without a CORS preflight, which this server never grants.
@@ -29,7 +27,7 @@ const UPLOT_LICENSE: &str = include_str!("assets/uPlot-LICENSE");
 
 pub(crate) struct Context {
     pub board: SharedBoard,
-    pub stop: Arc<AtomicBool>,
+    pub stop: StopFlag,
     pub port: u16,
     pub token: String,
 }
@@ -50,7 +48,9 @@ fn header(name: &str, value: &str) -> Header {
 }
 
 fn reply(status: u16, content_type: &str, body: impl Into<Vec<u8>>) -> Reply {
+    // Every body is in memory: send its length rather than chunks.
     Response::from_data(body.into())
+        .with_chunked_threshold(usize::MAX)
         .with_status_code(status)
         .with_header(header("Content-Type", content_type))
         .with_header(header("Cache-Control", "no-store"))
@@ -166,7 +166,7 @@ fn answer(request: &Request, ctx: &Context) -> Reply {
                 return text(409, "no run is training");
             }
             board.request_stop();
-            ctx.stop.store(true, Ordering::Relaxed);
+            ctx.stop.request();
             json(br#"{"stopping":true}"#.to_vec())
         }
         (_, "/" | "/index.html" | "/api/state" | "/api/stop") => text(405, "method not allowed"),

@@ -27,6 +27,13 @@ fn request(addr: SocketAddr, method: &str, target: &str, host: &str, extra: &str
     (status, body)
 }
 
+fn options(port: u16) -> MonitorOptions {
+    MonitorOptions {
+        port,
+        stop: StopFlag::new(),
+    }
+}
+
 fn token_of(m: &Monitor) -> String {
     m.url().split_once("token=").unwrap().1.to_string()
 }
@@ -49,7 +56,7 @@ fn record(k: u64) -> EpisodeRecord {
 
 #[test]
 fn the_page_needs_the_token_and_this_host() {
-    let m = Monitor::start(MonitorOptions { port: 0 }).unwrap();
+    let m = Monitor::start(options(0)).unwrap();
     let (addr, token) = (m.addr(), token_of(&m));
     assert!(addr.ip().is_loopback());
     assert!(
@@ -84,13 +91,13 @@ fn the_page_needs_the_token_and_this_host() {
         404
     );
     // Another server gets another token.
-    let other = Monitor::start(MonitorOptions { port: 0 }).unwrap();
+    let other = Monitor::start(options(0)).unwrap();
     assert_ne!(token_of(&other), token);
 }
 
 #[test]
 fn the_state_api_sends_what_a_page_has_not_seen() {
-    let m = Monitor::start(MonitorOptions { port: 0 }).unwrap();
+    let m = Monitor::start(options(0)).unwrap();
     let (addr, token) = (m.addr(), token_of(&m));
     let host = format!("127.0.0.1:{}", addr.port());
     let feed = m.add_run("demo");
@@ -136,7 +143,7 @@ fn the_state_api_sends_what_a_page_has_not_seen() {
 
 #[test]
 fn stop_needs_the_token_header_and_our_origin() {
-    let m = Monitor::start(MonitorOptions { port: 0 }).unwrap();
+    let m = Monitor::start(options(0)).unwrap();
     let (addr, token) = (m.addr(), token_of(&m));
     let host = format!("127.0.0.1:{}", addr.port());
     let feed = m.add_run("live");
@@ -149,12 +156,12 @@ fn stop_needs_the_token_header_and_our_origin() {
     assert_eq!(request(addr, "GET", "/api/stop", &host, &hdr).0, 405);
     let evil = format!("{hdr}Origin: http://evil.example\r\n");
     assert_eq!(request(addr, "POST", "/api/stop", &host, &evil).0, 403);
-    assert!(!flag.load(Ordering::Relaxed));
+    assert!(!flag.is_requested());
 
     let ours = format!("{hdr}Origin: http://{host}\r\n");
     let (status, body) = request(addr, "POST", "/api/stop", &host, &ours);
     assert_eq!((status, body.as_str()), (200, r#"{"stopping":true}"#));
-    assert!(flag.load(Ordering::Relaxed) && m.stop_requested());
+    assert!(flag.is_requested() && m.stop_requested());
     let (_, state) = request(addr, "GET", "/api/state", &host, &hdr);
     let v: serde_json::Value = serde_json::from_str(&state).unwrap();
     assert_eq!(v["runs"][0]["meta"]["status"]["state"], "stopping");
@@ -169,7 +176,7 @@ fn stop_needs_the_token_header_and_our_origin() {
 fn a_busy_port_is_an_error_naming_it() {
     let taken = TcpListener::bind(("127.0.0.1", 0)).unwrap();
     let port = taken.local_addr().unwrap().port();
-    let e = Monitor::start(MonitorOptions { port }).err().unwrap();
+    let e = Monitor::start(options(port)).err().unwrap();
     assert!(matches!(e, MonitorError::PortInUse { port: p } if p == port));
     let msg = e.to_string();
     assert!(
@@ -181,13 +188,13 @@ fn a_busy_port_is_an_error_naming_it() {
 #[test]
 fn close_waits_for_an_open_page_to_see_the_end() {
     // No page ever asked: close returns at once.
-    let m = Monitor::start(MonitorOptions { port: 0 }).unwrap();
+    let m = Monitor::start(options(0)).unwrap();
     let t = Instant::now();
     m.close(Duration::from_secs(30));
     assert!(t.elapsed() < Duration::from_secs(5));
 
     // A page that asked earlier: close waits until it has fetched the final state.
-    let m = Monitor::start(MonitorOptions { port: 0 }).unwrap();
+    let m = Monitor::start(options(0)).unwrap();
     let (addr, token) = (m.addr(), token_of(&m));
     let host = format!("127.0.0.1:{}", addr.port());
     let hdr = format!("{}: {token}\r\n", server::TOKEN_HEADER);

@@ -20,7 +20,10 @@ pub struct MonitorArgs {
 
 pub fn run(args: MonitorArgs) -> Result<()> {
     let runs = read_runs(&args.runs)?;
-    let monitor = Monitor::start(MonitorOptions { port: args.port })?;
+    let monitor = Monitor::start(MonitorOptions {
+        port: args.port,
+        ..Default::default()
+    })?;
     for run in &runs {
         run.replay(&monitor.add_run(&run.name));
     }
