@@ -199,7 +199,8 @@ mod tests {
     fn record(k: u64) -> EpisodeRecord {
         EpisodeRecord {
             episode: k,
-            reward: -2.0099999999999998,
+            // The lesson's −0.01 − 2 (printed −2.0099999999999998): it must round-trip exactly.
+            reward: -0.01 - 2.0,
             steps: 4,
             success: k % 2 == 0,
             average_reward: -1.25,

@@ -4,9 +4,13 @@
 Finished runs side by side (`pickplace monitor A B`): the page loads both, draws every chart
 and the lesson's figure; a screenshot of a chart's plot area holds drawn curves (pixel
 variance and coloured pixels — and not once its series are switched off in the legend).
+
+A live run (`pickplace train --monitor`): the page follows it, and its Stop training button
+ends it as an interrupt with its files complete.
 """
 
 import io
+import json
 import os
 import re
 import subprocess
@@ -209,3 +213,48 @@ def test_finished_runs_side_by_side(tmp_path, browser):
         assert black > 500 and coloured > 300 and variance > 200, (black, coloured, variance)
 
         full_page_screenshot(browser, OUT / "finished-runs.png")
+
+
+def test_live_training_stopped_from_the_page(tmp_path, browser):
+    """`pickplace train --preset lesson-2obj-her --monitor --port 0` (3,000 episodes, far from
+    done within this test): the page's episode count rises, Stop training ends the run as an
+    interrupt — exit code 130, summary.json's stop reason "interrupted" before the last
+    episode, and every file of the run folder written."""
+    out = tmp_path / "live"
+    with Pickplace("train", "--preset", "lesson-2obj-her", "--monitor", "--port", "0",
+                   "--out", str(out), "--holdout", "100") as run:
+        browser.get(run.url())
+        page = wait_for(browser, lambda d: d.find_elements(By.CSS_SELECTOR, ".run"))[0]
+        # The curves update: the episode count shown rises, and the charts are drawn.
+        first = int(wait_for(browser, lambda d: int(page.get_attribute("data-episodes")) > 0
+                             and page.get_attribute("data-episodes"), timeout=120))
+        wait_for(browser, lambda d: int(page.get_attribute("data-episodes")) > first + 10, timeout=120)
+        wait_for(browser, lambda d: page.find_elements(By.CSS_SELECTOR, '[data-chart="reward"] canvas'))
+        assert page.get_attribute("data-status") == "running"
+        time.sleep(1.0)  # a few more polls, so the curves have several updates behind them
+        plot = page.find_element(By.CSS_SELECTOR, '[data-chart="reward"] .u-over')
+        variance, coloured = drawn(plot.screenshot_as_png)
+        assert variance > 100 and coloured > 500, (variance, coloured)
+        full_page_screenshot(browser, OUT / "live-run.png")
+
+        stop = browser.find_element(By.ID, "stop")
+        assert stop.is_displayed() and stop.is_enabled()
+        shown_before_stop = int(page.get_attribute("data-episodes"))
+        stop.click()
+        code = run.wait(timeout=300)
+        output = run.output()
+        assert code == 130, output
+        # The page saw the end before the server went (the process lingers for it).
+        wait_for(browser, lambda d: page.get_attribute("data-status") == "interrupted", timeout=10)
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stop"]["kind"] == "interrupted", summary["stop"]
+    max_episodes = 3000  # the lesson's MaxEpisodes, lesson-2obj-her's config
+    assert f"max_episodes = {max_episodes}" in (out / "config.toml").read_text()
+    assert shown_before_stop <= summary["episodes"] < max_episodes, summary["episodes"]
+    assert last_episode(out) == summary["episodes"]
+    for name in ("agent/agent.safetensors", "agent/agent.json", "episodes.csv",
+                 "evaluations.csv", "config.toml", "summary.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert (out / "evaluations.csv").read_text().count("\n") >= 2  # header and evaluations
+    assert summary["holdout"]["episodes"] == 100
