@@ -216,6 +216,9 @@
       q(".stop-rule").textContent = meta.stop_rule ? "Stop rule: " + meta.stop_rule : "";
       const ref = meta.reference;
       if (ref) q(".stop-rule").textContent += "  ·  dashed lines: the optimum over " + ref.starts + " (from the exact planner)";
+      if (st === "finished" && !this.frames) {
+        q(".env-caption").textContent = "No environment figure: the run has no PickPlace agent to replay";
+      }
       q(".config-text").textContent = meta.config_toml || "";
       const box = q(".summary-box");
       box.hidden = !meta.summary;
@@ -281,7 +284,9 @@
         const plot = fig.querySelector(".plot");
         const n = (spec.src === "ep" ? this.ep : this.ev).episode.length;
         if (n === 0) {
-          plot.textContent = spec.src === "ev" ? "no evaluation yet" : "no episode yet";
+          const ended = this.meta && this.meta.status.state === "finished";
+          plot.textContent = "no " + (spec.src === "ev" ? "evaluation" : "episode") +
+            (ended ? " in this run" : " yet");
           continue;
         }
         const data = this.data(name);
@@ -308,6 +313,8 @@
       this.el.dataset.frames = String(f.states.length);
       this.slider.max = String(f.states.length - 1);
       const steps = f.actions.length;
+      this.canvas.hidden = false;
+      this.q(".env-controls").hidden = false;
       this.q(".env-caption").textContent = "Greedy episode of the agent evaluated after episode " + f.after_episode +
         ", from reset seed " + f.seed + ": " + (f.success ? "reached the goal in " : "did not reach the goal in ") +
         steps + " step" + (steps === 1 ? "" : "s");
