@@ -31,6 +31,7 @@ pub mod error;
 pub mod eval;
 pub mod learner;
 pub mod monitor;
+pub mod optimum;
 pub mod plan;
 pub mod policy;
 pub mod protocol;

@@ -17,8 +17,8 @@ fn fast_1obj_solves_held_out_starts() {
         config.seed = seed;
         let outcome = train::<ConfigError>(&config, &StopFlag::new(), |_| Ok(())).unwrap();
         let agent = Agent::new(&config, outcome.agent, outcome.episodes);
-        let mut env = agent.env();
-        let mut policy = Greedy::new(&agent.net, agent.meta.mask_invalid_actions);
+        let mut env = agent.pick_place().unwrap();
+        let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
         let s = evaluate(&mut env, &mut policy, &holdout_seeds(None, 1000), 20);
         assert!(
             s.success_rate >= 0.95,
@@ -42,7 +42,7 @@ fn hindsight_solves_bit_flip_where_plain_dqn_does_worse() {
     use pickplace_rl::config::bit_flip;
     use pickplace_rl::env::BitFlip;
     let success = |hindsight: bool| {
-        let mut config = bit_flip(8, hindsight);
+        let mut config = bit_flip(8, hindsight).unwrap();
         config.agent.hidden = vec![64];
         config.agent.mini_batch_size = 32;
         config.training.max_episodes = 600;
