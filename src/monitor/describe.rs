@@ -15,6 +15,8 @@ use super::board::{EpisodeFrames, Reference};
 const REFERENCE_STARTS: usize = 20;
 /// Most states one value iteration may visit for the V* line (larger tasks get no line).
 const REFERENCE_MAX_STATES: usize = 50_000;
+/// Most states one A* search may hold for the plan lines (about 8 MB; larger tasks get none).
+const REFERENCE_MAX_PLAN_STATES: usize = 200_000;
 
 /// The stop rule in words, e.g. "stop when the evaluation statistic (mean) >= 1.9, checked
 /// after each evaluation; else after 3000 episodes".
@@ -88,7 +90,10 @@ pub fn reference(config: &TrainConfig) -> Option<Reference> {
     let task = config.task().ok()?;
     let mut env = PickPlace::new(task, config.env.reward, config.env.encoding);
     let (seeds, starts) = reference_seeds(config);
-    let planner = Planner::new(task, config.env.reward);
+    let planner = Planner {
+        max_states: REFERENCE_MAX_PLAN_STATES,
+        ..Planner::new(task, config.env.reward)
+    };
     let value_planner = Planner {
         max_states: REFERENCE_MAX_STATES,
         ..planner.clone()
