@@ -295,7 +295,7 @@ fn bad_flags_exit_2_with_a_message_naming_the_value() {
         (&["sim", "--max-steps", "0"][..], "0"),
         (
             &["env", "transition", "--reward", "dense"][..],
-            "unknown reward \"dense\"",
+            "invalid value 'dense' for '--reward <REWARD>'\n  [possible values: shaped, sparse]",
         ),
         (
             &["env", "serve", "--objects", "9", "--locations", "20"][..],

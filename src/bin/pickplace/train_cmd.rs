@@ -4,11 +4,13 @@
 use std::fs;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use pickplace_rl::config::{TrainConfig, preset_names};
 use pickplace_rl::eval::HOLDOUT_SEED_BASE;
+use pickplace_rl::monitor::{LiveRun, Monitor, MonitorOptions};
 use pickplace_rl::session::{self, Progress, ProgressMode, RunOptions, RunReport};
 use pickplace_rl::train::{StopFlag, StopReason};
 
@@ -47,6 +49,13 @@ pub struct TrainArgs {
     /// Print MATLAB's line for every episode (training.verbose = true).
     #[arg(long)]
     verbose: bool,
+    /// Watch training live in a local web page (127.0.0.1 only; its URL, with a token, is
+    /// printed), with a Stop training button that ends the run as an interrupt.
+    #[arg(long)]
+    monitor: bool,
+    /// The monitor's port (0: a free one).
+    #[arg(long, requires = "monitor", default_value_t = 0)]
+    port: u16,
 }
 
 /// The preset `preset` or the config file `file` (named after the file unless it sets `name`).
@@ -102,7 +111,20 @@ pub fn run(args: TrainArgs) -> Result<()> {
     };
     stop_on_signals(&options.stop)?;
     let mut progress = Progress::new(&config, mode);
-    let report = session::run(&config, &options, &mut [&mut progress])?;
+    let report = if args.monitor {
+        let monitor = Monitor::start(MonitorOptions {
+            port: args.port,
+            stop: options.stop.clone(),
+        })?;
+        eprintln!("monitor: {}", monitor.url());
+        let mut live = LiveRun::new(&monitor, &config, &options.root);
+        let report = session::run(&config, &options, &mut [&mut progress, &mut live]);
+        // Let an open page fetch the run's end before the server goes.
+        monitor.close(Duration::from_secs(2));
+        report?
+    } else {
+        session::run(&config, &options, &mut [&mut progress])?
+    };
     print_summary(&report)?;
     if let StopReason::Diverged {
         episode,
