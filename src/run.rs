@@ -191,6 +191,28 @@ impl Agent {
         write_atomic(&dir.join("agent.json"), json.as_bytes())
     }
 
+    /// Writes the agent into the new folder `dir` whole: into a temporary folder beside it,
+    /// then a rename, so a kill never leaves `dir` half written.
+    pub fn save_whole(&self, dir: &Path) -> Result<(), WriteError> {
+        let err = |source| WriteError {
+            path: dir.display().to_string(),
+            source,
+        };
+        let parent = dir.parent().unwrap_or(Path::new("."));
+        fs::create_dir_all(parent).map_err(err)?;
+        let name = dir.file_name().unwrap_or_default().to_string_lossy();
+        let tmp = tempfile::Builder::new()
+            .prefix(&format!(".{name}."))
+            .suffix(".tmp")
+            .tempdir_in(parent)
+            .map_err(err)?;
+        self.save(tmp.path())?;
+        if dir.exists() {
+            fs::remove_dir_all(dir).map_err(err)?;
+        }
+        fs::rename(tmp.keep(), dir).map_err(err)
+    }
+
     /// Reads an agent from `agent.safetensors`, from a folder holding it, or from a run folder
     /// (its `agent/`). Anything wrong — not a regular file, too large, truncated, another
     /// format, a checksum that does not match, a config that does not parse, weights of other

@@ -89,6 +89,9 @@ pub struct RunSummary {
     pub stop_bound: Option<StopBound>,
     /// The unreachable-goal warning, if the stop value is above that bound.
     pub warning: Option<String>,
+    /// Which agent `agent/` holds (the best evaluation so far, or the final one); the held-out
+    /// evaluation measures it. `agent-final/` always holds the last one.
+    pub agent: AgentChoice,
     /// The greedy evaluation on held-out starts after training.
     pub holdout: Option<HoldoutSummary>,
 }
@@ -134,7 +137,7 @@ pub fn run(
         folder.record(&event)?;
         observers.iter_mut().try_for_each(|o| o.on_event(&event))
     })?;
-    let agent = folder.finish(&outcome)?;
+    let (agent, agent_choice) = folder.finish(&outcome)?;
 
     let holdout = (options.holdout > 0).then(|| HoldoutSummary {
         first_seed: HOLDOUT_SEED_BASE,
@@ -160,6 +163,7 @@ pub fn run(
         last_evaluation: outcome.last_evaluation.clone(),
         stop_bound: bound,
         warning,
+        agent: agent_choice,
         holdout,
     };
     folder.dir.write_summary(&summary)?;
@@ -201,13 +205,40 @@ const PLOT_EVERY: u64 = 4;
 /// Episodes between CSV flushes when no evaluation refreshes them.
 const FLUSH_EPISODES: u64 = 100;
 
-/// The run folder's writers: the CSV rows, the agent checkpoint (refreshed with the CSVs), the
-/// plots, and the save criterion's `saved/episode-<k>/` checkpoints.
+/// The run folder's writers: the CSV rows; the checkpoints, refreshed with the CSVs — the
+/// latest agent in `agent-final/` and, with an evaluator, the best one so far in `agent/`
+/// (without one `agent/` holds the latest too); the plots; and the save criterion's
+/// `saved/episode-<k>/` checkpoints.
 struct Folder<'a> {
     config: &'a TrainConfig,
     dir: RunDir,
     last_refresh: Instant,
     refreshes: u64,
+    best: Option<Best>,
+}
+
+/// The agent with the best evaluation so far: the highest success rate, then the highest
+/// statistic; a tie goes to the later evaluation (SB3's `EvalCallback` keeps the best model
+/// the same way). Chosen on the evaluator's starts only, never on held-out ones.
+struct Best {
+    success_rate: f64,
+    statistic: f64,
+    episode: u64,
+    net: crate::learner::qnet::Mlp,
+    written: bool,
+}
+
+/// Which agent a run folder's `agent/` holds, as `summary.json` says.
+#[derive(Clone, Debug, Serialize)]
+pub struct AgentChoice {
+    /// `best` (the best evaluation so far) or `final` (the last agent: no evaluator ran).
+    pub kind: &'static str,
+    /// The training episode after which it was saved.
+    pub episode: u64,
+    /// Its evaluation on the evaluator's starts (best agents).
+    pub success_rate: Option<f64>,
+    /// Its evaluator statistic (best agents).
+    pub statistic: Option<f64>,
 }
 
 impl<'a> Folder<'a> {
@@ -217,32 +248,41 @@ impl<'a> Folder<'a> {
             dir: RunDir::create(root, config)?,
             last_refresh: Instant::now(),
             refreshes: 0,
+            best: None,
         })
     }
 
     fn record(&mut self, event: &Event<'_>) -> Result<()> {
         match *event {
-            Event::Episode { record, .. } => {
+            Event::Episode { record, agent } => {
                 self.dir.record_episode(record);
                 if record.episode % FLUSH_EPISODES == 0 {
                     self.dir.flush()?;
                 }
+                if self.config.evaluator.is_none() && self.last_refresh.elapsed() >= REFRESH {
+                    self.refresh(agent, record.episode)?;
+                }
             }
             Event::Evaluation { record, agent } => {
                 self.dir.record_evaluation(record);
+                let better = self.best.as_ref().is_none_or(|b| {
+                    (record.success_rate, record.statistic) >= (b.success_rate, b.statistic)
+                });
+                if better {
+                    self.best = Some(Best {
+                        success_rate: record.success_rate,
+                        statistic: record.statistic,
+                        episode: record.episode,
+                        net: agent.clone(),
+                        written: false,
+                    });
+                }
                 if self.last_refresh.elapsed() >= REFRESH {
-                    self.last_refresh = Instant::now();
-                    self.dir.flush()?;
-                    Agent::new(self.config, agent.clone(), record.episode)
-                        .save(&self.dir.root.join("agent"))?;
-                    self.refreshes += 1;
-                    if self.refreshes % PLOT_EVERY == 1 {
-                        plots(&self.dir.root);
-                    }
+                    self.refresh(agent, record.episode)?;
                 }
             }
             Event::SaveAgent { episode, agent } => {
-                Agent::new(self.config, agent.clone(), episode).save(
+                Agent::new(self.config, agent.clone(), episode).save_whole(
                     &self
                         .dir
                         .root
@@ -254,13 +294,62 @@ impl<'a> Folder<'a> {
         Ok(())
     }
 
-    /// Writes the final CSVs, plots and agent; returns the agent.
-    fn finish(&mut self, outcome: &TrainOutcome) -> Result<Agent> {
+    /// The checkpoints and CSVs as they stand after `episode`, and the pictures at every
+    /// [`PLOT_EVERY`]-th refresh.
+    fn refresh(&mut self, latest: &crate::learner::qnet::Mlp, episode: u64) -> Result<()> {
+        self.last_refresh = Instant::now();
+        self.dir.flush()?;
+        self.save_agents(latest, episode)?;
+        self.refreshes += 1;
+        if self.refreshes % PLOT_EVERY == 1 {
+            plots(&self.dir.root);
+        }
+        Ok(())
+    }
+
+    /// Writes `agent-final/` (the latest critic) and `agent/` (the best, or the latest without
+    /// an evaluator); returns the agent `agent/` now holds and which it is.
+    fn save_agents(
+        &mut self,
+        latest: &crate::learner::qnet::Mlp,
+        episode: u64,
+    ) -> Result<(Agent, AgentChoice)> {
+        let root = self.dir.root.clone();
+        let last = Agent::new(self.config, latest.clone(), episode);
+        last.save(&root.join("agent-final"))?;
+        match &mut self.best {
+            Some(best) => {
+                let agent = Agent::new(self.config, best.net.clone(), best.episode);
+                if !best.written {
+                    agent.save(&root.join("agent"))?;
+                    best.written = true;
+                }
+                let choice = AgentChoice {
+                    kind: "best",
+                    episode: best.episode,
+                    success_rate: Some(best.success_rate),
+                    statistic: Some(best.statistic),
+                };
+                Ok((agent, choice))
+            }
+            None => {
+                last.save(&root.join("agent"))?;
+                let choice = AgentChoice {
+                    kind: "final",
+                    episode,
+                    success_rate: None,
+                    statistic: None,
+                };
+                Ok((last, choice))
+            }
+        }
+    }
+
+    /// Writes the final CSVs, plots and checkpoints; returns the agent of `agent/`.
+    fn finish(&mut self, outcome: &TrainOutcome) -> Result<(Agent, AgentChoice)> {
         self.dir.flush()?;
         plots(&self.dir.root);
-        let agent = Agent::new(self.config, outcome.agent.clone(), outcome.episodes);
-        agent.save(&self.dir.root.join("agent"))?;
-        Ok(agent)
+        self.save_agents(&outcome.agent, outcome.episodes)
     }
 }
 
@@ -446,6 +535,49 @@ mod tests {
         assert_eq!(summary["holdout"]["episodes"], 10);
         let rows = std::fs::read_to_string(root.join("episodes.csv")).unwrap();
         assert_eq!(rows.lines().count(), 1 + 3);
+        std::fs::remove_dir_all(root).unwrap();
+    }
+
+    /// `agent/` holds the agent of the best evaluation (highest success, then statistic; ties
+    /// to the later), `agent-final/` the last; the summary says which, and the held-out
+    /// evaluation measures the best.
+    #[test]
+    fn the_best_evaluated_agent_is_kept_beside_the_final_one() {
+        let root = tmp("best");
+        let mut config = TrainConfig::preset("fast-1obj").unwrap();
+        config.training.stop_training_criteria = crate::config::Criterion::None;
+        config.training.max_episodes = 60;
+        let mut evaluations = Vec::new();
+        struct Evals<'a>(&'a mut Vec<EvaluationRecord>);
+        impl Observer for Evals<'_> {
+            fn on_event(&mut self, event: &Event<'_>) -> Result<()> {
+                if let Event::Evaluation { record, .. } = event {
+                    self.0.push((*record).clone());
+                }
+                Ok(())
+            }
+        }
+        let options = RunOptions {
+            holdout: 20,
+            ..RunOptions::new(&root)
+        };
+        let report = run(&config, &options, &mut [&mut Evals(&mut evaluations)]).unwrap();
+        let best = evaluations
+            .iter()
+            .fold(None::<&EvaluationRecord>, |b, e| match b {
+                Some(b) if (e.success_rate, e.statistic) < (b.success_rate, b.statistic) => Some(b),
+                _ => Some(e),
+            })
+            .unwrap();
+        let choice = &report.summary.agent;
+        assert_eq!(choice.kind, "best");
+        assert_eq!(choice.episode, best.episode);
+        assert_eq!(choice.success_rate, Some(best.success_rate));
+        let kept = Agent::load(&root).unwrap();
+        assert_eq!(kept.meta.episode, best.episode);
+        let last = Agent::load(&root.join("agent-final")).unwrap();
+        assert_eq!(last.meta.episode, 60);
+        assert_eq!(last.net.params, report.outcome.agent.params);
         std::fs::remove_dir_all(root).unwrap();
     }
 }

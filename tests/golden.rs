@@ -5,7 +5,8 @@
 //! - every row of `episodes.csv` and `evaluations.csv`, each column of the schema below read by
 //!   its header name and parsed as f64 (so a change of number formatting does not matter, a
 //!   change of value does); the wall-time column is left out;
-//! - every tensor of `agent/agent.safetensors`, by name in sorted order, as raw bytes.
+//! - every tensor of the final agent (`agent-final/agent.safetensors`; before the run folder
+//!   kept the best agent apart it was `agent/`), by name in sorted order, as raw bytes.
 //!
 //! How the expected values were derived: by running this test's own digest on the runs of the
 //! code as it stood at commit 4800614 (before the architecture step of issue 9), on this
@@ -155,7 +156,7 @@ fn run(preset: &str, seed: u64, tag: &str) -> [u64; 3] {
     let digests = [
         csv_digest(&out.join("episodes.csv"), EPISODE_COLUMNS),
         csv_digest(&out.join("evaluations.csv"), EVALUATION_COLUMNS),
-        tensor_digest(&out.join("agent").join("agent.safetensors")),
+        tensor_digest(&out.join("agent-final").join("agent.safetensors")),
     ];
     fs::remove_dir_all(&out).unwrap();
     digests
