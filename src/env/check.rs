@@ -4,7 +4,7 @@
 
 use rand::Rng as _;
 
-use super::{Env, GoalEnv, Step};
+use super::{Env, GoalEnv, Outcome, Step};
 use crate::seed;
 
 /// How much the checker explores.
@@ -76,10 +76,17 @@ pub enum CheckError {
 
 /// Checks, over `opts.episodes` seeded episodes of random actions:
 /// - the same seed gives the same start and, replayed with the same actions, the same
-///   trajectory (states, rewards, flags), also after other episodes ran in between;
-/// - each step's reward equals [`GoalEnv::reward`] on (s, a, s') bit for bit, and `terminated`
-///   equals [`GoalEnv::is_done`]; the base environment never sets `truncated`;
-/// - an action marked invalid by [`Env::valid_actions`] leaves the state unchanged;
+///   trajectory (observations, true states, rewards, flags), also after other episodes ran in
+///   between — in a noisy environment too, whose outcomes and observations the seeded
+///   generator draws;
+/// - each step's reward equals [`GoalEnv::reward`] on the *true* transition (s, a, s') bit for
+///   bit, and `terminated` equals [`GoalEnv::is_done`] on it; the base environment never sets
+///   `truncated`; the step's observation is what [`Env::state`] then returns;
+/// - when the environment enumerates [`Env::outcomes`]: they are distinct, their probabilities
+///   are in (0, 1] and sum to 1 within 1e-12, and the sampled true next state is one of them;
+/// - an action marked invalid by [`Env::valid_actions`] has no effect of its own: it leaves the
+///   state unchanged or, when outcomes are enumerated, has the same outcomes as every other
+///   invalid action there (only a disturbance that ignores the action can move anything);
 /// - relabelling s' with its own achieved goal makes it done, and relabelling a state with its
 ///   own desired goal changes nothing;
 /// - observations have `obs_len()` finite values and depend only on the state.
@@ -102,15 +109,16 @@ pub fn check_env<E: GoalEnv>(env: &mut E, opts: CheckOptions) -> Result<CheckRep
         // Another episode in between must not change what the seed gives.
         env.reset(None);
         let second = run(env, episode_seed, &actions);
-        if first.start != second.start {
+        if (first.start, first.true_start) != (second.start, second.true_start) {
             return Err(CheckError::ResetNotDeterministic {
                 seed: episode_seed,
-                first: format!("{:?}", first.start),
-                second: format!("{:?}", second.start),
+                first: format!("{:?} (true {:?})", first.start, first.true_start),
+                second: format!("{:?} (true {:?})", second.start, second.true_start),
             });
         }
         for (i, (a, b)) in first.steps.iter().zip(&second.steps).enumerate() {
-            if a != b && !(a.reward.is_nan() && b.reward.is_nan()) {
+            let same_step = a.0 == b.0 || (a.0.reward.is_nan() && b.0.reward.is_nan());
+            if !same_step || a.1 != b.1 {
                 return Err(CheckError::StepNotDeterministic {
                     seed: episode_seed,
                     step: i,
@@ -119,10 +127,13 @@ pub fn check_env<E: GoalEnv>(env: &mut E, opts: CheckOptions) -> Result<CheckRep
                 });
             }
         }
+        if let Some((i, what)) = first.observation_mismatch {
+            return Err(contract(episode_seed, i, what));
+        }
 
-        let mut s = first.start;
-        for (i, (&a, step)) in actions.iter().zip(&first.steps).enumerate() {
-            let next = step.state;
+        let mut s = first.true_start;
+        for (i, (&a, (step, next))) in actions.iter().zip(&first.steps).enumerate() {
+            let next = *next;
             let pure = env.reward(&s, a, &next);
             if pure.to_bits() != step.reward.to_bits() {
                 return Err(CheckError::RewardMismatch {
@@ -148,21 +159,47 @@ pub fn check_env<E: GoalEnv>(env: &mut E, opts: CheckOptions) -> Result<CheckRep
                     "the base environment set truncated".into(),
                 ));
             }
-            env.valid_actions(&s, &mut mask);
-            if !mask[a] && next != s {
-                return Err(contract(
-                    episode_seed,
-                    i,
-                    format!("action {a} is marked invalid but changed {s:?} into {next:?}"),
-                ));
+            let outcomes = env.outcomes(&s, a);
+            if let Some(list) = &outcomes {
+                check_outcomes(list, &s, a, &next)
+                    .map_err(|what| contract(episode_seed, i, what))?;
             }
-            let relabelled = env.with_desired_goal(&next, env.achieved_goal(&next));
-            if !env.is_done(&s, a, &relabelled) {
-                return Err(contract(
-                    episode_seed,
-                    i,
-                    format!("{next:?} relabelled with its achieved goal is not done"),
-                ));
+            env.valid_actions(&s, &mut mask);
+            if !mask[a] {
+                match &outcomes {
+                    None if next != s => {
+                        return Err(contract(
+                            episode_seed,
+                            i,
+                            format!("action {a} is marked invalid but changed {s:?} into {next:?}"),
+                        ));
+                    }
+                    None => {}
+                    Some(list) => {
+                        for b in (0..n).filter(|&b| !mask[b] && b != a) {
+                            if env.outcomes(&s, b).as_ref() != Some(list) {
+                                return Err(contract(
+                                    episode_seed,
+                                    i,
+                                    format!(
+                                        "invalid actions {a} and {b} have different outcomes from \
+                                         {s:?}: an invalid action must have no effect of its own"
+                                    ),
+                                ));
+                            }
+                        }
+                    }
+                }
+            }
+            for state in [step.state, next] {
+                let relabelled = env.with_desired_goal(&state, env.achieved_goal(&state));
+                if !env.is_done(&s, a, &relabelled) {
+                    return Err(contract(
+                        episode_seed,
+                        i,
+                        format!("{state:?} relabelled with its achieved goal is not done"),
+                    ));
+                }
             }
             if env.with_desired_goal(&s, env.desired_goal(&s)) != s {
                 return Err(contract(
@@ -171,13 +208,16 @@ pub fn check_env<E: GoalEnv>(env: &mut E, opts: CheckOptions) -> Result<CheckRep
                     format!("{s:?} relabelled with its own desired goal changed"),
                 ));
             }
-            env.encode(&next, &mut obs);
-            env.encode(&next, &mut obs_again);
+            env.encode(&step.state, &mut obs);
+            env.encode(&step.state, &mut obs_again);
             if obs.iter().any(|x| !x.is_finite()) || obs != obs_again {
                 return Err(contract(
                     episode_seed,
                     i,
-                    format!("observation of {next:?} is not finite or not repeatable: {obs:?}"),
+                    format!(
+                        "observation of {:?} is not finite or not repeatable: {obs:?}",
+                        step.state
+                    ),
                 ));
             }
             s = next;
@@ -190,21 +230,89 @@ pub fn check_env<E: GoalEnv>(env: &mut E, opts: CheckOptions) -> Result<CheckRep
     })
 }
 
+/// The outcomes of (s, a) are a distribution over distinct states that contains `next`.
+fn check_outcomes<S: Copy + PartialEq + std::fmt::Debug>(
+    list: &[Outcome<S>],
+    s: &S,
+    a: usize,
+    next: &S,
+) -> Result<(), String> {
+    let total: f64 = list.iter().map(|o| o.probability).sum();
+    if (total - 1.0).abs() > 1e-12 {
+        return Err(format!(
+            "the outcomes of action {a} from {s:?} sum to {total}, expected 1: {list:?}"
+        ));
+    }
+    if let Some(o) = list
+        .iter()
+        .find(|o| !(o.probability > 0.0 && o.probability <= 1.0))
+    {
+        return Err(format!(
+            "outcome {o:?} of action {a} from {s:?} has a probability outside (0, 1]"
+        ));
+    }
+    for (k, o) in list.iter().enumerate() {
+        if list[..k].iter().any(|p| p.state == o.state) {
+            return Err(format!(
+                "the outcomes of action {a} from {s:?} list {:?} twice",
+                o.state
+            ));
+        }
+    }
+    if !list.iter().any(|o| o.state == *next) {
+        return Err(format!(
+            "the step drew {next:?} from {s:?} with action {a}, which is not among its outcomes \
+             {list:?}"
+        ));
+    }
+    Ok(())
+}
+
 struct Trajectory<S> {
     start: S,
-    steps: Vec<Step<S>>,
+    true_start: S,
+    /// Each step and the true state after it.
+    steps: Vec<(Step<S>, S)>,
+    /// The first step whose observation `state()` did not repeat.
+    observation_mismatch: Option<(usize, String)>,
 }
 
 fn run<E: Env>(env: &mut E, seed: u64, actions: &[usize]) -> Trajectory<E::State> {
     let start = env.reset(Some(seed));
-    let steps = actions.iter().map(|&a| env.step(a)).collect();
-    Trajectory { start, steps }
+    let true_start = env.true_state();
+    let mut observation_mismatch = (env.state() != start).then(|| {
+        (
+            0,
+            format!("reset returned {start:?} but state() is {:?}", env.state()),
+        )
+    });
+    let mut steps = Vec::with_capacity(actions.len());
+    for (i, &a) in actions.iter().enumerate() {
+        let step = env.step(a);
+        if observation_mismatch.is_none() && env.state() != step.state {
+            observation_mismatch = Some((
+                i,
+                format!(
+                    "step returned observation {:?} but state() is {:?}",
+                    step.state,
+                    env.state()
+                ),
+            ));
+        }
+        steps.push((step, env.true_state()));
+    }
+    Trajectory {
+        start,
+        true_start,
+        steps,
+        observation_mismatch,
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{Encoding, PickPlace, RewardKind, State, Task};
+    use crate::env::{Encoding, Noise, PickPlace, RewardKind, State, Task};
 
     #[test]
     fn pick_place_passes_for_every_reward_and_encoding() {
@@ -217,6 +325,126 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn noisy_pick_place_passes_too() {
+        let noises = [
+            "grasp=0.3",
+            "slip=0.3",
+            "move=0.3",
+            "push=0.3",
+            "sensor=0.3",
+            "grasp=0.1,slip=0.05,move=0.1,push=0.02,sensor=0.05",
+            "grasp=1,slip=1,move=1,push=1,sensor=1",
+        ];
+        for (n, m) in [(1, 3), (2, 6), (3, 8)] {
+            for text in noises {
+                for reward in [RewardKind::Shaped, RewardKind::Sparse] {
+                    let noise: Noise = text.parse().unwrap();
+                    let task = Task::new(n, m).unwrap();
+                    let mut env =
+                        PickPlace::with_noise(task, reward, Encoding::OneHot, noise).unwrap();
+                    let opts = CheckOptions {
+                        episodes: 20,
+                        steps: 100,
+                    };
+                    let report = check_env(&mut env, opts)
+                        .unwrap_or_else(|e| panic!("({n},{m}) {text} {reward}: {e}"));
+                    assert_eq!(report.steps, 20 * 100);
+                }
+            }
+        }
+    }
+
+    /// A noisy environment that reports the outcomes of another (here noise-free) model.
+    struct Misreporting {
+        env: PickPlace,
+        model: PickPlace,
+    }
+
+    impl Env for Misreporting {
+        type State = State;
+        fn num_actions(&self) -> usize {
+            self.env.num_actions()
+        }
+        fn obs_len(&self) -> usize {
+            self.env.obs_len()
+        }
+        fn reset(&mut self, seed: Option<u64>) -> State {
+            self.env.reset(seed)
+        }
+        fn step(&mut self, action: usize) -> Step<State> {
+            self.env.step(action)
+        }
+        fn state(&self) -> State {
+            self.env.state()
+        }
+        fn outcomes(&self, s: &State, a: usize) -> Option<Vec<Outcome<State>>> {
+            self.model.outcomes(s, a)
+        }
+        fn valid_actions(&self, state: &State, mask: &mut [bool]) {
+            self.env.valid_actions(state, mask)
+        }
+        fn encode(&self, state: &State, out: &mut [f32]) {
+            self.env.encode(state, out)
+        }
+    }
+
+    impl GoalEnv for Misreporting {
+        type Goal = <PickPlace as GoalEnv>::Goal;
+        fn achieved_goal(&self, s: &State) -> Self::Goal {
+            self.env.achieved_goal(s)
+        }
+        fn desired_goal(&self, s: &State) -> Self::Goal {
+            self.env.desired_goal(s)
+        }
+        fn with_desired_goal(&self, s: &State, g: Self::Goal) -> State {
+            self.env.with_desired_goal(s, g)
+        }
+        fn reward(&self, s: &State, a: usize, n: &State) -> f64 {
+            self.env.reward(s, a, n)
+        }
+        fn is_done(&self, s: &State, a: usize, n: &State) -> bool {
+            self.env.is_done(s, a, n)
+        }
+    }
+
+    #[test]
+    fn a_sampler_outside_its_outcomes_fails() {
+        let task = Task::new(2, 6).unwrap();
+        let model = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
+        let noisy = |text: &str| {
+            PickPlace::with_noise(
+                task,
+                RewardKind::Shaped,
+                Encoding::Raw,
+                text.parse().unwrap(),
+            )
+            .unwrap()
+        };
+        let mut env = Misreporting {
+            env: noisy("move=0.5"),
+            model: model.clone(),
+        };
+        let err = check_env(&mut env, CheckOptions::default()).unwrap_err();
+        assert!(
+            err.to_string().contains("which is not among its outcomes"),
+            "{err}"
+        );
+        // Pushes move objects after invalid actions too, which a noise-free model does not
+        // allow; the reverse (a noisy model of a noise-free env) lists outcomes never drawn,
+        // which is no contract breach.
+        let mut env = Misreporting {
+            env: noisy("push=0.5"),
+            model: model.clone(),
+        };
+        assert!(check_env(&mut env, CheckOptions::default()).is_err());
+        let mut env = Misreporting {
+            env: model,
+            model: noisy("push=0.5"),
+        };
+        assert!(check_env(&mut env, CheckOptions::default()).is_ok());
     }
 
     /// An environment whose step reward drifts from its pure reward: the checker must say so.

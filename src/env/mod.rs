@@ -4,12 +4,20 @@
 //!
 //! Actions are 0-based indices inside the crate (`index = lesson action − 1`); the lesson's
 //! 1-based numbering is used at every outside edge (CLI, files, protocol).
+//!
+//! An environment may be noisy ([`noise`]): then [`Env::reset`], [`Env::step`] and
+//! [`Env::state`] give the *observation*, [`Env::true_state`] the state that drives the dynamics
+//! and the reward, and [`Env::outcomes`] every true next state a step can reach, with its
+//! probability. Without sensor noise the observation is the true state; without any noise every
+//! step has one outcome.
 
 pub mod bit_flip;
 pub mod check;
+pub mod noise;
 pub mod pick_place;
 
 pub use bit_flip::BitFlip;
+pub use noise::Noise;
 pub use pick_place::{Action, Encoding, PickPlace, RewardKind, State, Task};
 
 use std::fmt::Debug;
@@ -18,19 +26,29 @@ use std::fmt::Debug;
 /// and `truncated` (cut by a time limit; the value of `state` still counts) are kept apart.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Step<S> {
-    /// The state after the action.
+    /// The observation after the action: the state, unless the environment has sensor noise.
     pub state: S,
-    /// The reward for (state before, action, `state`).
+    /// The reward of the true transition (true state before, action, true state after).
     pub reward: f64,
-    /// The episode ended because the goal was reached.
+    /// The episode ended because the goal was reached: computed on the true state after.
     pub terminated: bool,
     /// The episode was cut by a time limit without reaching the goal.
     pub truncated: bool,
 }
 
+/// One possible true next state of a step and its probability.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Outcome<S> {
+    /// The next state.
+    pub state: S,
+    /// Its probability, in (0, 1]; the outcomes of one (state, action) sum to 1 within 1e-12.
+    pub probability: f64,
+}
+
 /// An episodic environment with a finite set of actions `0..num_actions()`.
 pub trait Env {
-    /// The full, copyable state (the observation is an encoding of it).
+    /// The full, copyable state (the observation is an encoding of it; an observation is a
+    /// state too, which under sensor noise may differ from the true one).
     type State: Copy + PartialEq + Debug;
 
     /// Number of actions; valid indices are `0..num_actions()`.
@@ -39,18 +57,34 @@ pub trait Env {
     /// Length of the encoded observation written by [`Env::encode`].
     fn obs_len(&self) -> usize;
 
-    /// Starts an episode. `Some(seed)` reseeds the environment's generator first, so the same
-    /// seed always gives the same start; `None` draws the next start from the current generator.
+    /// Starts an episode and returns its first observation. `Some(seed)` reseeds the
+    /// environment's generator first, so the same seed always gives the same start (and, in a
+    /// noisy environment, the same episode for the same actions); `None` draws the next start
+    /// from the current generator.
     fn reset(&mut self, seed: Option<u64>) -> Self::State;
 
     /// Applies action index `action` (`< num_actions()`, else panics: edges validate first).
     fn step(&mut self, action: usize) -> Step<Self::State>;
 
-    /// The current state.
+    /// The current observation (the state, without sensor noise): what policies see.
     fn state(&self) -> Self::State;
 
-    /// Writes into `mask` (length `num_actions()`) which actions change `state`; an action marked
-    /// invalid leaves the state unchanged.
+    /// The current true state, which drives the dynamics, the reward and termination. The
+    /// default is [`Env::state`], right for every environment without sensor noise.
+    fn true_state(&self) -> Self::State {
+        self.state()
+    }
+
+    /// Every true next state `step` can reach from true state `state` with `action`, each with
+    /// its probability, when the environment can enumerate them (`step` then samples from
+    /// exactly these); `None` (the default) when it cannot.
+    fn outcomes(&self, _state: &Self::State, _action: usize) -> Option<Vec<Outcome<Self::State>>> {
+        None
+    }
+
+    /// Writes into `mask` (length `num_actions()`) which actions change `state`. An action
+    /// marked invalid has no effect of its own: it leaves the state unchanged, but for an
+    /// external disturbance that does not depend on the action (PickPlace's push noise).
     fn valid_actions(&self, state: &Self::State, mask: &mut [bool]);
 
     /// Writes the network observation of `state` into `out` (length `obs_len()`).
@@ -134,6 +168,12 @@ impl<E: Env> Env for TimeLimit<E> {
     }
     fn state(&self) -> Self::State {
         self.env.state()
+    }
+    fn true_state(&self) -> Self::State {
+        self.env.true_state()
+    }
+    fn outcomes(&self, state: &Self::State, action: usize) -> Option<Vec<Outcome<Self::State>>> {
+        self.env.outcomes(state, action)
     }
     fn valid_actions(&self, state: &Self::State, mask: &mut [bool]) {
         self.env.valid_actions(state, mask)

@@ -1,6 +1,8 @@
 //! env › pick_place: the lesson's `PickPlaceDiscreteEnv` generalised to N objects on M
 //! locations — the state, pure dynamics / reward / is-done (which hindsight relabelling calls on
 //! made-up states), the reset distribution, observation encodings and an ASCII rendering.
+//! [`PickPlace::with_noise`] adds the stochastic model of [`super::noise`]; `PickPlace::new`
+//! (all noise zero) is the lesson's deterministic environment, bit for bit.
 //!
 //! Positions are stored exactly as the lesson writes them: 1-based locations, `0` for an object
 //! being carried, `arm_state` 0 (empty) or k (holding object k). Array entries past the task's
@@ -12,7 +14,8 @@ use std::fmt::Write as _;
 
 use rand::Rng as _;
 
-use super::{Env, GoalEnv, Step};
+use super::noise::{self, Noise, NoiseError};
+use super::{Env, GoalEnv, Outcome, Step};
 use crate::error::EnvError;
 use crate::seed;
 
@@ -377,7 +380,7 @@ pub enum Action {
     Pick,
     /// Place the held object (valid when the arm holds one and its location is empty).
     Place,
-    /// Move the arm to a location (1-based); always succeeds.
+    /// Move the arm to a location (1-based); always succeeds without move noise.
     MoveTo(u8),
 }
 
@@ -650,8 +653,10 @@ impl std::str::FromStr for Encoding {
     }
 }
 
-/// The PickPlace environment: a task, its reward function and observation encoding, the
-/// current state and the generator starts are drawn from.
+/// The PickPlace environment: a task, its reward function, observation encoding and noise, the
+/// current true state and observation, and the generator starts (and, with noise, outcomes and
+/// observations) are drawn from. Without noise (`PickPlace::new`) it is the lesson's
+/// environment and draws nothing but starts; with noise see [`super::noise`].
 #[derive(Clone, Debug)]
 pub struct PickPlace {
     /// N objects on M locations.
@@ -660,8 +665,15 @@ pub struct PickPlace {
     pub reward: RewardKind,
     /// The observation encoding `encode` writes.
     pub encoding: Encoding,
-    state: State,
+    noise: Noise,
+    /// Any noise at all: `step` leaves the lesson's path.
+    noisy: bool,
+    /// The true state.
+    truth: State,
+    /// The observation of `truth` (equal to it without sensor noise).
+    obs: State,
     rng: seed::Rng,
+    scratch: Vec<Outcome<State>>,
 }
 
 impl PickPlace {
@@ -673,24 +685,51 @@ impl PickPlace {
             task,
             reward,
             encoding,
-            state,
+            noise: Noise::default(),
+            noisy: false,
+            truth: state,
+            obs: state,
             rng,
+            scratch: Vec::new(),
         }
     }
 
-    /// Puts the environment in `state` (checked against the task).
+    /// A new environment with `noise` (checked against the task), already in the start and
+    /// observation `reset(Some(0))` would give. With all noise zero it is [`PickPlace::new`].
+    pub fn with_noise(
+        task: Task,
+        reward: RewardKind,
+        encoding: Encoding,
+        noise: Noise,
+    ) -> Result<Self, NoiseError> {
+        noise.validate(task)?;
+        let mut env = PickPlace::new(task, reward, encoding);
+        env.noisy = !noise.is_zero();
+        env.noise = noise;
+        env.reset(Some(0));
+        Ok(env)
+    }
+
+    /// The noise this environment applies.
+    pub fn noise(&self) -> &Noise {
+        &self.noise
+    }
+
+    /// Puts the environment in true state `state` (checked against the task), observed exactly:
+    /// nothing is drawn, even under sensor noise.
     pub fn set_state(&mut self, state: State) -> Result<(), EnvError> {
         self.task.check_state(&state)?;
-        self.state = state;
+        self.truth = state;
+        self.obs = state;
         Ok(())
     }
 
-    /// Number of actions that change the current state, and the n-th of them (moves elsewhere
-    /// first, then pick or place — never both): drawing `nth` uniformly below `count` is a uniformly random
-    /// valid action in O(1), which the benchmarks and random policies use.
+    /// Number of actions that change the current observation, and the n-th of them (moves
+    /// elsewhere first, then pick or place — never both): drawing `nth` uniformly below `count`
+    /// is a uniformly random valid action in O(1), which the benchmarks and random policies use.
     #[inline]
     pub fn valid_action_count(&self) -> usize {
-        self.task.locations() - 1 + (valid_pick(&self.state) || valid_place(&self.state)) as usize
+        self.task.locations() - 1 + (valid_pick(&self.obs) || valid_place(&self.obs)) as usize
     }
 
     /// See [`PickPlace::valid_action_count`]; `nth < valid_action_count()`.
@@ -699,15 +738,32 @@ impl PickPlace {
         if nth + 1 < self.task.locations() {
             // Moves to every location but the arm's own.
             let loc = nth as u8 + 1;
-            Action::MoveTo(if loc < self.state.arm_pos {
-                loc
-            } else {
-                loc + 1
-            })
-        } else if self.state.arm_state == 0 {
+            Action::MoveTo(if loc < self.obs.arm_pos { loc } else { loc + 1 })
+        } else if self.obs.arm_state == 0 {
             Action::Pick
         } else {
             Action::Place
+        }
+    }
+
+    /// The noisy step (see [`super::noise`]): the true next state drawn from the outcomes, the
+    /// reward and termination on the true transition, then the observation.
+    #[inline(never)]
+    fn step_noisy(&mut self, a: Action) -> Step<State> {
+        let next = if self.noise.has_dynamics() {
+            let u = self.rng.random::<f64>();
+            noise::sample(self.task, &self.noise, &self.truth, a, u, &mut self.scratch)
+        } else {
+            transition(&self.truth, a)
+        };
+        let reward = self.reward.reward(&self.truth, a, &next);
+        self.truth = next;
+        self.obs = noise::observe(self.task, &self.noise, &next, &mut self.rng);
+        Step {
+            state: self.obs,
+            reward,
+            terminated: is_done(&next),
+            truncated: false,
         }
     }
 }
@@ -727,8 +783,9 @@ impl Env for PickPlace {
         if let Some(seed) = seed {
             self.rng = seed::episode(seed);
         }
-        self.state = self.task.sample_start(&mut self.rng);
-        self.state
+        self.truth = self.task.sample_start(&mut self.rng);
+        self.obs = noise::observe(self.task, &self.noise, &self.truth, &mut self.rng);
+        self.obs
     }
 
     #[inline]
@@ -738,9 +795,13 @@ impl Env for PickPlace {
             "action index {action} out of range"
         );
         let a = Action::from_index(action);
-        let next = transition(&self.state, a);
-        let reward = self.reward.reward(&self.state, a, &next);
-        self.state = next;
+        if self.noisy {
+            return self.step_noisy(a);
+        }
+        let next = transition(&self.truth, a);
+        let reward = self.reward.reward(&self.truth, a, &next);
+        self.truth = next;
+        self.obs = next;
         Step {
             state: next,
             reward,
@@ -749,8 +810,22 @@ impl Env for PickPlace {
         }
     }
 
+    /// The observation (the true state without sensor noise).
     fn state(&self) -> State {
-        self.state
+        self.obs
+    }
+
+    fn true_state(&self) -> State {
+        self.truth
+    }
+
+    fn outcomes(&self, state: &State, action: usize) -> Option<Vec<Outcome<State>>> {
+        Some(noise::outcomes(
+            self.task,
+            &self.noise,
+            state,
+            Action::from_index(action),
+        ))
     }
 
     fn valid_actions(&self, state: &State, mask: &mut [bool]) {
@@ -1154,6 +1229,41 @@ Arm at Location 2 | Status: Carrying Object 1 | On target: 0/2
             let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
             let s = env.reset(Some(seed));
             assert_reset_constraints(task, &s);
+        }
+
+        /// Zero noise is the lesson bit for bit: the same observations, rewards (as bits) and
+        /// flags as `PickPlace::new`, from resets and from arbitrary states, and not one draw
+        /// from the generator (the next start is the same too).
+        #[test]
+        fn zero_noise_steps_are_the_lessons_bit_for_bit(
+            task in task_strategy(),
+            seed in any::<u64>(),
+            actions in proptest::collection::vec(0usize..1000, 1..100),
+            sparse in any::<bool>(),
+        ) {
+            let kind = if sparse { RewardKind::Sparse } else { RewardKind::Shaped };
+            let mut plain = PickPlace::new(task, kind, Encoding::OneHot);
+            let mut zero =
+                PickPlace::with_noise(task, kind, Encoding::OneHot, Noise::default()).unwrap();
+            prop_assert!(plain.rng == zero.rng);
+            prop_assert_eq!(plain.reset(Some(seed)), zero.reset(Some(seed)));
+            let mut states = seed::episode(seed ^ 0x5eed);
+            for (k, raw) in actions.into_iter().enumerate() {
+                if k % 7 == 3 {
+                    let s = crate::env::noise::tests::random_state(task, &mut states);
+                    plain.set_state(s).unwrap();
+                    zero.set_state(s).unwrap();
+                }
+                let a = raw % task.num_actions();
+                let (x, y) = (plain.step(a), zero.step(a));
+                prop_assert_eq!(x.state, y.state);
+                prop_assert_eq!(x.reward.to_bits(), y.reward.to_bits());
+                prop_assert_eq!((x.terminated, x.truncated), (y.terminated, y.truncated));
+                prop_assert_eq!(zero.true_state(), y.state);
+                prop_assert_eq!(zero.state(), y.state);
+                prop_assert!(plain.rng == zero.rng, "the zero-noise step drew from the generator");
+            }
+            prop_assert_eq!(plain.reset(None), zero.reset(None));
         }
 
         #[test]
