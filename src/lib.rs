@@ -37,4 +37,5 @@ pub mod replay;
 pub mod report;
 pub mod run;
 pub mod seed;
+pub mod stochastic;
 pub mod train;
