@@ -1,9 +1,12 @@
 //! Benchmarks of the env stage: steps per second under uniformly random valid actions.
-//! Run: `cargo bench --bench env`. Divan reports the median time per step and items/s.
+//! Run: `cargo bench --bench env`. Divan reports the median time per step and items/s. The
+//! noise-free step must stay at or above 50 M steps/s; the noisy step and the exact solve
+//! under noise are measured beside it.
 
 use divan::{Bencher, black_box, counter::ItemsCount};
-use pickplace_rl::env::{Encoding, Env, PickPlace, RewardKind, Task};
+use pickplace_rl::env::{Encoding, Env, Noise, PickPlace, RewardKind, Task};
 use pickplace_rl::seed;
+use pickplace_rl::stochastic::StochasticSolver;
 use rand::Rng as _;
 
 fn main() {
@@ -61,4 +64,51 @@ fn step_pre_drawn(bencher: Bencher, (n, m): (usize, usize)) {
         }
         black_box(total)
     });
+}
+
+/// The noisy step (issue 11): STEPS steps of pre-drawn actions under mixed noise, the outcome
+/// drawn from its enumeration — without sensor noise, then with it.
+#[divan::bench(args = [(2, 6), (3, 8)], sample_count = 50)]
+fn step_noisy(bencher: Bencher, (n, m): (usize, usize)) {
+    noisy_steps(bencher, (n, m), "grasp=0.1,slip=0.05,move=0.1,push=0.02");
+}
+
+/// As `step_noisy`, with sensor noise 0.05 as well.
+#[divan::bench(args = [(2, 6), (3, 8)], sample_count = 50)]
+fn step_noisy_sensor(bencher: Bencher, (n, m): (usize, usize)) {
+    noisy_steps(
+        bencher,
+        (n, m),
+        "grasp=0.1,slip=0.05,move=0.1,push=0.02,sensor=0.05",
+    );
+}
+
+fn noisy_steps(bencher: Bencher, (n, m): (usize, usize), noise: &str) {
+    let task = Task::new(n, m).unwrap();
+    let noise: Noise = noise.parse().unwrap();
+    let mut env = PickPlace::with_noise(task, RewardKind::Shaped, Encoding::Raw, noise).unwrap();
+    let mut rng = seed::stream(2, seed::Stream::Policy);
+    let actions: Vec<usize> = (0..STEPS)
+        .map(|_| rng.random_range(0..task.num_actions()))
+        .collect();
+    env.reset(Some(2));
+    bencher.counter(ItemsCount::new(STEPS)).bench_local(|| {
+        let mut total = 0.0;
+        for &a in &actions {
+            total += env.step(a).reward;
+        }
+        black_box(total)
+    });
+}
+
+/// The exact optimum under mixed noise from one start (seed 1's), T = 45: enumeration of the
+/// reachable states and finite-horizon value iteration.
+#[divan::bench(args = [(2, 6), (3, 8)], sample_count = 10)]
+fn solve_mixed_noise(bencher: Bencher, (n, m): (usize, usize)) {
+    let task = Task::new(n, m).unwrap();
+    let noise: Noise = "grasp=0.1,slip=0.05,move=0.1,push=0.02".parse().unwrap();
+    let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
+    let start = env.reset(Some(1));
+    let solver = StochasticSolver::new(task, noise, RewardKind::Shaped).unwrap();
+    bencher.bench_local(|| black_box(solver.solve(&start, 45).unwrap().success_probability));
 }
