@@ -666,12 +666,14 @@ pub struct PickPlace {
     /// The observation encoding `encode` writes.
     pub encoding: Encoding,
     noise: Noise,
-    /// Any noise at all: `step` leaves the lesson's path.
-    noisy: bool,
-    /// The true state.
-    truth: State,
-    /// The observation of `truth` (equal to it without sensor noise).
-    obs: State,
+    /// `num_actions()` without noise, 0 with: one comparison both checks an action index and
+    /// keeps the lesson's path (`action < fast_limit`), so zero noise costs nothing per step.
+    fast_limit: usize,
+    /// The observation. Without noise it is also the true state, so the lesson's path reads
+    /// and writes this one field, as before noise existed.
+    view: State,
+    /// The true state when there is noise (unused without).
+    hidden: State,
     rng: seed::Rng,
     scratch: Vec<Outcome<State>>,
 }
@@ -686,9 +688,9 @@ impl PickPlace {
             reward,
             encoding,
             noise: Noise::default(),
-            noisy: false,
-            truth: state,
-            obs: state,
+            fast_limit: task.num_actions(),
+            view: state,
+            hidden: state,
             rng,
             scratch: Vec::new(),
         }
@@ -704,7 +706,9 @@ impl PickPlace {
     ) -> Result<Self, NoiseError> {
         noise.validate(task)?;
         let mut env = PickPlace::new(task, reward, encoding);
-        env.noisy = !noise.is_zero();
+        if !noise.is_zero() {
+            env.fast_limit = 0;
+        }
         env.noise = noise;
         env.reset(Some(0));
         Ok(env)
@@ -719,8 +723,8 @@ impl PickPlace {
     /// nothing is drawn, even under sensor noise.
     pub fn set_state(&mut self, state: State) -> Result<(), EnvError> {
         self.task.check_state(&state)?;
-        self.truth = state;
-        self.obs = state;
+        self.view = state;
+        self.hidden = state;
         Ok(())
     }
 
@@ -729,7 +733,8 @@ impl PickPlace {
     /// is a uniformly random valid action in O(1), which the benchmarks and random policies use.
     #[inline]
     pub fn valid_action_count(&self) -> usize {
-        self.task.locations() - 1 + (valid_pick(&self.obs) || valid_place(&self.obs)) as usize
+        let s = &self.view;
+        self.task.locations() - 1 + (valid_pick(s) || valid_place(s)) as usize
     }
 
     /// See [`PickPlace::valid_action_count`]; `nth < valid_action_count()`.
@@ -738,29 +743,56 @@ impl PickPlace {
         if nth + 1 < self.task.locations() {
             // Moves to every location but the arm's own.
             let loc = nth as u8 + 1;
-            Action::MoveTo(if loc < self.obs.arm_pos { loc } else { loc + 1 })
-        } else if self.obs.arm_state == 0 {
+            Action::MoveTo(if loc < self.view.arm_pos {
+                loc
+            } else {
+                loc + 1
+            })
+        } else if self.view.arm_state == 0 {
             Action::Pick
         } else {
             Action::Place
         }
     }
 
+    /// The true state: `hidden` with noise, `view` without.
+    #[inline]
+    fn truth(&self) -> &State {
+        if self.fast_limit == 0 {
+            &self.hidden
+        } else {
+            &self.view
+        }
+    }
+
     /// The noisy step (see [`super::noise`]): the true next state drawn from the outcomes, the
     /// reward and termination on the true transition, then the observation.
+    /// Also where an out-of-range action index panics, for both paths.
     #[inline(never)]
-    fn step_noisy(&mut self, a: Action) -> Step<State> {
+    fn step_noisy(&mut self, action: usize) -> Step<State> {
+        assert!(
+            action < self.task.num_actions(),
+            "action index {action} out of range"
+        );
+        let a = Action::from_index(action);
         let next = if self.noise.has_dynamics() {
             let u = self.rng.random::<f64>();
-            noise::sample(self.task, &self.noise, &self.truth, a, u, &mut self.scratch)
+            noise::sample(
+                self.task,
+                &self.noise,
+                &self.hidden,
+                a,
+                u,
+                &mut self.scratch,
+            )
         } else {
-            transition(&self.truth, a)
+            transition(&self.hidden, a)
         };
-        let reward = self.reward.reward(&self.truth, a, &next);
-        self.truth = next;
-        self.obs = noise::observe(self.task, &self.noise, &next, &mut self.rng);
+        let reward = self.reward.reward(&self.hidden, a, &next);
+        self.hidden = next;
+        self.view = noise::observe(self.task, &self.noise, &next, &mut self.rng);
         Step {
-            state: self.obs,
+            state: self.view,
             reward,
             terminated: is_done(&next),
             truncated: false,
@@ -783,25 +815,21 @@ impl Env for PickPlace {
         if let Some(seed) = seed {
             self.rng = seed::episode(seed);
         }
-        self.truth = self.task.sample_start(&mut self.rng);
-        self.obs = noise::observe(self.task, &self.noise, &self.truth, &mut self.rng);
-        self.obs
+        let start = self.task.sample_start(&mut self.rng);
+        self.hidden = start;
+        self.view = noise::observe(self.task, &self.noise, &start, &mut self.rng);
+        self.view
     }
 
     #[inline]
     fn step(&mut self, action: usize) -> Step<State> {
-        assert!(
-            action < self.task.num_actions(),
-            "action index {action} out of range"
-        );
-        let a = Action::from_index(action);
-        if self.noisy {
-            return self.step_noisy(a);
+        if action >= self.fast_limit {
+            return self.step_noisy(action);
         }
-        let next = transition(&self.truth, a);
-        let reward = self.reward.reward(&self.truth, a, &next);
-        self.truth = next;
-        self.obs = next;
+        let a = Action::from_index(action);
+        let next = transition(&self.view, a);
+        let reward = self.reward.reward(&self.view, a, &next);
+        self.view = next;
         Step {
             state: next,
             reward,
@@ -812,11 +840,11 @@ impl Env for PickPlace {
 
     /// The observation (the true state without sensor noise).
     fn state(&self) -> State {
-        self.obs
+        self.view
     }
 
     fn true_state(&self) -> State {
-        self.truth
+        *self.truth()
     }
 
     fn outcomes(&self, state: &State, action: usize) -> Option<Vec<Outcome<State>>> {
