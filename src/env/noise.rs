@@ -465,10 +465,10 @@ fn pick(list: &[Outcome<State>], u: f64) -> State {
     list.last().expect("at least one outcome").state
 }
 
-/// The locations object `i` (truly at `true_pos`) may be reported on, given the observation
-/// being built `obs` (objects before `i` where they are reported, the others — `i` included —
-/// where they truly are): every location of the row with no object in `obs`, which excludes
-/// `true_pos`. Writes them in increasing order into `out` and returns their number (≥ 1, as
+/// The locations an object may be reported on, given the observation being built `obs`
+/// (objects before it where they are reported, the others — it included — where they truly
+/// are): every location of the row with no object in `obs`, which excludes the object's true
+/// one. Writes them in increasing order into `out` and returns their number (≥ 1, as
 /// M ≥ N + 1).
 fn sensor_candidates(task: Task, obs: &State, out: &mut [u8; MAX_LOCATIONS]) -> usize {
     let mut count = 0;

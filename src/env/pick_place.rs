@@ -765,9 +765,23 @@ impl PickPlace {
         }
     }
 
+    /// The lesson's step, without noise: `view` is the true state.
+    #[inline(always)]
+    fn step_lesson(&mut self, a: Action) -> Step<State> {
+        let next = transition(&self.view, a);
+        let reward = self.reward.reward(&self.view, a, &next);
+        self.view = next;
+        Step {
+            state: next,
+            reward,
+            terminated: is_done(&next),
+            truncated: false,
+        }
+    }
+
     /// The noisy step (see [`super::noise`]): the true next state drawn from the outcomes, the
-    /// reward and termination on the true transition, then the observation.
-    /// Also where an out-of-range action index panics, for both paths.
+    /// reward and termination on the true transition, then the observation. Also where an
+    /// out-of-range action index panics, for both paths.
     #[inline(never)]
     fn step_noisy(&mut self, action: usize) -> Step<State> {
         assert!(
@@ -775,6 +789,10 @@ impl PickPlace {
             "action index {action} out of range"
         );
         let a = Action::from_index(action);
+        if self.fast_limit != 0 {
+            // No noise, but `task` was replaced by a larger one after construction.
+            return self.step_lesson(a);
+        }
         let next = if self.noise.has_dynamics() {
             let u = self.rng.random::<f64>();
             noise::sample(
@@ -826,16 +844,7 @@ impl Env for PickPlace {
         if action >= self.fast_limit {
             return self.step_noisy(action);
         }
-        let a = Action::from_index(action);
-        let next = transition(&self.view, a);
-        let reward = self.reward.reward(&self.view, a, &next);
-        self.view = next;
-        Step {
-            state: next,
-            reward,
-            terminated: is_done(&next),
-            truncated: false,
-        }
+        self.step_lesson(Action::from_index(action))
     }
 
     /// The observation (the true state without sensor noise).
