@@ -493,9 +493,10 @@ impl OpenLoop {
         self.planned_at = None;
     }
 
-    /// The plan's action for step `t` (`t = 0` starts an episode).
+    /// The plan's action for step `t` (`t = 0`, or a step before the plan's, starts an
+    /// episode).
     pub fn act(&mut self, obs: &State, t: u32) -> Action {
-        if t == 0 {
+        if t == 0 || self.planned_at.is_some_and(|start| t < start) {
             self.start_episode();
         }
         let start = *self.planned_at.get_or_insert(t);
@@ -1074,6 +1075,40 @@ mod tests {
             optimal.stats.reused > 0,
             "starts with the same targets share a table"
         );
+    }
+
+    /// A pick that always fails (grasp = 1) on (1,3) from arm 1, object 2, target 3: the
+    /// open-loop plan (move to 2, pick, move to 3, place: lesson actions 4, 1, 5, 2) runs blind,
+    /// then stays on 3 (action 5); the replanner sees the failed pick at step 2 and replans at
+    /// every step from then on, picking again.
+    #[test]
+    fn open_loop_runs_blind_and_replan_counts_its_replans() {
+        let task = Task::new(1, 3).unwrap();
+        let noise: Noise = "grasp=1".parse().unwrap();
+        let start = st(task, &[1, 0, 2, 3]);
+        let mut env =
+            PickPlace::with_noise(task, RewardKind::Shaped, Encoding::Raw, noise).unwrap();
+        let mut open = OpenLoop::new(task, RewardKind::Shaped);
+        let mut replan = Replan::new(task, RewardKind::Shaped);
+        for (which, expected) in [(0, [4, 1, 5, 2, 5, 5]), (1, [4, 1, 1, 1, 1, 1])] {
+            env.set_state(start).unwrap();
+            let mut obs = start;
+            let mut numbers = Vec::new();
+            for t in 0..6 {
+                let a = if which == 0 {
+                    open.act(&obs, t)
+                } else {
+                    replan.act(&obs, t)
+                };
+                numbers.push(a.number());
+                obs = env.step(a.index()).state;
+            }
+            assert_eq!(numbers, expected, "policy {which}");
+        }
+        assert_eq!((replan.stats.searches, replan.stats.replans), (5, 4));
+        // A new episode (t = 0) plans afresh, which is no replan.
+        replan.act(&start, 0);
+        assert_eq!((replan.stats.searches, replan.stats.replans), (6, 4));
     }
 
     /// Simulated episodes of the optimal policy from one start agree with the exact numbers:
