@@ -40,4 +40,5 @@ pub mod report;
 pub mod run;
 pub mod seed;
 pub mod session;
+pub mod stochastic;
 pub mod train;
