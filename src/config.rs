@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::{Encoding, RewardKind, Task};
+use crate::env::{Encoding, Noise, PickPlace, RewardKind, Task};
 use crate::error::ConfigError;
 use crate::learner::dqn::{DqnSettings, Loss, ThresholdMethod};
 use crate::replay::hindsight::HindsightConfig;
@@ -68,6 +68,11 @@ pub struct EnvConfig {
     pub reward: RewardKind,
     /// Network input: `raw` (the lesson's state vector) or `one-hot`.
     pub encoding: Encoding,
+    /// PickPlace only: the uncertain world (`[env.noise]`: grasp failures, slips, noisy moves,
+    /// pushes, noisy sensors); absent or all zero is the lesson's deterministic task, and a
+    /// resolved config leaves it out.
+    #[serde(skip_serializing_if = "Noise::is_zero")]
+    pub noise: Noise,
 }
 
 impl Default for EnvConfig {
@@ -79,6 +84,7 @@ impl Default for EnvConfig {
             locations: 3,
             reward: RewardKind::Shaped,
             encoding: Encoding::Raw,
+            noise: Noise::default(),
         }
     }
 }
@@ -418,11 +424,31 @@ impl EnvConfig {
     fn validate(&self) -> Result<(), ConfigError> {
         match self.kind {
             EnvKind::PickPlace => {
-                Task::new(self.objects, self.locations)?;
+                self.noise
+                    .validate(Task::new(self.objects, self.locations)?)?;
             }
-            EnvKind::BitFlip => in_range("env.bits", self.bits, 1, 64)?,
+            EnvKind::BitFlip => {
+                in_range("env.bits", self.bits, 1, 64)?;
+                check(
+                    self.noise.is_zero(),
+                    "env.noise",
+                    &self.noise,
+                    "no noise: the bit-flip task has none",
+                )?;
+            }
         }
         Ok(())
+    }
+
+    /// The PickPlace environment this config describes, with its noise.
+    pub fn pick_place(&self) -> Result<PickPlace, ConfigError> {
+        let task = Task::new(self.objects, self.locations)?;
+        Ok(PickPlace::with_noise(
+            task,
+            self.reward,
+            self.encoding,
+            self.noise.clone(),
+        )?)
     }
 
     /// Length of the network input for this task and encoding.
@@ -831,6 +857,12 @@ mod tests {
             err("[evaluator]\nnum_episodes = 10000000000000").contains("evaluator.num_episodes")
         );
         assert!(err("[agent]\nloss = \"l1\"").contains("unknown variant `l1`"));
+        // Noise: probabilities, and none on the bit-flip task.
+        assert!(err("[env.noise]\ngrasp = 1.5").contains("noise.grasp = 1.5"));
+        assert!(
+            err("[env]\nkind = \"bit-flip\"\n[env.noise]\nmove = 0.1")
+                .contains("the bit-flip task has none")
+        );
         // Names are plain: a run folder never lands outside runs/.
         for name in ["..", "../../x", "/tmp/x", "a/b", "", ".hidden", "a\\\\b"] {
             let e = err(&format!("name = \"{name}\""));
@@ -867,6 +899,17 @@ mod tests {
             TrainConfig::preset("nope"),
             Err(ConfigError::UnknownPreset { .. })
         ));
+    }
+
+    /// A noisy task round-trips through TOML; a noise-free one writes no `[env.noise]`, so its
+    /// resolved config is what it was before noise existed.
+    #[test]
+    fn noise_is_written_only_when_there_is_some() {
+        let noisy = TrainConfig::from_toml("[env.noise]\ngrasp = 0.1\nmove = 0.2").unwrap();
+        assert_eq!(noisy.env.noise.grasp, 0.1);
+        assert_eq!(TrainConfig::from_toml(&noisy.to_toml()).unwrap(), noisy);
+        assert!(noisy.to_toml().contains("[env.noise]"));
+        assert!(!TrainConfig::default().to_toml().contains("noise"));
     }
 
     #[test]

@@ -54,6 +54,8 @@ pub enum ConfigError {
     },
     #[error(transparent)]
     Env(#[from] EnvError),
+    #[error(transparent)]
+    Noise(#[from] crate::env::noise::NoiseError),
     #[error("cannot parse the config: {0}")]
     Parse(String),
     #[error("unknown preset {name:?}: expected one of {known}")]

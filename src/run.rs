@@ -137,8 +137,12 @@ impl Agent {
 
     /// A PickPlace agent's environment; an error naming the kind for other agents.
     pub fn pick_place(&self) -> Result<PickPlace, CheckpointError> {
-        let env = &self.config.env;
-        Ok(PickPlace::new(self.task()?, env.reward, env.encoding))
+        self.task()?;
+        Ok(self
+            .config
+            .env
+            .pick_place()
+            .expect("the config was validated when loaded"))
     }
 
     /// The tensors as safetensors wants them: `layers.{l}.weight` (shape `[out, in]`, as

@@ -11,7 +11,7 @@ use rand::{Rng as _, RngCore as _};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Criterion, EnvKind, TrainConfig};
-use crate::env::{BitFlip, Env, GoalEnv, PickPlace, TimeLimit};
+use crate::env::{BitFlip, Env, GoalEnv, TimeLimit};
 use crate::error::ConfigError;
 use crate::eval::{EvalSummary, evaluate};
 use crate::learner::dqn::Dqn;
@@ -173,7 +173,7 @@ pub fn train<Err: From<ConfigError>>(
     config.validate()?;
     match config.env.kind {
         EnvKind::PickPlace => {
-            let env = PickPlace::new(config.task()?, config.env.reward, config.env.encoding);
+            let env = config.env.pick_place()?;
             train_env(config, env, stop, on)
         }
         EnvKind::BitFlip => {

@@ -63,6 +63,14 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let mut env = match &agent {
         Some(a) => {
             args.task.refuse("--agent")?;
+            if !a.env_config().noise.is_zero() {
+                bail!(
+                    "this agent was trained with noise ({}); eval measures agents against the \
+                     noise-free optimum and does not take noise yet: `pickplace sim --agent ...` \
+                     runs it under its noise, and its run's summary.json has its held-out figures",
+                    a.env_config().noise
+                );
+            }
             a.pick_place()?
         }
         None => PickPlace::new(

@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use crate::common::TaskArgs;
-use pickplace_rl::env::{Action, Encoding, PickPlace, RewardKind, State};
+use pickplace_rl::env::{Action, Encoding, Noise, PickPlace, RewardKind, State};
 use pickplace_rl::eval::{StepInfo, run_episode};
 use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
 use pickplace_rl::policy::{Greedy, Policy, Random};
@@ -44,6 +44,10 @@ pub struct SimArgs {
     /// agent's).
     #[arg(long, value_enum)]
     reward: Option<RewardKind>,
+    /// The uncertain world, e.g. grasp=0.1,slip=0.05,move=0.1,push=0.02,sensor=0.05 (default:
+    /// none, or the agent's); "none" runs an agent trained with noise without it.
+    #[arg(long)]
+    noise: Option<Noise>,
     /// Random policy only: draw among the valid actions (default: among all M + 2 actions).
     #[arg(long, conflicts_with_all = ["agent", "planner"])]
     valid_only: bool,
@@ -68,11 +72,17 @@ pub fn run(args: SimArgs) -> Result<()> {
             args.task.refuse("--agent")?;
             let mut env = agent.pick_place()?;
             env.reward = args.reward.unwrap_or(env.reward);
-            env
+            match &args.noise {
+                Some(noise) => {
+                    PickPlace::with_noise(env.task, env.reward, env.encoding, noise.clone())?
+                }
+                None => env,
+            }
         }
         None => {
             let task = args.task.task(Some((1, 3)))?;
-            PickPlace::new(task, args.reward.unwrap_or_default(), Encoding::Raw)
+            let noise = args.noise.clone().unwrap_or_default();
+            PickPlace::with_noise(task, args.reward.unwrap_or_default(), Encoding::Raw, noise)?
         }
     };
     let max_steps = max_steps_or_lesson(&args);
