@@ -17,11 +17,90 @@ use rand::Rng as _;
 
 use crate::seed;
 
+/// A version of the hand-written hot loops (see [`force_simd`]). The matrix products are not
+/// affected: matrixmultiply picks its own kernels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Simd {
+    /// Compiled for AVX-512F (x86-64).
+    Avx512,
+    /// Compiled for AVX2 + FMA (x86-64).
+    Avx2,
+    /// Compiled for the baseline target (SSE2 on x86-64); runs on every CPU.
+    Generic,
+}
+
+impl Simd {
+    /// Every version, best first.
+    pub const ALL: [Simd; 3] = [Simd::Avx512, Simd::Avx2, Simd::Generic];
+
+    /// Whether this CPU can run this version.
+    pub fn is_available(self) -> bool {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            #[cfg(target_arch = "x86_64")]
+            Simd::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            Simd::Avx512 | Simd::Avx2 => false,
+            Simd::Generic => true,
+        }
+    }
+
+    /// The best version this CPU has: what the loops run unless [`force_simd`] says otherwise.
+    pub fn detected() -> Simd {
+        if Simd::Avx512.is_available() {
+            Simd::Avx512
+        } else if Simd::Avx2.is_available() {
+            Simd::Avx2
+        } else {
+            Simd::Generic
+        }
+    }
+}
+
+/// A forced version the CPU cannot run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "this CPU cannot run the {0:?} version of the hot loops (it has {detected:?} at best)",
+    detected = Simd::detected()
+)]
+pub struct SimdUnavailable(pub Simd);
+
+thread_local! {
+    /// The calling thread's override of the detected version; `None`: detect.
+    static FORCED_SIMD: std::cell::Cell<Option<Simd>> = const { std::cell::Cell::new(None) };
+}
+
+/// Overrides, for the calling thread only, which version of the hand-written loops runs:
+/// `Some(version)` forces it, `None` returns to [`Simd::detected`]. For tests and benchmarks,
+/// so every version can be checked and timed on one machine (`pickplace bench --simd`); a
+/// version the CPU lacks is refused (running it would be undefined behaviour) and the setting
+/// stays as it was. Other threads, and runs that never call this, keep the detected version.
+pub fn force_simd(choice: Option<Simd>) -> Result<(), SimdUnavailable> {
+    if let Some(simd) = choice.filter(|s| !s.is_available()) {
+        return Err(SimdUnavailable(simd));
+    }
+    FORCED_SIMD.with(|f| f.set(choice));
+    Ok(())
+}
+
+/// The version the calling thread's hand-written loops run now: forced, else detected. Only
+/// ever a version [`Simd::is_available`] accepts.
+pub fn active_simd() -> Simd {
+    FORCED_SIMD
+        .with(std::cell::Cell::get)
+        .unwrap_or_else(Simd::detected)
+}
+
 /// Compiles `$generic` (an `#[inline(always)]` loop) for the baseline target and for AVX-512 and
-/// AVX2 + FMA, and picks the best the CPU has at run time. For the hand-written hot loops only
-/// (the matrix products are matrixmultiply's, which dispatches by itself). Rust never fuses a
-/// multiply and an add into an FMA on its own, and `sqrt` and `/` are exact in every width, so
-/// every version gives bit-identical results.
+/// AVX2 + FMA, and runs the version [`active_simd`] names: by default the best the CPU has.
+/// For the hand-written hot loops only (the matrix products are matrixmultiply's, which
+/// dispatches by itself). Rust never fuses a multiply and an add into an FMA on its own, and
+/// `sqrt` and `/` are exact in every width, so every version gives bit-identical results (the
+/// tests check each against a scalar reference, and against each other).
 macro_rules! simd_dispatch {
     ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $generic:ident) => {
         simd_dispatch! { $(#[$meta])* $vis fn $name($($arg: $ty),*) -> () => $generic }
@@ -39,15 +118,14 @@ macro_rules! simd_dispatch {
                 fn avx2($($arg: $ty),*) -> $ret {
                     $generic($($arg),*)
                 }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has the feature the function is compiled for.
-                    return unsafe { avx512($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: as above.
-                    return unsafe { avx2($($arg),*) };
+                match active_simd() {
+                    // SAFETY: `active_simd` names only versions the CPU has (detected, or
+                    // forced after `Simd::is_available` accepted it), and this one is compiled
+                    // for exactly the features `Simd::Avx512.is_available` checks.
+                    Simd::Avx512 => return unsafe { avx512($($arg),*) },
+                    // SAFETY: as above, for avx2 and fma.
+                    Simd::Avx2 => return unsafe { avx2($($arg),*) },
+                    Simd::Generic => {}
                 }
             }
             $generic($($arg),*)
@@ -142,13 +220,21 @@ impl Mlp {
 
     /// Forward pass of `batch` rows of `x` (`batch × inputs`, row-major); the outputs
     /// (`batch × outputs`) are `ws.output(batch)`. Keeps what `backward` needs in `ws`.
+    ///
+    /// # Panics
+    /// If `x` is not `batch × inputs` long, or `ws` was made for another network or for
+    /// smaller batches.
     pub fn forward(&self, x: &[f32], batch: usize, ws: &mut Workspace) {
-        debug_assert_eq!(x.len(), batch * self.inputs());
-        debug_assert!(batch <= ws.max_batch);
+        self.check_rows("Mlp::forward", "x", x.len(), batch, self.inputs());
+        self.check_workspace("Mlp::forward", ws, batch);
         let last = self.layers.len() - 1;
         for (l, layer) in self.layers.iter().enumerate() {
             let (before, after) = ws.acts.split_at_mut(l);
-            let input: &[f32] = if l == 0 { x } else { &before[l - 1] };
+            let input: &[f32] = if l == 0 {
+                x
+            } else {
+                &before[l - 1][..batch * layer.fan_in]
+            };
             let out = &mut after[0][..batch * layer.fan_out];
             affine(&self.params, layer, input, batch, out);
             if l < last {
@@ -159,7 +245,12 @@ impl Mlp {
 
     /// Gradient of a loss with respect to every parameter, written into `grads` (length
     /// `params.len()`), given `d_out = ∂loss/∂output` (`batch × outputs`), the same `x`, and
-    /// the workspace of the `forward` call on it.
+    /// the workspace of the `forward` call on it. (A workspace that last saw other rows gives
+    /// a wrong gradient, never a read outside its buffers.)
+    ///
+    /// # Panics
+    /// If `x` is not `batch × inputs` long, `d_out` not `batch × outputs`, `grads` not
+    /// `params.len()`, or `ws` was made for another network or for smaller batches.
     pub fn backward(
         &self,
         x: &[f32],
@@ -168,7 +259,15 @@ impl Mlp {
         d_out: &[f32],
         grads: &mut [f32],
     ) {
-        debug_assert_eq!(grads.len(), self.params.len());
+        self.check_rows("Mlp::backward", "x", x.len(), batch, self.inputs());
+        self.check_rows("Mlp::backward", "d_out", d_out.len(), batch, self.outputs());
+        assert!(
+            grads.len() == self.params.len(),
+            "Mlp::backward: grads has {} values, expected one per parameter ({})",
+            grads.len(),
+            self.params.len()
+        );
+        self.check_workspace("Mlp::backward", ws, batch);
         let Workspace { acts, deltas, .. } = ws;
         let top = self.layers.len() - 1;
         for l in (0..=top).rev() {
@@ -187,15 +286,23 @@ impl Mlp {
             };
             // dW = inputᵀ · delta   (fan_in × fan_out)
             let dw = &mut grads[layer.weight.clone()];
-            gemm(
-                layer.fan_in,
-                batch,
-                layer.fan_out,
-                (input.as_ptr(), 1, layer.fan_in as isize),
-                (delta.as_ptr(), layer.fan_out as isize, 1),
-                0.0,
-                (dw.as_mut_ptr(), layer.fan_out as isize, 1),
-            );
+            // SAFETY: A = inputᵀ (fan_in × batch, strides 1 and fan_in) lies in `input`, exactly
+            // batch · fan_in values (x by the check above, else sliced so): its last element is
+            // at (fan_in − 1) + (batch − 1) · fan_in. B = delta (batch × fan_out, strides
+            // fan_out and 1) is exactly batch · fan_out values (sliced above; d_out checked).
+            // C = dW (fan_in × fan_out, row-major) is the weight range, fan_in · fan_out values
+            // by `Mlp::zeros`. C is a `&mut` borrow, so it overlaps neither A nor B.
+            unsafe {
+                gemm(
+                    layer.fan_in,
+                    batch,
+                    layer.fan_out,
+                    (input.as_ptr(), 1, layer.fan_in as isize),
+                    (delta.as_ptr(), layer.fan_out as isize, 1),
+                    0.0,
+                    (dw.as_mut_ptr(), layer.fan_out as isize, 1),
+                );
+            }
             // db = column sums of delta
             column_sums(delta, &mut grads[layer.bias.clone()]);
             if l == 0 {
@@ -203,26 +310,35 @@ impl Mlp {
             }
             // d(input) = delta · Wᵀ, then through the ReLU of the layer below.
             let next = &mut lower[l - 1][..batch * layer.fan_in];
-            gemm(
-                batch,
-                layer.fan_out,
-                layer.fan_in,
-                (delta.as_ptr(), layer.fan_out as isize, 1),
-                (
-                    self.params[layer.weight.clone()].as_ptr(),
-                    1,
-                    layer.fan_out as isize,
-                ),
-                0.0,
-                (next.as_mut_ptr(), layer.fan_in as isize, 1),
-            );
+            let w = &self.params[layer.weight.clone()];
+            // SAFETY: A = delta (batch × fan_out, row-major) is exactly batch · fan_out values.
+            // B = Wᵀ (fan_out × fan_in, strides 1 and fan_out) lies in `w`, fan_in · fan_out
+            // values by `Mlp::zeros`: its last element is at (fan_out − 1) + (fan_in − 1) ·
+            // fan_out. C = next (batch × fan_in, row-major) is exactly batch · fan_in values and
+            // a `&mut` borrow, so it overlaps neither A nor B.
+            unsafe {
+                gemm(
+                    batch,
+                    layer.fan_out,
+                    layer.fan_in,
+                    (delta.as_ptr(), layer.fan_out as isize, 1),
+                    (w.as_ptr(), 1, layer.fan_out as isize),
+                    0.0,
+                    (next.as_mut_ptr(), layer.fan_in as isize, 1),
+                );
+            }
             relu_backward(next, input);
         }
     }
 
     /// Q-values of one observation into `out` (length `outputs`) without a workspace: the
     /// greedy-action path. Faster than sgemm's packing at batch 1; see [`axpy_layer`].
+    ///
+    /// # Panics
+    /// If `x` is not `inputs` long or `out` not `outputs`.
     pub fn forward_one(&self, x: &[f32], scratch: &mut [Vec<f32>; 2], out: &mut [f32]) {
+        self.check_rows("Mlp::forward_one", "x", x.len(), 1, self.inputs());
+        self.check_rows("Mlp::forward_one", "out", out.len(), 1, self.outputs());
         let last = self.layers.len() - 1;
         let [a, b] = scratch;
         a.clear();
@@ -237,6 +353,34 @@ impl Mlp {
             std::mem::swap(a, b);
         }
         out.copy_from_slice(a);
+    }
+
+    /// Panics unless a buffer `name` of `len` values holds `batch` rows of `width`.
+    #[inline]
+    fn check_rows(&self, caller: &str, name: &str, len: usize, batch: usize, width: usize) {
+        assert!(
+            batch.checked_mul(width) == Some(len),
+            "{caller}: {name} has {len} values, expected {batch} row(s) × {width} = {} for the \
+             {:?} network",
+            batch.saturating_mul(width),
+            self.sizes
+        );
+    }
+
+    /// Panics unless `ws` was made for this network's widths and batches of `batch` rows.
+    #[inline]
+    fn check_workspace(&self, caller: &str, ws: &Workspace, batch: usize) {
+        assert!(
+            ws.sizes == self.sizes,
+            "{caller}: the workspace was made for a {:?} network, not this {:?} one",
+            ws.sizes,
+            self.sizes
+        );
+        assert!(
+            batch <= ws.max_batch,
+            "{caller}: batch {batch} > the workspace's max batch {}",
+            ws.max_batch
+        );
     }
 }
 
@@ -323,30 +467,47 @@ fn regularized_sq_norm_generic(g: &[f32], p: &[f32], l2: f32) -> f32 {
     total + acc.iter().sum::<f32>()
 }
 
-/// out = input · W + b for `batch` rows.
+/// out = input · W + b for the first `batch` rows of `input` into the first `batch` rows of
+/// `out`.
 fn affine(params: &[f32], layer: &Layer, input: &[f32], batch: usize, out: &mut [f32]) {
+    let input = &input[..batch * layer.fan_in];
+    let out = &mut out[..batch * layer.fan_out];
+    let w = &params[layer.weight.clone()];
     let bias = &params[layer.bias.clone()];
     for row in out.chunks_exact_mut(layer.fan_out) {
         row.copy_from_slice(bias);
     }
-    gemm(
-        batch,
-        layer.fan_in,
-        layer.fan_out,
-        (input.as_ptr(), layer.fan_in as isize, 1),
-        (
-            params[layer.weight.clone()].as_ptr(),
-            layer.fan_out as isize,
-            1,
-        ),
-        1.0,
-        (out.as_mut_ptr(), layer.fan_out as isize, 1),
-    );
+    // SAFETY: A = input (batch × fan_in, row-major) and C = out (batch × fan_out, row-major)
+    // are sliced to exactly those sizes just above; B = W (fan_in × fan_out, row-major) is the
+    // weight range, fan_in · fan_out values by `Mlp::zeros`. C is a `&mut` borrow, so it
+    // overlaps neither A nor B.
+    unsafe {
+        gemm(
+            batch,
+            layer.fan_in,
+            layer.fan_out,
+            (input.as_ptr(), layer.fan_in as isize, 1),
+            (w.as_ptr(), layer.fan_out as isize, 1),
+            1.0,
+            (out.as_mut_ptr(), layer.fan_out as isize, 1),
+        );
+    }
 }
 
-/// C (m × n) = A (m × k) · B (k × n) + beta · C, each given as (pointer, row stride, column
-/// stride). Callers pass slices that cover the strided extents.
-fn gemm(
+/// C (m × n) = A (m × k) · B (k × n) + beta · C, each matrix given as (pointer, row stride,
+/// column stride): matrixmultiply's `sgemm` with α = 1.
+///
+/// # Safety
+/// - For every i < m and p < k, `a.0 + i·a.1 + p·a.2` points to an initialised `f32` that
+///   may be read during the call; likewise `b.0 + p·b.1 + j·b.2` for p < k, j < n.
+/// - For every i < m and j < n, `c.0 + i·c.1 + j·c.2` points to an `f32` that may be read
+///   and written during the call (initialised unless `beta` is 0), and no two such (i, j)
+///   share an element.
+/// - C overlaps neither A nor B.
+///
+/// With non-negative strides, a slice covers a rows × cols matrix when its length is at least
+/// (rows − 1) · row stride + (cols − 1) · column stride + 1 (and rows, cols > 0).
+unsafe fn gemm(
     m: usize,
     k: usize,
     n: usize,
@@ -355,8 +516,8 @@ fn gemm(
     beta: f32,
     c: (*mut f32, isize, isize),
 ) {
-    // SAFETY: every caller derives the pointers from slices of at least m·k, k·n and m·n
-    // elements laid out with exactly these strides (checked by the gradient tests).
+    // SAFETY: sgemm reads A and B and writes C exactly at the offsets this function's
+    // caller vouches for (see `# Safety`).
     unsafe {
         matrixmultiply::sgemm(
             m, k, n, 1.0, a.0, a.1, a.2, b.0, b.1, b.2, beta, c.0, c.1, c.2,
@@ -408,6 +569,8 @@ impl Drop for FlushSubnormals {
 /// Buffers for forward and backward passes of up to `max_batch` rows, allocated once.
 #[derive(Clone, Debug)]
 pub struct Workspace {
+    /// Layer widths of the network it was made for.
+    sizes: Vec<usize>,
     max_batch: usize,
     /// Post-activation output of each layer (the last one holds the Q-values).
     acts: Vec<Vec<f32>>,
@@ -427,6 +590,7 @@ impl Workspace {
             .map(|&w| vec![0.0; w * max_batch])
             .collect();
         Workspace {
+            sizes: net.sizes.clone(),
             max_batch,
             acts,
             deltas,
@@ -434,9 +598,16 @@ impl Workspace {
     }
 
     /// The outputs of the last forward pass (`batch × outputs`).
+    ///
+    /// # Panics
+    /// If `batch` is larger than the workspace's max batch.
     pub fn output(&self, batch: usize) -> &[f32] {
-        let last = self.acts.last().unwrap();
-        &last[..batch * (last.len() / self.max_batch)]
+        assert!(
+            batch <= self.max_batch,
+            "Workspace::output: batch {batch} > the workspace's max batch {}",
+            self.max_batch
+        );
+        &self.acts.last().unwrap()[..batch * self.sizes.last().unwrap()]
     }
 }
 
@@ -511,6 +682,10 @@ impl Adam {
     /// One step on `params` with `grads`, segment by segment (parameters outside every
     /// segment do not move). With `target = Some((target_params, tau))` the same loop also
     /// moves the target network: target ← tau · params + (1 − tau) · target.
+    ///
+    /// # Panics
+    /// If `params`, `grads` or the target's parameters are not as long as the moments, or a
+    /// segment reaches past them.
     pub fn step(
         &mut self,
         params: &mut [f32],
@@ -518,6 +693,21 @@ impl Adam {
         segments: &[Segment],
         mut target: Option<(&mut [f32], f32)>,
     ) {
+        let n = self.m.len();
+        assert!(
+            params.len() == n && grads.len() == n && self.v.len() == n,
+            "Adam::step: {} parameters and {} gradients for moments of {n} and {}",
+            params.len(),
+            grads.len(),
+            self.v.len()
+        );
+        if let Some((tp, _)) = &target {
+            assert!(
+                tp.len() == n,
+                "Adam::step: {} target parameters, expected {n}",
+                tp.len()
+            );
+        }
         self.t += 1;
         let t = self.t.min(i32::MAX as u64) as i32;
         let mut k = AdamStep {
@@ -615,8 +805,10 @@ mod tests {
     use proptest::prelude::*;
 
     /// The network in f64 with plain loops: the reference the fast path is checked against.
-    fn reference_forward(net: &Mlp, params: &[f64], x: &[f64]) -> Vec<f64> {
+    /// Also returns the ReLU pattern: `z > 0` for every hidden pre-activation z, layer by layer.
+    fn reference_forward(net: &Mlp, params: &[f64], x: &[f64]) -> (Vec<f64>, Vec<bool>) {
         let mut a = x.to_vec();
+        let mut pattern = Vec::new();
         let last = net.layers().len() - 1;
         for (l, layer) in net.layers().iter().enumerate() {
             let mut out = vec![0.0; layer.fan_out];
@@ -625,16 +817,300 @@ mod tests {
                 for k in 0..layer.fan_in {
                     s += params[layer.weight.start + k * layer.fan_out + j] * a[k];
                 }
+                if l < last {
+                    pattern.push(s > 0.0);
+                }
                 *o = if l < last { s.max(0.0) } else { s };
             }
             a = out;
         }
-        a
+        (a, pattern)
+    }
+
+    /// What a gradient check found.
+    #[derive(Debug)]
+    struct GradientCheck {
+        /// The fast gradient (empty when the case was skipped).
+        grads: Vec<f32>,
+        /// Parameters not compared: their ±h step moves a hidden pre-activation across the
+        /// ReLU kink, where the loss has no derivative to take a finite difference of.
+        kinks: Vec<usize>,
+    }
+
+    /// Backward's gradient of loss = Σ c ⊙ Q over a batch against central finite differences
+    /// (step h = 1e-6) of the f64 reference network, within 1e-3 + 1e-3 · |numeric| (f32 sums
+    /// against f64 ones, for values of order 1).
+    ///
+    /// Kinks: while the ReLU pattern stays the same, every pre-activation is linear in any one
+    /// parameter (each parameter enters one layer once), so the loss is too, and the central
+    /// difference is exact up to rounding. A parameter whose pattern at p − h or p + h differs
+    /// from the one at p crosses a kink inside the step and is skipped (listed in `kinks`), so
+    /// the check is exact and deterministic instead of failing for the rare draw with a
+    /// pre-activation within ~1e-6 of 0. When f32 and f64 disagree on the pattern at p itself
+    /// (a pre-activation within f32 rounding of 0), the whole case is skipped: `Ok(None)`.
+    fn check_gradients(
+        seed: u64,
+        inputs: usize,
+        hidden: usize,
+        outputs: usize,
+        batch: usize,
+    ) -> Result<Option<GradientCheck>, String> {
+        let mut rng = seed::stream(seed, seed::Stream::Init);
+        let mut net = Mlp::new(&[inputs, hidden, hidden + 1, outputs], &mut rng);
+        // Random biases too: with zero biases a dead unit feeds an exact 0 into the next
+        // layer, putting its pre-activation on the ReLU kink.
+        for p in &mut net.params {
+            *p = rng.random_range(-1.0..1.0);
+        }
+        let x: Vec<f32> = (0..batch * inputs)
+            .map(|_| rng.random_range(-2.0..2.0))
+            .collect();
+        let c: Vec<f32> = (0..batch * outputs)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let mut ws = Workspace::new(&net, batch);
+        net.forward(&x, batch, &mut ws);
+        let mut grads = vec![0.0; net.params.len()];
+        net.backward(&x, batch, &mut ws, &c, &mut grads);
+
+        let p64: Vec<f64> = net.params.iter().map(|&p| p as f64).collect();
+        let x64: Vec<f64> = x.iter().map(|&v| v as f64).collect();
+        let loss = |p: &[f64]| -> (f64, Vec<bool>) {
+            let mut pattern = Vec::new();
+            let mut total = 0.0;
+            for b in 0..batch {
+                let (q, pat) = reference_forward(&net, p, &x64[b * inputs..(b + 1) * inputs]);
+                total += q
+                    .iter()
+                    .zip(&c[b * outputs..])
+                    .map(|(q, &c)| q * c as f64)
+                    .sum::<f64>();
+                pattern.extend(pat);
+            }
+            (total, pattern)
+        };
+        let (_, base) = loss(&p64);
+        let fast_pattern: Vec<bool> = (0..batch)
+            .flat_map(|b| {
+                let ws = &ws;
+                (0..2).flat_map(move |l| {
+                    let w = ws.sizes[l + 1];
+                    ws.acts[l][b * w..(b + 1) * w].iter().map(|&a| a > 0.0)
+                })
+            })
+            .collect();
+        if fast_pattern != base {
+            return Ok(None);
+        }
+        let h = 1e-6;
+        let mut kinks = Vec::new();
+        for i in 0..p64.len() {
+            let (mut plus, mut minus) = (p64.clone(), p64.clone());
+            plus[i] += h;
+            minus[i] -= h;
+            let ((up, up_pattern), (down, down_pattern)) = (loss(&plus), loss(&minus));
+            if up_pattern != base || down_pattern != base {
+                kinks.push(i);
+                continue;
+            }
+            let numeric = (up - down) / (2.0 * h);
+            let tol = 1e-3 + 1e-3 * numeric.abs();
+            if (grads[i] as f64 - numeric).abs() >= tol {
+                return Err(format!(
+                    "seed {seed}, {inputs}-{hidden}-{}-{outputs}, batch {batch}, param {i}: \
+                     backward {} vs numeric {numeric}",
+                    hidden + 1,
+                    grads[i]
+                ));
+            }
+        }
+        Ok(Some(GradientCheck { grads, kinks }))
+    }
+
+    /// The sgemm forward pass, the batch-1 path and the f64 reference agree within 1e-4 (f32
+    /// against f64 sums of ≤ 40 terms of order 1: a few f32 ulps of the largest). Returns the
+    /// sgemm outputs then the batch-1 ones.
+    fn check_forward_paths(seed: u64, sizes: &[usize], batch: usize) -> Result<Vec<f32>, String> {
+        let mut rng = seed::stream(seed, seed::Stream::Init);
+        let net = Mlp::new(sizes, &mut rng);
+        let (n_in, n_out) = (net.inputs(), net.outputs());
+        let x: Vec<f32> = (0..batch * n_in)
+            .map(|_| rng.random_range(-3.0..3.0))
+            .collect();
+        let mut ws = Workspace::new(&net, batch + 2);
+        net.forward(&x, batch, &mut ws);
+        let mut seen = ws.output(batch).to_vec();
+        let mut scratch = [Vec::new(), Vec::new()];
+        let mut one = vec![0.0; n_out];
+        let p64: Vec<f64> = net.params.iter().map(|&p| p as f64).collect();
+        for b in 0..batch {
+            let row = &x[b * n_in..(b + 1) * n_in];
+            net.forward_one(row, &mut scratch, &mut one);
+            let row64: Vec<f64> = row.iter().map(|&v| v as f64).collect();
+            let (reference, _) = reference_forward(&net, &p64, &row64);
+            for j in 0..n_out {
+                let fast = ws.output(batch)[b * n_out + j];
+                if (fast - one[j]).abs() >= 1e-4 || (fast as f64 - reference[j]).abs() >= 1e-4 {
+                    return Err(format!(
+                        "seed {seed}, {sizes:?}, row {b} of {batch}, output {j}: sgemm {fast}, \
+                         batch-1 {}, reference {}",
+                        one[j], reference[j]
+                    ));
+                }
+            }
+            seen.extend_from_slice(&one);
+        }
+        Ok(seen)
+    }
+
+    /// `got` is within `tol` of `want`, or an error naming `what` and where.
+    fn close(what: &str, i: usize, got: f32, want: f64, tol: f64) -> Result<(), String> {
+        if (got as f64 - want).abs() <= tol {
+            Ok(())
+        } else {
+            Err(format!(
+                "{what}[{i}]: {got} vs reference {want} (tolerance {tol:e})"
+            ))
+        }
+    }
+
+    /// Each hand-written loop on random data of length `n` against a plain scalar reference
+    /// (f64 where it rounds), with these tolerances:
+    /// - `relu`, `relu_backward`: exact (a max and a select do not round);
+    /// - `axpy_layer` (x · W over 5 rows) and `column_sums` (over 7 rows): 1e-5 · (1 + Σ|terms|),
+    ///   some f32 ulps of the sum's magnitude;
+    /// - `regularized_sq_norm`: relative 1e-5 (n ≤ ~1,000 squares, all positive);
+    /// - Adam with and without the target: 1e-6 · (1 + |value|) for parameters, moments and
+    ///   target (a few ulps of values of order 1; the step itself is lr-small).
+    ///
+    /// Returns every output, for comparing versions bit for bit.
+    fn check_loops(seed: u64, n: usize) -> Result<Vec<f32>, String> {
+        let mut rng = seed::stream(seed, seed::Stream::Init);
+        let mut draw = |len: usize, lo: f32, hi: f32| -> Vec<f32> {
+            (0..len)
+                .map(|i| match i % 11 {
+                    3 => 0.0, // exact zeros: ReLU's dead units, axpy's skipped rows
+                    _ => rng.random_range(lo..hi),
+                })
+                .collect()
+        };
+        let mut seen = Vec::new();
+
+        let mut x = draw(n, -2.0, 2.0);
+        let orig = x.clone();
+        relu(&mut x);
+        for (i, (&got, &o)) in x.iter().zip(&orig).enumerate() {
+            let want = if o > 0.0 { o } else { 0.0 };
+            if got != want {
+                return Err(format!("relu[{i}] of {o}: {got}, expected {want}"));
+            }
+        }
+        seen.extend_from_slice(&x);
+
+        let (mut d, a) = (draw(n, -1.0, 1.0), draw(n, -1.0, 1.0));
+        let d0 = d.clone();
+        relu_backward(&mut d, &a);
+        for i in 0..n {
+            let want = if a[i] > 0.0 { d0[i] } else { 0.0 };
+            if d[i] != want {
+                return Err(format!("relu_backward[{i}]: {}, expected {want}", d[i]));
+            }
+        }
+        seen.extend_from_slice(&d);
+
+        let rows = 5;
+        let (w, xin, mut y) = (
+            draw(rows * n, -1.0, 1.0),
+            draw(rows, -2.0, 2.0),
+            draw(n, -1.0, 1.0),
+        );
+        let y0 = y.clone();
+        axpy_layer(&w, &xin, &mut y);
+        for j in 0..n {
+            let terms = (0..rows).map(|k| xin[k] as f64 * w[k * n + j] as f64);
+            let want = y0[j] as f64 + terms.clone().sum::<f64>();
+            let mag = y0[j].abs() as f64 + terms.map(f64::abs).sum::<f64>();
+            close("axpy_layer", j, y[j], want, 1e-5 * (1.0 + mag))?;
+        }
+        seen.extend_from_slice(&y);
+
+        let rows = 7;
+        let m = draw(rows * n, -3.0, 3.0);
+        let mut sums = vec![f32::NAN; n];
+        column_sums(&m, &mut sums);
+        for j in 0..n {
+            let col = (0..rows).map(|r| m[r * n + j] as f64);
+            let mag = col.clone().map(f64::abs).sum::<f64>();
+            close("column_sums", j, sums[j], col.sum(), 1e-5 * (1.0 + mag))?;
+        }
+        seen.extend_from_slice(&sums);
+
+        let (g, p) = (draw(n, -1.0, 1.0), draw(n, -1.0, 1.0));
+        let l2 = 0.01f32;
+        let got = regularized_sq_norm(&g, &p, l2);
+        let want: f64 = (0..n)
+            .map(|i| (g[i] as f64 + l2 as f64 * p[i] as f64).powi(2))
+            .sum();
+        close("regularized_sq_norm", 0, got, want, 1e-5 * want)?;
+        seen.push(got);
+
+        // Adam at step 3 with clipping and L2, moments of the size a few steps leave.
+        let (b1, b2) = (0.9f32, 0.999f32);
+        let k = AdamStep {
+            beta1: b1,
+            beta2: b2,
+            c1: 1.0 / (1.0 - b1.powi(3)),
+            c2: 1.0 / (1.0 - b2.powi(3)),
+            learn_rate: 1e-2,
+            epsilon: 1e-8,
+            l2: 1e-3,
+            scale: 0.7,
+            tau: 0.05,
+        };
+        let (m0, v0) = (draw(n, -0.1, 0.1), draw(n, 0.0, 0.01));
+        let t0 = draw(n, -1.0, 1.0);
+        let reference = |i: usize| -> (f64, f64, f64, f64) {
+            let f = |v: f32| v as f64;
+            let gi = f(k.scale) * (f(g[i]) + f(k.l2) * f(p[i]));
+            let mut mi = f(b1) * f(m0[i]) + (1.0 - f(b1)) * gi;
+            let mut vi = f(b2) * f(v0[i]) + (1.0 - f(b2)) * gi * gi;
+            if mi.abs() < MOMENT_FLOOR as f64 {
+                mi = 0.0;
+            }
+            if vi < MOMENT_FLOOR as f64 {
+                vi = 0.0;
+            }
+            let pi =
+                f(p[i]) - f(k.learn_rate) * (mi * f(k.c1)) / ((vi * f(k.c2)).sqrt() + f(k.epsilon));
+            let ti = f(k.tau) * pi + (1.0 - f(k.tau)) * f(t0[i]);
+            (pi, mi, vi, ti)
+        };
+        let tol = |v: f64| 1e-6 * (1.0 + v.abs());
+        for with_target in [false, true] {
+            let (mut p1, mut m1, mut v1, mut t1) = (p.clone(), m0.clone(), v0.clone(), t0.clone());
+            if with_target {
+                adam_with_target(&mut p1, &g, &mut m1, &mut v1, &mut t1, k);
+            } else {
+                adam_plain(&mut p1, &g, &mut m1, &mut v1, k);
+            }
+            for i in 0..n {
+                let (pi, mi, vi, ti) = reference(i);
+                close("adam p", i, p1[i], pi, tol(pi))?;
+                close("adam m", i, m1[i], mi, tol(mi))?;
+                close("adam v", i, v1[i], vi, tol(vi))?;
+                if with_target {
+                    close("adam target", i, t1[i], ti, tol(ti))?;
+                } else if t1 != t0 {
+                    return Err("adam_plain moved the target".into());
+                }
+            }
+            seen.extend(p1.iter().chain(&m1).chain(&v1).chain(&t1));
+        }
+        Ok(seen)
     }
 
     proptest! {
-        /// Backward's gradient of loss = Σ c ⊙ Q over a batch equals central finite differences
-        /// of the f64 reference network (step 1e-6; a ReLU kink inside ±1e-6 is improbable).
+        /// See [`check_gradients`]; under the detected SIMD version.
         #[test]
         fn gradients_match_finite_differences(
             seed in any::<u64>(),
@@ -643,63 +1119,191 @@ mod tests {
             outputs in 1usize..5,
             batch in 1usize..5,
         ) {
-            let mut rng = seed::stream(seed, seed::Stream::Init);
-            let mut net = Mlp::new(&[inputs, hidden, hidden + 1, outputs], &mut rng);
-            // Random biases too: with zero biases a dead unit feeds an exact 0 into the next
-            // layer, putting its pre-activation on the ReLU kink.
-            for p in &mut net.params {
-                *p = rng.random_range(-1.0..1.0);
-            }
-            let x: Vec<f32> = (0..batch * inputs).map(|_| rng.random_range(-2.0..2.0)).collect();
-            let c: Vec<f32> = (0..batch * outputs).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let mut ws = Workspace::new(&net, batch);
-            net.forward(&x, batch, &mut ws);
-            let d_out = c.clone();
-            let mut grads = vec![0.0; net.params.len()];
-            net.backward(&x, batch, &mut ws, &d_out, &mut grads);
-
-            let p64: Vec<f64> = net.params.iter().map(|&p| p as f64).collect();
-            let x64: Vec<f64> = x.iter().map(|&v| v as f64).collect();
-            let loss = |p: &[f64]| -> f64 {
-                (0..batch).map(|b| {
-                    let q = reference_forward(&net, p, &x64[b * inputs..(b + 1) * inputs]);
-                    q.iter().zip(&c[b * outputs..]).map(|(q, &c)| q * c as f64).sum::<f64>()
-                }).sum()
-            };
-            let h = 1e-6;
-            for i in 0..p64.len() {
-                let (mut plus, mut minus) = (p64.clone(), p64.clone());
-                plus[i] += h;
-                minus[i] -= h;
-                let numeric = (loss(&plus) - loss(&minus)) / (2.0 * h);
-                let tol = 1e-3 + 1e-3 * numeric.abs();
-                prop_assert!((grads[i] as f64 - numeric).abs() < tol,
-                    "param {i}: backward {} vs numeric {numeric}", grads[i]);
-            }
+            check_gradients(seed, inputs, hidden, outputs, batch).map_err(TestCaseError::fail)?;
         }
 
-        /// The sgemm forward, the batch-1 path and the f64 reference agree.
+        /// See [`check_forward_paths`]; under the detected SIMD version.
         #[test]
         fn forward_paths_agree(seed in any::<u64>(), batch in 1usize..9) {
-            let mut rng = seed::stream(seed, seed::Stream::Init);
-            let net = Mlp::new(&[5, 16, 9, 4], &mut rng);
-            let x: Vec<f32> = (0..batch * 5).map(|_| rng.random_range(-3.0..3.0)).collect();
-            let mut ws = Workspace::new(&net, 8);
-            net.forward(&x, batch, &mut ws);
-            let mut scratch = [Vec::new(), Vec::new()];
-            let mut one = [0.0; 4];
-            let p64: Vec<f64> = net.params.iter().map(|&p| p as f64).collect();
-            for b in 0..batch {
-                let row = &x[b * 5..(b + 1) * 5];
-                net.forward_one(row, &mut scratch, &mut one);
-                let reference = reference_forward(&net, &p64, &row.iter().map(|&v| v as f64).collect::<Vec<_>>());
-                for j in 0..4 {
-                    let fast = ws.output(batch)[b * 4 + j];
-                    prop_assert!((fast - one[j]).abs() < 1e-4);
-                    prop_assert!((fast as f64 - reference[j]).abs() < 1e-4);
+            check_forward_paths(seed, &[5, 16, 9, 4], batch).map_err(TestCaseError::fail)?;
+        }
+
+        /// See [`check_loops`]; under the detected SIMD version.
+        #[test]
+        fn loops_match_the_scalar_reference(seed in any::<u64>(), n in 1usize..300) {
+            check_loops(seed, n).map_err(TestCaseError::fail)?;
+        }
+    }
+
+    /// The draw proptest once found failing (`gradients_match_finite_differences` on the code
+    /// before kinks were skipped: "param 16: backward 0 vs numeric 0.0372"): parameter 16, W₂
+    /// from hidden unit 1 to unit 0 of the second layer, moves that unit's pre-activation
+    /// across 0 within ±1e-6. The check must skip it and pass on the rest.
+    #[test]
+    fn gradient_check_skips_a_parameter_whose_step_crosses_a_relu_kink() {
+        let check = check_gradients(1475471292003217327, 1, 5, 3, 2)
+            .unwrap()
+            .expect("f32 and f64 agree on the ReLU pattern of this draw");
+        assert!(check.kinks.contains(&16), "kinks found: {:?}", check.kinks);
+        assert!(
+            check.kinks.len() < check.grads.len() / 4,
+            "{:?}",
+            check.kinks
+        );
+    }
+
+    /// Every version of the hand-written loops (AVX-512, AVX2 + FMA, generic), forced in turn
+    /// on this thread, passes the numeric checks — forward passes, gradients against finite
+    /// differences, and each loop against its scalar reference, with the tolerances stated at
+    /// each check — on sizes that exercise full vectors and remainders. A version the CPU lacks
+    /// is skipped with a message. The versions also agree with each other bit for bit, as the
+    /// module doc claims (no FMA contraction, exact sqrt and division).
+    #[test]
+    fn every_simd_version_passes_the_numeric_checks() {
+        let mut results: Vec<(Simd, Vec<u32>)> = Vec::new();
+        for simd in Simd::ALL {
+            if let Err(e) = force_simd(Some(simd)) {
+                println!("skipping the {simd:?} version: {e}");
+                assert!(!simd.is_available() && active_simd() == Simd::detected());
+                continue;
+            }
+            assert_eq!(active_simd(), simd);
+            let mut seen = Vec::new();
+            for n in [1, 7, 8, 15, 16, 17, 31, 33, 64, 100, 1031] {
+                for seed in 0..3 {
+                    let out = check_loops(seed, n).unwrap_or_else(|e| panic!("{simd:?}: {e}"));
+                    seen.extend(out);
                 }
             }
+            for (sizes, batch) in [
+                (&[5, 16, 9, 4][..], 3),
+                (&[6, 64, 64, 8][..], 5),
+                (&[6, 33, 70, 8][..], 2),
+            ] {
+                for seed in 0..3 {
+                    let out = check_forward_paths(seed, sizes, batch)
+                        .unwrap_or_else(|e| panic!("{simd:?}: {e}"));
+                    seen.extend(out);
+                }
+            }
+            for (inputs, hidden, outputs, batch) in [(1, 5, 3, 2), (5, 6, 4, 4), (3, 24, 5, 6)] {
+                for seed in [0, 1, 1475471292003217327] {
+                    let check = check_gradients(seed, inputs, hidden, outputs, batch)
+                        .unwrap_or_else(|e| panic!("{simd:?}: {e}"));
+                    seen.extend(check.map_or(Vec::new(), |c| c.grads));
+                }
+            }
+            results.push((simd, seen.iter().map(|v| v.to_bits()).collect()));
         }
+        force_simd(None).unwrap();
+        assert_eq!(active_simd(), Simd::detected());
+        let generic = &results.last().expect("the generic version always runs").1;
+        assert_eq!(results.last().unwrap().0, Simd::Generic);
+        for (simd, bits) in &results {
+            assert!(
+                bits == generic,
+                "{simd:?} differs from the generic version in some bits"
+            );
+        }
+    }
+
+    #[test]
+    fn forcing_a_version_is_per_thread_and_refuses_what_the_cpu_lacks() {
+        force_simd(Some(Simd::Generic)).unwrap();
+        assert_eq!(active_simd(), Simd::Generic);
+        std::thread::spawn(|| assert_eq!(active_simd(), Simd::detected()))
+            .join()
+            .unwrap();
+        for simd in Simd::ALL {
+            assert_eq!(force_simd(Some(simd)).is_ok(), simd.is_available());
+        }
+        force_simd(None).unwrap();
+        assert_eq!(active_simd(), Simd::detected());
+        assert!(Simd::Generic.is_available() && Simd::detected().is_available());
+    }
+
+    fn small_net() -> (Mlp, Workspace) {
+        let net = Mlp::new(&[6, 4, 3], &mut seed::stream(0, seed::Stream::Init));
+        let ws = Workspace::new(&net, 2);
+        (net, ws)
+    }
+
+    #[test]
+    #[should_panic(expected = "Mlp::forward: x has 11 values, expected 2 row(s) × 6 = 12")]
+    fn forward_refuses_a_short_input() {
+        let (net, mut ws) = small_net();
+        net.forward(&[0.0; 11], 2, &mut ws);
+    }
+
+    #[test]
+    #[should_panic(expected = "Mlp::forward: batch 3 > the workspace's max batch 2")]
+    fn forward_refuses_a_batch_larger_than_the_workspace() {
+        let (net, mut ws) = small_net();
+        net.forward(&[0.0; 18], 3, &mut ws);
+    }
+
+    #[test]
+    #[should_panic(
+        expected = "Mlp::forward: the workspace was made for a [6, 2, 3] network, not this [6, 4, 3] one"
+    )]
+    fn forward_refuses_a_workspace_of_another_network() {
+        let (net, _) = small_net();
+        let mut ws = Workspace::new(&Mlp::zeros(&[6, 2, 3]), 2);
+        net.forward(&[0.0; 6], 1, &mut ws);
+    }
+
+    #[test]
+    #[should_panic(expected = "Mlp::backward: d_out has 5 values, expected 2 row(s) × 3 = 6")]
+    fn backward_refuses_a_short_output_gradient() {
+        let (net, mut ws) = small_net();
+        net.forward(&[0.0; 12], 2, &mut ws);
+        let mut grads = vec![0.0; net.params.len()];
+        net.backward(&[0.0; 12], 2, &mut ws, &[0.0; 5], &mut grads);
+    }
+
+    #[test]
+    #[should_panic(expected = "Mlp::backward: x has 6 values, expected 2 row(s) × 6 = 12")]
+    fn backward_refuses_a_short_input() {
+        let (net, mut ws) = small_net();
+        let mut grads = vec![0.0; net.params.len()];
+        net.backward(&[0.0; 6], 2, &mut ws, &[0.0; 6], &mut grads);
+    }
+
+    #[test]
+    #[should_panic(expected = "Mlp::backward: grads has 3 values, expected one per parameter (43)")]
+    fn backward_refuses_a_short_gradient_buffer() {
+        let (net, mut ws) = small_net();
+        net.backward(&[0.0; 6], 1, &mut ws, &[0.0; 3], &mut [0.0; 3]);
+    }
+
+    #[test]
+    #[should_panic(expected = "Mlp::forward_one: x has 5 values, expected 1 row(s) × 6 = 6")]
+    fn forward_one_refuses_a_short_input() {
+        let (net, _) = small_net();
+        net.forward_one(&[0.0; 5], &mut [Vec::new(), Vec::new()], &mut [0.0; 3]);
+    }
+
+    #[test]
+    #[should_panic(expected = "Mlp::forward_one: out has 2 values, expected 1 row(s) × 3 = 3")]
+    fn forward_one_refuses_a_short_output() {
+        let (net, _) = small_net();
+        net.forward_one(&[0.0; 6], &mut [Vec::new(), Vec::new()], &mut [0.0; 2]);
+    }
+
+    #[test]
+    #[should_panic(expected = "Adam::step: 4 parameters and 3 gradients for moments of 4 and 4")]
+    fn adam_refuses_a_short_gradient() {
+        Adam::new(4, 1e-3, 0.9, 0.999, 1e-8).step_all(&mut [0.0; 4], &[0.0; 3], None);
+    }
+
+    #[test]
+    #[should_panic(expected = "Adam::step: 2 target parameters, expected 4")]
+    fn adam_refuses_a_short_target() {
+        Adam::new(4, 1e-3, 0.9, 0.999, 1e-8).step_all(
+            &mut [0.0; 4],
+            &[0.0; 4],
+            Some((&mut [0.0; 2], 0.1)),
+        );
     }
 
     #[test]
