@@ -138,19 +138,23 @@ impl Dqn {
     }
 
     /// Q(obs, ·) of the online critic into `out`.
+    ///
+    /// # Panics
+    /// If `obs` is not as long as the critic's input or `out` not one value per action.
     pub fn q_values(&mut self, obs: &[f32], out: &mut [f32]) {
         self.online.forward_one(obs, &mut self.scratch, out);
     }
 
     /// One gradient step on `batch`.
+    ///
+    /// # Panics
+    /// If the batch is empty or larger than the learner's max batch, its parts disagree with
+    /// its size or the critic (observation rows, actions, rewards, flags, masks), or an
+    /// action is out of range.
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
         let _flush = FlushSubnormals::new();
+        self.check_batch(batch);
         let b = batch.size;
-        assert!(
-            b <= self.max_batch,
-            "batch {b} > max batch {}",
-            self.max_batch
-        );
         let a = self.num_actions();
         let s = &self.settings;
         let masked = s.mask_invalid_actions && !batch.next_valid.is_empty();
@@ -191,6 +195,10 @@ impl Dqn {
         let inv_b = 1.0 / b as f32;
         for k in 0..b {
             let act = batch.actions[k];
+            assert!(
+                act < a,
+                "Dqn::update: action index {act} of transition {k} is out of range: expected 0..{a}"
+            );
             let e = q_all[k * a + act] - self.targets[k];
             let (l, g) = match s.loss {
                 Loss::Mse => (0.5 * e * e, e),
@@ -212,6 +220,37 @@ impl Dqn {
         self.adam
             .step(&mut self.online.params, &self.grads, &self.segments, target);
         UpdateStats { loss }
+    }
+
+    /// Panics unless `batch` is a well-formed batch for this learner (see [`Dqn::update`]).
+    fn check_batch(&self, batch: &Batch) {
+        let (b, d, a) = (batch.size, self.online.inputs(), self.num_actions());
+        assert!(
+            (1..=self.max_batch).contains(&b),
+            "Dqn::update: batch of {b} transitions, expected 1 to the max batch {}",
+            self.max_batch
+        );
+        assert!(
+            batch.x.len() == 2 * b * d,
+            "Dqn::update: batch.x has {} values, expected 2 × {b} transitions × {d} inputs = {}",
+            batch.x.len(),
+            2 * b * d
+        );
+        assert!(
+            batch.actions.len() == b && batch.rewards.len() == b && batch.terminated.len() == b,
+            "Dqn::update: a batch of {b} transitions has {} actions, {} rewards and {} \
+             termination flags, expected {b} of each",
+            batch.actions.len(),
+            batch.rewards.len(),
+            batch.terminated.len()
+        );
+        assert!(
+            batch.next_valid.is_empty() || batch.next_valid.len() == b * a,
+            "Dqn::update: batch.next_valid has {} flags, expected none or {b} transitions × {a} \
+             actions = {}",
+            batch.next_valid.len(),
+            b * a
+        );
     }
 }
 
@@ -387,6 +426,127 @@ mod tests {
         let mut dqn = Dqn::from_network(s, net, 1);
         let loss_all = dqn.update(&batch(vec![true, true])).loss;
         assert!((loss_all - 0.5 * (0.99f32 * 5.0).powi(2)).abs() < 1e-4);
+    }
+
+    /// The linear critic of the masking tests: Q(x) = W x + b with W = [1, 5]ᵀ, b = 0, so
+    /// Q(0) = (0, 0) and Q(1) = (1, 5); no L2, no double DQN.
+    fn masking_learner(mask_invalid_actions: bool, max_batch: usize) -> Dqn {
+        let mut s = settings(vec![1, 2]);
+        s.mask_invalid_actions = mask_invalid_actions;
+        s.use_double_dqn = false;
+        s.l2_regularization_factor = 0.0;
+        let mut net = Mlp::zeros(&[1, 2]);
+        net.params[..2].copy_from_slice(&[1.0, 5.0]);
+        Dqn::from_network(s, net, max_batch)
+    }
+
+    /// With masking off, masks a batch carries are ignored: the target takes the max over all
+    /// next actions, Q(1, 1) = 5, even though the mask calls action 1 invalid. Loss by hand:
+    /// ½ · (0 − 0.99 · 5)².
+    #[test]
+    fn masks_are_ignored_when_masking_is_off() {
+        let mut dqn = masking_learner(false, 1);
+        let batch = Batch {
+            size: 1,
+            x: vec![0.0, 1.0],
+            actions: vec![0],
+            rewards: vec![0.0],
+            terminated: vec![false],
+            next_valid: vec![true, false],
+        };
+        let loss = dqn.update(&batch).loss;
+        assert!(
+            (loss - 0.5 * (0.99f32 * 5.0).powi(2)).abs() < 1e-4,
+            "{loss}"
+        );
+    }
+
+    /// Each row of a batch is masked by its own mask. Two transitions from s = 0 (Q = 0) to
+    /// s' = 1 (Q = (1, 5)), reward 0: row 0 may only take action 0 next (target 0.99 · 1), row 1
+    /// both (target 0.99 · 5). Loss by hand: mean of ½ · 0.99² and ½ · (0.99 · 5)² =
+    /// ¼ · 0.99² · 26. (Under row 0's mask, row 1 would give ½ · 0.99² too, and so the loss.)
+    #[test]
+    fn each_row_is_masked_by_its_own_mask() {
+        let mut dqn = masking_learner(true, 2);
+        let batch = Batch {
+            size: 2,
+            x: vec![0.0, 0.0, 1.0, 1.0],
+            actions: vec![0, 0],
+            rewards: vec![0.0, 0.0],
+            terminated: vec![false, false],
+            next_valid: vec![true, false, true, true],
+        };
+        let loss = dqn.update(&batch).loss;
+        assert!(
+            (loss - 0.25 * 0.99f32.powi(2) * 26.0).abs() < 1e-4,
+            "{loss}"
+        );
+    }
+
+    fn one_transition() -> (Dqn, Batch) {
+        let dqn = Dqn::from_network(settings(vec![2, 4, 3]), Mlp::zeros(&[2, 4, 3]), 2);
+        let batch = Batch {
+            size: 1,
+            x: vec![1.0, 1.0, 0.5, 0.5],
+            actions: vec![2],
+            rewards: vec![2.0],
+            terminated: vec![false],
+            next_valid: vec![],
+        };
+        (dqn, batch)
+    }
+
+    #[test]
+    #[should_panic(
+        expected = "Dqn::update: batch.x has 3 values, expected 2 × 1 transitions × 2 inputs = 4"
+    )]
+    fn update_refuses_short_observations() {
+        let (mut dqn, mut batch) = one_transition();
+        batch.x.pop();
+        dqn.update(&batch);
+    }
+
+    #[test]
+    #[should_panic(expected = "Dqn::update: batch of 3 transitions, expected 1 to the max batch 2")]
+    fn update_refuses_a_batch_above_the_max() {
+        let (mut dqn, mut batch) = one_transition();
+        batch.size = 3;
+        dqn.update(&batch);
+    }
+
+    #[test]
+    #[should_panic(
+        expected = "Dqn::update: a batch of 1 transitions has 1 actions, 0 rewards and 1 termination flags"
+    )]
+    fn update_refuses_missing_rewards() {
+        let (mut dqn, mut batch) = one_transition();
+        batch.rewards.clear();
+        dqn.update(&batch);
+    }
+
+    #[test]
+    #[should_panic(expected = "Dqn::update: batch.next_valid has 2 flags, expected none or 1")]
+    fn update_refuses_masks_of_the_wrong_size() {
+        let (mut dqn, mut batch) = one_transition();
+        batch.next_valid = vec![true, true];
+        dqn.update(&batch);
+    }
+
+    #[test]
+    #[should_panic(
+        expected = "Dqn::update: action index 3 of transition 0 is out of range: expected 0..3"
+    )]
+    fn update_refuses_an_action_out_of_range() {
+        let (mut dqn, mut batch) = one_transition();
+        batch.actions[0] = 3;
+        dqn.update(&batch);
+    }
+
+    #[test]
+    #[should_panic(expected = "Mlp::forward_one: x has 1 values, expected 1 row(s) × 2 = 2")]
+    fn q_values_refuses_a_short_observation() {
+        let (mut dqn, _) = one_transition();
+        dqn.q_values(&[0.0], &mut [0.0; 3]);
     }
 
     #[test]
