@@ -264,6 +264,36 @@ mod tests {
         assert_eq!(out[4].reward, -0.5);
     }
 
+    /// `final` has nothing to draw when the episode ends carrying the object and carried goals
+    /// are skipped: the last achieved goal is [0], and an earlier usable goal ([2], after the
+    /// first step) is not the final one. Keeping carried goals, it relabels with [0].
+    #[test]
+    fn final_makes_no_copies_of_an_episode_that_ends_carrying_unless_carried_goals_are_kept() {
+        let (env, mut ep) = episode();
+        ep.truncate(2); // move to 2, pick: the arm ends holding the object
+        assert_eq!(env.achieved_goal(&ep[1].next), goal(0));
+        let relabel_with = |keep: bool| {
+            let config = HindsightConfig {
+                strategy: Strategy::Final,
+                num_goal_samples: 3,
+                keep_carried_goals: keep,
+            };
+            let mut out = Vec::new();
+            relabel(
+                &env,
+                &ep,
+                &config,
+                &mut seed::stream(0, seed::Stream::Replay),
+                &mut out,
+            );
+            out
+        };
+        assert!(relabel_with(false).is_empty());
+        let kept = relabel_with(true);
+        assert_eq!(kept.len(), 2 * 3);
+        assert!(kept.iter().all(|t| t.state.target_pos == goal(0)));
+    }
+
     #[test]
     fn future_draws_from_this_step_on_and_skips_carried_goals() {
         let out = run(Strategy::Future, 3, false);
