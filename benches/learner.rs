@@ -4,66 +4,25 @@
 
 use divan::{Bencher, black_box};
 use pickplace_rl::config::TrainConfig;
-use pickplace_rl::learner::dqn::Dqn;
+use pickplace_rl::learner::bench::{ACTIONS, BATCH, GREEDY_OBS, OBS, UpdateFixture, filled_buffer};
 use pickplace_rl::learner::qnet::Mlp;
-use pickplace_rl::replay::{Batch, ReplayBuffer, TransitionRef};
+use pickplace_rl::replay::Batch;
 use pickplace_rl::seed;
-use rand::Rng as _;
 
 fn main() {
     divan::main();
 }
 
-const OBS: usize = 6;
-const ACTIONS: usize = 8;
-
-fn filled_buffer() -> ReplayBuffer {
-    let mut rng = seed::stream(9, seed::Stream::Replay);
-    let mut buf = ReplayBuffer::new(10_000, OBS, ACTIONS, false);
-    for _ in 0..10_000 {
-        let obs: Vec<f32> = (0..OBS).map(|_| rng.random_range(0..7) as f32).collect();
-        let next: Vec<f32> = (0..OBS).map(|_| rng.random_range(0..7) as f32).collect();
-        buf.push(TransitionRef {
-            obs: &obs,
-            action: rng.random_range(0..ACTIONS),
-            reward: -2.01,
-            next_obs: &next,
-            terminated: rng.random_bool(0.05),
-            next_valid: None,
-        });
-    }
-    buf
-}
-
 /// One `Dqn::update` (double DQN, L2 1e-4, soft target update every step) on a pre-sampled
-/// batch of 32, after 2,000 warm-up updates so Adam's moments are in their steady state.
+/// batch of 32, after 2,000 warm-up updates so Adam's moments are in their steady state: the
+/// shared fixture `learner::bench::UpdateFixture`, as `pickplace bench` times it.
 #[divan::bench(args = [64, 256], sample_count = 300)]
 fn dqn_update_batch32(bencher: Bencher, width: usize) {
     let mut config = TrainConfig::default();
     config.agent.hidden = vec![width, width];
     config.agent.optimizer.learn_rate = 5e-4;
-    let mut dqn = Dqn::new(
-        config.dqn_settings(OBS, ACTIONS),
-        32,
-        &mut seed::stream(0, seed::Stream::Init),
-    );
-    let buf = filled_buffer();
-    let mut rng = seed::stream(1, seed::Stream::Replay);
-    let batches: Vec<Batch> = (0..64)
-        .map(|_| {
-            let mut b = Batch::default();
-            buf.sample(32, &mut rng, &mut b);
-            b
-        })
-        .collect();
-    for k in 0..2000 {
-        dqn.update(&batches[k % batches.len()]);
-    }
-    let mut k = 0;
-    bencher.bench_local(|| {
-        k += 1;
-        black_box(dqn.update(&batches[k % batches.len()]))
-    });
+    let mut fixture = UpdateFixture::new(config.dqn_settings(OBS, ACTIONS));
+    bencher.bench_local(|| black_box(fixture.update()));
 }
 
 /// Sampling a batch of 32 from a full buffer of 10,000.
@@ -73,7 +32,7 @@ fn replay_sample_batch32(bencher: Bencher) {
     let mut rng = seed::stream(2, seed::Stream::Replay);
     let mut batch = Batch::default();
     bencher.bench_local(|| {
-        buf.sample(32, &mut rng, &mut batch);
+        buf.sample(BATCH, &mut rng, &mut batch);
         black_box(batch.rewards[0])
     });
 }
@@ -85,7 +44,7 @@ fn greedy_q_values(bencher: Bencher, width: usize) {
         &[OBS, width, width, ACTIONS],
         &mut seed::stream(0, seed::Stream::Init),
     );
-    let obs = [3.0, 0.0, 2.0, 5.0, 4.0, 1.0];
+    let obs = GREEDY_OBS;
     let mut scratch = [Vec::new(), Vec::new()];
     let mut q = [0.0f32; ACTIONS];
     bencher.bench_local(|| {

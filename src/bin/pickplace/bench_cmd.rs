@@ -1,5 +1,6 @@
 //! cli › bench: `pickplace bench`, the hot-path figures on this machine without cargo — env
-//! steps/s, one DQN update, a greedy action — each the median of several timed blocks.
+//! steps/s, one DQN update, a greedy action — each the median of several timed blocks. The
+//! learner figures time the fixture `benches/learner.rs` times (`learner::bench`).
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -7,11 +8,11 @@ use std::time::Instant;
 use std::io::Write as _;
 
 use anyhow::Result;
-use clap::Args;
+use clap::{Args, ValueEnum};
 use pickplace_rl::config::TrainConfig;
 use pickplace_rl::env::{Encoding, Env, PickPlace, RewardKind, Task};
-use pickplace_rl::learner::dqn::Dqn;
-use pickplace_rl::replay::{Batch, ReplayBuffer, TransitionRef};
+use pickplace_rl::learner::bench::{ACTIONS, GREEDY_OBS, OBS, UpdateFixture};
+use pickplace_rl::learner::qnet::{self, Simd};
 use pickplace_rl::seed;
 use rand::Rng as _;
 use serde::Serialize;
@@ -24,10 +25,35 @@ pub struct BenchArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
+    /// Run the learner's hand-written loops (Adam, ReLU, sums, batch-1 layers) in this version
+    /// instead of the best the CPU has; one the CPU lacks is an error. The matrix products
+    /// keep matrixmultiply's own choice.
+    #[arg(long, value_enum)]
+    simd: Option<SimdArg>,
+}
+
+/// `--simd`'s values.
+#[derive(Clone, Copy, ValueEnum)]
+enum SimdArg {
+    Avx512,
+    Avx2,
+    Generic,
+}
+
+impl From<SimdArg> for Simd {
+    fn from(arg: SimdArg) -> Simd {
+        match arg {
+            SimdArg::Avx512 => Simd::Avx512,
+            SimdArg::Avx2 => Simd::Avx2,
+            SimdArg::Generic => Simd::Generic,
+        }
+    }
 }
 
 #[derive(Serialize)]
 struct Figures {
+    /// The version of the hand-written loops that ran (`Avx512`, `Avx2`, `Generic`).
+    simd: String,
     env_steps_per_second: Vec<(String, f64)>,
     update_us_batch32: Vec<(String, f64)>,
     greedy_action_us: Vec<(String, f64)>,
@@ -48,7 +74,9 @@ fn median_per_item(repeats: u32, items: usize, mut block: impl FnMut()) -> f64 {
 
 pub fn run(args: BenchArgs) -> Result<()> {
     let r = args.repeats;
+    qnet::force_simd(args.simd.map(Simd::from))?;
     let mut figures = Figures {
+        simd: format!("{:?}", qnet::active_simd()),
         env_steps_per_second: Vec::new(),
         update_us_batch32: Vec::new(),
         greedy_action_us: Vec::new(),
@@ -70,58 +98,38 @@ pub fn run(args: BenchArgs) -> Result<()> {
             .env_steps_per_second
             .push((format!("({n},{m})"), 1.0 / per_step));
     }
-    let (obs, actions) = (6, 8);
     for width in [64, 256] {
         let mut config = TrainConfig::default();
         config.agent.hidden = vec![width, width];
         config.agent.optimizer.learn_rate = 5e-4;
-        let settings = config.dqn_settings(obs, actions);
-        let mut dqn = Dqn::new(settings, 32, &mut seed::stream(0, seed::Stream::Init));
-        let mut rng = seed::stream(9, seed::Stream::Replay);
-        let mut buf = ReplayBuffer::new(10_000, obs, actions, false);
-        for _ in 0..10_000 {
-            let o: Vec<f32> = (0..obs).map(|_| rng.random_range(0..7) as f32).collect();
-            let next: Vec<f32> = (0..obs).map(|_| rng.random_range(0..7) as f32).collect();
-            buf.push(TransitionRef {
-                obs: &o,
-                action: rng.random_range(0..actions),
-                reward: -2.01,
-                next_obs: &next,
-                terminated: rng.random_bool(0.05),
-                next_valid: None,
+        let mut fixture = UpdateFixture::new(config.dqn_settings(OBS, ACTIONS));
+        let net = format!("{OBS}-{width}-{width}-{ACTIONS}");
+        let updates = 300;
+        let us = 1e6
+            * median_per_item(r, updates, || {
+                for _ in 0..updates {
+                    black_box(fixture.update());
+                }
             });
-        }
-        let mut batch = Batch::default();
-        let mut update = |k: usize| {
-            for _ in 0..k {
-                buf.sample(32, &mut rng, &mut batch);
-                black_box(dqn.update(&batch));
-            }
-        };
-        update(1000);
-        let us = 1e6 * median_per_item(r, 300, || update(300));
-        figures
-            .update_us_batch32
-            .push((format!("{obs}-{width}-{width}-{actions}"), us));
+        figures.update_us_batch32.push((net.clone(), us));
 
-        let mut q = vec![0.0f32; actions];
-        let x = [3.0, 0.0, 2.0, 5.0, 4.0, 1.0];
+        let mut q = [0.0f32; ACTIONS];
+        let dqn = &mut fixture.dqn;
         let us = 1e6
             * median_per_item(r, 100_000, || {
                 for _ in 0..100_000 {
-                    dqn.q_values(black_box(&x), &mut q);
+                    dqn.q_values(black_box(&GREEDY_OBS), &mut q);
                 }
             });
-        figures
-            .greedy_action_us
-            .push((format!("{obs}-{width}-{width}-{actions}"), us));
+        figures.greedy_action_us.push((net, us));
     }
     if args.json {
         writeln!(std::io::stdout(), "{}", serde_json::to_string(&figures)?)?;
     } else {
         writeln!(
             std::io::stdout(),
-            "medians of {r} timed blocks (single thread)"
+            "medians of {r} timed blocks (single thread, {} loops)",
+            figures.simd
         )?;
         for (task, sps) in &figures.env_steps_per_second {
             writeln!(
