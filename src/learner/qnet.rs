@@ -11,6 +11,8 @@
 //! PyTorch's `nn.Linear.weight`, so a batch-1 forward pass is a run of contiguous `axpy`s)
 //! followed by its bias `b_l` of length `out_l`.
 
+#![deny(clippy::undocumented_unsafe_blocks)]
+
 use std::ops::Range;
 
 use rand::Rng as _;
