@@ -483,6 +483,61 @@ mod tests {
         );
     }
 
+    /// Huber with δ = 1 on a zero network (Q ≡ 0, so each target is its reward and e = −r):
+    /// rewards 3 and 0.5 give losses 3 − ½ = 2.5 (linear) and ½ · 0.5² = 0.125 (quadratic),
+    /// mean 1.3125; ∂loss/∂Q(s, a) is sign(e) = −1 and e = −0.5, over the batch of 2, and with
+    /// every hidden unit at 0 it all lands on the output bias of the action taken: −0.75.
+    #[test]
+    fn huber_is_quadratic_inside_one_and_linear_outside() {
+        let mut s = settings(vec![2, 4, 3]);
+        s.loss = Loss::Huber;
+        let mut dqn = Dqn::from_network(s, Mlp::zeros(&[2, 4, 3]), 2);
+        let batch = Batch {
+            size: 2,
+            x: vec![1.0, 1.0, 0.0, 1.0, 0.5, 0.5, 1.0, 0.0],
+            actions: vec![2, 2],
+            rewards: vec![3.0, 0.5],
+            terminated: vec![false, true],
+            next_valid: vec![],
+        };
+        assert_eq!(dqn.update(&batch).loss, 1.3125);
+        let out_bias = dqn.online.layers()[1].bias.clone();
+        assert_eq!(dqn.grads[out_bias], [0.0, 0.0, -0.75]);
+        assert!(dqn.grads[..24].iter().all(|&g| g == 0.0));
+    }
+
+    /// Double DQN picks the next action with the online critic and values it with the target;
+    /// plain DQN takes the target's max. Linear critics on x: online Q(x) = (x, −x), target
+    /// Q(x) = (10x, 20x + 3). Two transitions from s = 0 (online Q = 0) with reward 0 to
+    /// s' = 1 and s' = −1. Double: online picks action 0 at 1 and 1 at −1, valued 10 and −17;
+    /// plain: max (10, 23) = 23 and max (−10, −17) = −10. With γ = 0.99 the half-MSE losses,
+    /// by hand, are ¼ · 0.99² · (10² + 17²) = 95.314725 and ¼ · 0.99² · (23² + 10²) =
+    /// 154.120725.
+    #[test]
+    fn double_dqn_chooses_with_the_online_critic_and_values_with_the_target() {
+        for (double, expected) in [(true, 95.314725f32), (false, 154.120725)] {
+            let mut s = settings(vec![1, 2]);
+            s.use_double_dqn = double;
+            let mut online = Mlp::zeros(&[1, 2]);
+            online.params.copy_from_slice(&[1.0, -1.0, 0.0, 0.0]);
+            let mut dqn = Dqn::from_network(s, online, 2);
+            dqn.target.params.copy_from_slice(&[10.0, 20.0, 0.0, 3.0]);
+            let batch = Batch {
+                size: 2,
+                x: vec![0.0, 0.0, 1.0, -1.0],
+                actions: vec![0, 0],
+                rewards: vec![0.0, 0.0],
+                terminated: vec![false, false],
+                next_valid: vec![],
+            };
+            let loss = dqn.update(&batch).loss;
+            assert!(
+                (loss - expected).abs() < 1e-3,
+                "double {double}: loss {loss}"
+            );
+        }
+    }
+
     fn one_transition() -> (Dqn, Batch) {
         let dqn = Dqn::from_network(settings(vec![2, 4, 3]), Mlp::zeros(&[2, 4, 3]), 2);
         let batch = Batch {

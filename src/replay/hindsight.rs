@@ -310,6 +310,72 @@ mod tests {
         for t in &out[..3] {
             assert_eq!(t.terminated, t.state.target_pos == goal(2));
         }
+        // Step 0 draws its own goal as well as the later one (t' ≥ t includes t itself).
+        let many = run(Strategy::Future, 20, false);
+        let step0: std::collections::BTreeSet<u8> =
+            many[..20].iter().map(|t| t.state.target_pos[0]).collect();
+        assert_eq!(step0.into_iter().collect::<Vec<_>>(), [1, 2]);
+    }
+
+    /// Without hindsight each transition is stored as it is recorded; with it, nothing until
+    /// the episode ends, then the episode and its copies (here `final`, k = 2: 4 + 8), each
+    /// stored with its reward, termination and s' mask.
+    #[test]
+    fn memory_stores_at_once_or_at_the_end_of_the_episode_with_its_copies() {
+        let (env, ep) = episode();
+        let (d, a) = (env.obs_len(), env.num_actions());
+        let memory = |hindsight| {
+            let replay = ReplayBuffer::new(32, d, a, true);
+            Memory::new(
+                replay,
+                hindsight,
+                seed::stream(0, seed::Stream::Replay),
+                d,
+                a,
+                true,
+            )
+        };
+        let mut plain = memory(None);
+        for (i, t) in ep.iter().enumerate() {
+            plain.record(&env, *t);
+            assert_eq!(plain.replay.len(), i + 1);
+        }
+        plain.end_episode(&env);
+        assert_eq!(plain.replay.len(), 4);
+
+        let config = HindsightConfig {
+            strategy: Strategy::Final,
+            num_goal_samples: 2,
+            keep_carried_goals: false,
+        };
+        let mut her = memory(Some(config));
+        for t in &ep {
+            her.record(&env, *t);
+        }
+        assert!(her.replay.is_empty());
+        her.end_episode(&env);
+        let mut copies = Vec::new();
+        relabel(
+            &env,
+            &ep,
+            &config,
+            &mut seed::stream(0, seed::Stream::Replay),
+            &mut copies,
+        );
+        let stored: Vec<&StateTransition<State>> = ep.iter().chain(&copies).collect();
+        assert_eq!(her.replay.len(), 12);
+        let (mut obs, mut mask) = (vec![0.0; d], vec![false; a]);
+        for (i, t) in stored.iter().enumerate() {
+            assert_eq!(her.replay.rewards[i], t.reward as f32);
+            assert_eq!(her.replay.terminated[i], t.terminated);
+            env.encode(&t.state, &mut obs);
+            assert_eq!(&her.replay.obs[i * d..(i + 1) * d], &obs[..]);
+            env.valid_actions(&t.next, &mut mask);
+            assert_eq!(&her.replay.next_valid[i * a..(i + 1) * a], &mask[..]);
+        }
+        // The next episode starts empty.
+        her.end_episode(&env);
+        assert_eq!(her.replay.len(), 12);
     }
 
     #[test]
