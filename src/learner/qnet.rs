@@ -36,6 +36,7 @@ impl Simd {
     pub const ALL: [Simd; 3] = [Simd::Avx512, Simd::Avx2, Simd::Generic];
 
     /// Whether this CPU can run this version.
+    #[inline]
     pub fn is_available(self) -> bool {
         match self {
             #[cfg(target_arch = "x86_64")]
@@ -52,6 +53,7 @@ impl Simd {
     }
 
     /// The best version this CPU has: what the loops run unless [`force_simd`] says otherwise.
+    #[inline]
     pub fn detected() -> Simd {
         if Simd::Avx512.is_available() {
             Simd::Avx512
@@ -91,6 +93,7 @@ pub fn force_simd(choice: Option<Simd>) -> Result<(), SimdUnavailable> {
 
 /// The version the calling thread's hand-written loops run now: forced, else detected. Only
 /// ever a version [`Simd::is_available`] accepts.
+#[inline]
 pub fn active_simd() -> Simd {
     FORCED_SIMD
         .with(std::cell::Cell::get)
