@@ -515,7 +515,7 @@ mod tests {
     /// 154.120725.
     #[test]
     fn double_dqn_chooses_with_the_online_critic_and_values_with_the_target() {
-        for (double, expected) in [(true, 95.314725f32), (false, 154.120725)] {
+        for (double, expected) in [(true, 95.314725f64), (false, 154.120725)] {
             let mut s = settings(vec![1, 2]);
             s.use_double_dqn = double;
             let mut online = Mlp::zeros(&[1, 2]);
@@ -532,7 +532,7 @@ mod tests {
             };
             let loss = dqn.update(&batch).loss;
             assert!(
-                (loss - expected).abs() < 1e-3,
+                (loss as f64 - expected).abs() < 1e-3,
                 "double {double}: loss {loss}"
             );
         }
