@@ -33,6 +33,7 @@ pub mod learner;
 pub mod plan;
 pub mod policy;
 pub mod protocol;
+pub mod records;
 pub mod replay;
 pub mod report;
 pub mod run;

@@ -4,7 +4,6 @@
 //! never leaves a half-written file in place of the last good one.
 
 use std::collections::HashMap;
-use std::fmt::Write as _;
 use std::fs;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -16,6 +15,8 @@ use crate::config::{EnvKind, TrainConfig};
 use crate::env::{Encoding, PickPlace, RewardKind, Task};
 use crate::error::{CheckpointError, WriteError};
 use crate::learner::qnet::Mlp;
+pub use crate::records::{EPISODES_HEADER, EVALUATIONS_HEADER};
+use crate::records::{RecordError, RecordWriter};
 use crate::train::{EpisodeRecord, EvaluationRecord};
 
 /// Writes `bytes` to `path` through a temporary file in the same folder and a rename.
@@ -314,24 +315,21 @@ fn resolve_agent_path(path: &Path) -> PathBuf {
 pub struct RunDir {
     /// The folder.
     pub root: PathBuf,
-    episodes: String,
-    evaluations: String,
+    episodes: RecordWriter<EpisodeRecord>,
+    evaluations: RecordWriter<EvaluationRecord>,
+    /// The first row that could not be written, reported by the next [`RunDir::flush`].
+    failed: Option<RecordError>,
 }
-
-/// Columns of `episodes.csv`.
-pub const EPISODES_HEADER: &str = "episode,reward,steps,success,average_reward,average_steps,total_steps,q0,epsilon,mean_loss,wall_seconds";
-/// Columns of `evaluations.csv`.
-pub const EVALUATIONS_HEADER: &str =
-    "episode,total_steps,statistic,mean_reward,success_rate,mean_steps";
 
 impl RunDir {
     /// Creates the folder and writes the resolved config into it.
     pub fn create(root: &Path, config: &TrainConfig) -> Result<RunDir, WriteError> {
         write_atomic(&root.join("config.toml"), config.to_toml().as_bytes())?;
-        let dir = RunDir {
+        let mut dir = RunDir {
             root: root.to_path_buf(),
-            episodes: format!("{EPISODES_HEADER}\n"),
-            evaluations: format!("{EVALUATIONS_HEADER}\n"),
+            episodes: RecordWriter::in_memory(),
+            evaluations: RecordWriter::in_memory(),
+            failed: None,
         };
         dir.flush()?;
         Ok(dir)
@@ -339,39 +337,39 @@ impl RunDir {
 
     /// Adds a row to `episodes.csv` (in memory until [`RunDir::flush`]).
     pub fn record_episode(&mut self, r: &EpisodeRecord) {
-        let _ = writeln!(
-            self.episodes,
-            "{},{},{},{},{},{},{},{},{},{},{:.6}",
-            r.episode,
-            r.reward,
-            r.steps,
-            r.success as u8,
-            r.average_reward,
-            r.average_steps,
-            r.total_steps,
-            r.q0,
-            r.epsilon,
-            r.mean_loss,
-            r.wall_seconds
-        );
+        if let Err(e) = self.episodes.append(r) {
+            self.failed.get_or_insert(e);
+        }
     }
 
     /// Adds a row to `evaluations.csv` (in memory until [`RunDir::flush`]).
     pub fn record_evaluation(&mut self, r: &EvaluationRecord) {
-        let _ = writeln!(
-            self.evaluations,
-            "{},{},{},{},{},{}",
-            r.episode, r.total_steps, r.statistic, r.mean_reward, r.success_rate, r.mean_steps
-        );
+        if let Err(e) = self.evaluations.append(r) {
+            self.failed.get_or_insert(e);
+        }
     }
 
     /// Rewrites both CSV files atomically with every row so far.
-    pub fn flush(&self) -> Result<(), WriteError> {
-        write_atomic(&self.root.join("episodes.csv"), self.episodes.as_bytes())?;
-        write_atomic(
-            &self.root.join("evaluations.csv"),
-            self.evaluations.as_bytes(),
-        )
+    pub fn flush(&mut self) -> Result<(), WriteError> {
+        let pending = self.failed.take();
+        let root = &self.root;
+        let failed = |e: RecordError| {
+            let file = match &e {
+                RecordError::Write { file, .. } => file,
+                _ => "",
+            };
+            WriteError {
+                path: root.join(file).display().to_string(),
+                source: std::io::Error::other(e),
+            }
+        };
+        if let Some(e) = pending {
+            return Err(failed(e));
+        }
+        let episodes = self.episodes.bytes().map_err(failed)?;
+        write_atomic(&root.join("episodes.csv"), episodes)?;
+        let evaluations = self.evaluations.bytes().map_err(failed)?;
+        write_atomic(&root.join("evaluations.csv"), evaluations)
     }
 
     /// Writes `summary.json`.

@@ -18,6 +18,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::{Color as _, FontStyle, IntoFont as _, RGBColor, TextStyle};
 
 use crate::error::{EnvError, WriteError};
+use crate::records::RecordError;
 
 pub use frame::{draw_frame, frame_size, frame_svg, render_frame};
 pub use gif::write_episode_gif;
@@ -55,26 +56,8 @@ pub enum ReportError {
     #[error("run folder {path} does not exist or is not a folder")]
     NotARunFolder { path: String },
 
-    #[error("cannot read {path}")]
-    Read {
-        path: String,
-        #[source]
-        source: std::io::Error,
-    },
-
-    #[error("{path} line 1: header {found:?} is not the expected {expected:?}")]
-    Header {
-        path: String,
-        found: String,
-        expected: &'static str,
-    },
-
-    #[error("{path} line {line}: {detail}")]
-    Row {
-        path: String,
-        line: usize,
-        detail: String,
-    },
+    #[error(transparent)]
+    Records(#[from] RecordError),
 
     #[error("{path} is not a readable config: {detail}")]
     Config { path: String, detail: String },

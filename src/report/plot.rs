@@ -12,7 +12,9 @@ use plotters::style::text_anchor::HPos;
 
 use super::canvas::Canvas;
 use super::{FAMILY, Format, ReportError, RgbImage, draw_error, fonts, text_style};
-use crate::run::{EPISODES_HEADER, EVALUATIONS_HEADER, write_atomic};
+use crate::records::{read_episodes, read_evaluations};
+use crate::run::write_atomic;
+use crate::train::{EpisodeRecord, EvaluationRecord};
 
 /// What the x axis of the progress plot counts.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -33,19 +35,6 @@ impl XAxis {
     }
 }
 
-// Columns read from episodes.csv and evaluations.csv (every column is checked to be a number).
-const E_EPISODE: usize = 0;
-const E_REWARD: usize = 1;
-const E_AVERAGE_REWARD: usize = 4;
-const E_TOTAL_STEPS: usize = 6;
-const E_Q0: usize = 7;
-const E_EPSILON: usize = 8;
-const V_EPISODE: usize = 0;
-const V_TOTAL_STEPS: usize = 1;
-const V_STATISTIC: usize = 2;
-const V_SUCCESS_RATE: usize = 4;
-const V_MEAN_STEPS: usize = 5;
-
 /// One run folder, read.
 struct Run {
     /// The folder's name, or its path when it has none.
@@ -54,55 +43,8 @@ struct Run {
     name: String,
     /// The config without `seed`: runs with equal keys are seeds of one experiment.
     key: Option<toml::Table>,
-    episodes: Vec<Vec<f64>>,
-    evaluations: Vec<Vec<f64>>,
-}
-
-/// Reads a CSV file of numbers whose first line must be `header`.
-fn read_csv(path: &Path, header: &'static str) -> Result<Vec<Vec<f64>>, ReportError> {
-    let shown = path.display().to_string();
-    let text = fs::read_to_string(path).map_err(|source| ReportError::Read {
-        path: shown.clone(),
-        source,
-    })?;
-    let mut lines = text.lines().map(|l| l.strip_suffix('\r').unwrap_or(l));
-    let found = lines.next().unwrap_or_default();
-    if found != header {
-        return Err(ReportError::Header {
-            path: shown,
-            found: found.into(),
-            expected: header,
-        });
-    }
-    let columns: Vec<&str> = header.split(',').collect();
-    let mut rows = Vec::new();
-    for (k, line) in lines.enumerate() {
-        let row_error = |detail: String| ReportError::Row {
-            path: shown.clone(),
-            line: k + 2,
-            detail,
-        };
-        let fields: Vec<&str> = line.split(',').collect();
-        if fields.len() != columns.len() {
-            return Err(row_error(format!(
-                "{} fields in {line:?}, expected {} ({header})",
-                fields.len(),
-                columns.len()
-            )));
-        }
-        let row = fields
-            .iter()
-            .zip(&columns)
-            .map(|(field, column)| {
-                field
-                    .trim()
-                    .parse::<f64>()
-                    .map_err(|_| row_error(format!("{column} = {field:?} is not a number")))
-            })
-            .collect::<Result<Vec<f64>, _>>()?;
-        rows.push(row);
-    }
-    Ok(rows)
+    episodes: Vec<EpisodeRecord>,
+    evaluations: Vec<EvaluationRecord>,
 }
 
 fn read_run(dir: &Path) -> Result<Run, ReportError> {
@@ -115,8 +57,8 @@ fn read_run(dir: &Path) -> Result<Run, ReportError> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| dir.display().to_string());
-    let episodes = read_csv(&dir.join("episodes.csv"), EPISODES_HEADER)?;
-    let evaluations = read_csv(&dir.join("evaluations.csv"), EVALUATIONS_HEADER)?;
+    let episodes = read_episodes(&dir.join("episodes.csv"))?;
+    let evaluations = read_evaluations(&dir.join("evaluations.csv"))?;
     let config = dir.join("config.toml");
     let (name, key) = if config.is_file() {
         let config_error = |detail: String| ReportError::Config {
@@ -153,17 +95,17 @@ struct Band {
 }
 
 /// Rows matched across a group's runs: `aligned[i][k]` is run k's row for point i.
-type Aligned<'a> = Vec<Vec<&'a [f64]>>;
+type Aligned<'a, R> = Vec<Vec<&'a R>>;
 
 impl Band {
-    /// The band of `column` over `aligned`, at `x`.
-    fn new(x: &[f64], aligned: &Aligned, column: usize) -> Band {
+    /// The band of `value` over `aligned`, at `x`.
+    fn new<R>(x: &[f64], aligned: &Aligned<R>, value: impl Fn(&R) -> f64) -> Band {
         let mut band = Band {
             x: x.to_vec(),
             ..Band::default()
         };
         for rows in aligned {
-            let at = rows.iter().map(|r| r[column]);
+            let at = rows.iter().map(|r| value(r));
             band.mean.push(at.clone().sum::<f64>() / rows.len() as f64);
             band.lo.push(at.clone().fold(f64::INFINITY, f64::min));
             band.hi.push(at.fold(f64::NEG_INFINITY, f64::max));
@@ -173,10 +115,15 @@ impl Band {
 }
 
 /// The x of each aligned point: the first run's episode, or the runs' mean step count.
-fn x_values(aligned: &Aligned, x_axis: XAxis, episode: usize, steps: usize) -> Vec<f64> {
-    let x = |rows: &Vec<&[f64]>| match x_axis {
-        XAxis::Episodes => rows[0][episode],
-        XAxis::Steps => rows.iter().map(|r| r[steps]).sum::<f64>() / rows.len() as f64,
+fn x_values<R>(
+    aligned: &Aligned<R>,
+    x_axis: XAxis,
+    episode: fn(&R) -> u64,
+    steps: fn(&R) -> u64,
+) -> Vec<f64> {
+    let x = |rows: &Vec<&R>| match x_axis {
+        XAxis::Episodes => episode(rows[0]) as f64,
+        XAxis::Steps => rows.iter().map(|r| steps(r) as f64).sum::<f64>() / rows.len() as f64,
     };
     aligned.iter().map(x).collect()
 }
@@ -199,31 +146,31 @@ impl Group {
     /// run, evaluations after the episodes every run has one for.
     fn new(label: String, runs: &[&Run], x_axis: XAxis) -> Group {
         let len = runs.iter().map(|r| r.episodes.len()).min().unwrap_or(0);
-        let episodes: Aligned = (0..len)
-            .map(|i| runs.iter().map(|r| r.episodes[i].as_slice()).collect())
+        let episodes: Aligned<EpisodeRecord> = (0..len)
+            .map(|i| runs.iter().map(|r| &r.episodes[i]).collect())
             .collect();
         let first = runs.first().map_or(&[][..], |r| r.evaluations.as_slice());
-        let evaluations: Aligned = first
+        let evaluations: Aligned<EvaluationRecord> = first
             .iter()
             .filter_map(|row| {
-                let after = |e: &&Vec<f64>| e[V_EPISODE] == row[V_EPISODE];
+                let after = |e: &&EvaluationRecord| e.episode == row.episode;
                 runs.iter()
-                    .map(|r| r.evaluations.iter().find(after).map(|e| e.as_slice()))
+                    .map(|r| r.evaluations.iter().find(after))
                     .collect()
             })
             .collect();
-        let ex = x_values(&episodes, x_axis, E_EPISODE, E_TOTAL_STEPS);
-        let vx = x_values(&evaluations, x_axis, V_EPISODE, V_TOTAL_STEPS);
+        let ex = x_values(&episodes, x_axis, |r| r.episode, |r| r.total_steps);
+        let vx = x_values(&evaluations, x_axis, |r| r.episode, |r| r.total_steps);
         Group {
             label,
             runs: runs.len(),
-            reward: Band::new(&ex, &episodes, E_REWARD),
-            average_reward: Band::new(&ex, &episodes, E_AVERAGE_REWARD),
-            q0: Band::new(&ex, &episodes, E_Q0),
-            epsilon: Band::new(&ex, &episodes, E_EPSILON),
-            statistic: Band::new(&vx, &evaluations, V_STATISTIC),
-            success_rate: Band::new(&vx, &evaluations, V_SUCCESS_RATE),
-            mean_steps: Band::new(&vx, &evaluations, V_MEAN_STEPS),
+            reward: Band::new(&ex, &episodes, |r| r.reward),
+            average_reward: Band::new(&ex, &episodes, |r| r.average_reward),
+            q0: Band::new(&ex, &episodes, |r| r.q0.into()),
+            epsilon: Band::new(&ex, &episodes, |r| r.epsilon),
+            statistic: Band::new(&vx, &evaluations, |r| r.statistic),
+            success_rate: Band::new(&vx, &evaluations, |r| r.success_rate),
+            mean_steps: Band::new(&vx, &evaluations, |r| r.mean_steps),
         }
     }
 }
@@ -707,6 +654,7 @@ pub fn write_run_plots(run_dir: &Path) -> Result<(), ReportError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::records::{EPISODES_HEADER, EVALUATIONS_HEADER};
 
     /// A fresh temporary folder for one test.
     fn tmp(name: &str) -> PathBuf {
@@ -747,45 +695,6 @@ mod tests {
             format!("name = \"exp\"\nseed = {seed}\n\n[env]\nobjects = 1\nlocations = 3\n");
         fs::write(dir.join("config.toml"), config).unwrap();
         dir
-    }
-
-    #[test]
-    fn csv_errors_name_the_file_line_and_value() {
-        let dir = tmp("csv");
-        let file = dir.join("episodes.csv");
-        fs::write(&file, "episode,reward\n1,2\n").unwrap();
-        let e = read_csv(&file, EPISODES_HEADER).unwrap_err().to_string();
-        assert!(
-            e.contains("episodes.csv line 1") && e.contains("\"episode,reward\""),
-            "{e}"
-        );
-        fs::write(
-            &file,
-            format!(
-                "{EPISODES_HEADER}\n1,2,3,0,1,1,3,0.5,0.9,NaN,0.1\n2,x,3,0,1,1,3,0.5,0.9,NaN,0.1\n"
-            ),
-        )
-        .unwrap();
-        let e = read_csv(&file, EPISODES_HEADER).unwrap_err().to_string();
-        assert!(e.contains("line 3: reward = \"x\" is not a number"), "{e}");
-        fs::write(&file, format!("{EPISODES_HEADER}\n1,2,3\n")).unwrap();
-        let e = read_csv(&file, EPISODES_HEADER).unwrap_err().to_string();
-        assert!(
-            e.contains("line 2: 3 fields in \"1,2,3\", expected 11"),
-            "{e}"
-        );
-        fs::write(&file, "").unwrap();
-        assert!(matches!(
-            read_csv(&file, EPISODES_HEADER),
-            Err(ReportError::Header { .. })
-        ));
-        fs::remove_file(&file).unwrap();
-        let e = read_csv(&file, EPISODES_HEADER).unwrap_err().to_string();
-        assert!(
-            e.contains("cannot read") && e.contains("episodes.csv"),
-            "{e}"
-        );
-        fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]
