@@ -106,12 +106,43 @@ impl DrawingBackend for Canvas<'_> {
         self.inner.draw_rect(upper_left, bottom_right, style, fill)
     }
 
+    /// Lines wider than a pixel are drawn segment by segment, each a filled quad, with a disc
+    /// at every joint (round joins). plotters fills the whole path as one mitred polygon, whose
+    /// miters shoot far past sharp turns, so a jagged series spilled over the axes and labels.
     fn draw_path<S: BackendStyle, I: IntoIterator<Item = BackendCoord>>(
         &mut self,
         path: I,
         style: &S,
     ) -> Result<(), DrawingErrorKind<Error>> {
-        self.inner.draw_path(path, style)
+        let width = style.stroke_width();
+        if width <= 1 || style.color().alpha == 0.0 {
+            return self.inner.draw_path(path, style);
+        }
+        let points: Vec<BackendCoord> = path.into_iter().collect();
+        let half = width as f64 / 2.0;
+        let colour = style.color();
+        for pair in points.windows(2) {
+            let (a, b) = (pair[0], pair[1]);
+            let (dx, dy) = ((b.0 - a.0) as f64, (b.1 - a.1) as f64);
+            let length = dx.hypot(dy);
+            if length == 0.0 {
+                continue;
+            }
+            let (nx, ny) = (-dy / length * half, dx / length * half);
+            let at = |p: BackendCoord, sign: f64| {
+                (
+                    (p.0 as f64 + sign * nx).round() as i32,
+                    (p.1 as f64 + sign * ny).round() as i32,
+                )
+            };
+            let quad = [at(a, 1.0), at(b, 1.0), at(b, -1.0), at(a, -1.0)];
+            self.inner.fill_polygon(quad, &colour)?;
+        }
+        let radius = (half - 0.5).round().max(1.0) as u32;
+        for &p in points.iter().skip(1).take(points.len().saturating_sub(2)) {
+            self.inner.draw_circle(p, radius, &colour, true)?;
+        }
+        Ok(())
     }
 
     fn draw_circle<S: BackendStyle>(
@@ -211,6 +242,36 @@ mod tests {
         (0..img.width)
             .filter(|&x| (0..img.height).any(|y| img.pixel(x, y).is_some_and(|p| p[0] < 128)))
             .collect()
+    }
+
+    #[test]
+    fn wide_jagged_lines_stay_beside_their_points() {
+        // A jagged series, several points per pixel column as in a long run's Episode Q0:
+        // plotters' mitred polygon reaches far above and below it.
+        let mut img = RgbImage::white(200, 200);
+        {
+            let root = Canvas::new(&mut img.pixels, (200, 200)).into_drawing_area();
+            let points: Vec<(i32, i32)> = (0..400)
+                .map(|i: i32| (20 + i / 3, 80 + (i * 7919 % 41)))
+                .collect();
+            let red = RGBColor(255, 0, 0);
+            let style = ShapeStyle::from(red).stroke_width(3);
+            root.draw(&PathElement::new(points, style)).unwrap();
+            root.present().unwrap();
+        }
+        let rows: Vec<u32> = (0..200)
+            .filter(|&y| (0..200).any(|x| img.pixel(x, y) == Some([255, 0, 0])))
+            .collect();
+        // The points span rows 80..=120; a 3-pixel line adds at most 2 either side.
+        assert!(rows[0] >= 78 && *rows.last().unwrap() <= 122, "{rows:?}");
+        assert!(rows.len() >= 41, "{rows:?}");
+        let columns: Vec<u32> = (0..200)
+            .filter(|&x| (0..200).any(|y| img.pixel(x, y) == Some([255, 0, 0])))
+            .collect();
+        assert!(
+            columns[0] >= 18 && *columns.last().unwrap() <= 155,
+            "{columns:?}"
+        );
     }
 
     #[test]

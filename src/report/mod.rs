@@ -9,6 +9,7 @@
 mod canvas;
 pub mod frame;
 pub mod gif;
+pub mod optimum;
 pub mod plot;
 
 use std::path::Path;

@@ -1,0 +1,183 @@
+//! report › optimum: the progress plot's reference lines — what the exact planner says is best
+//! for a run's config: the optimal mean steps over the evaluator's starts (the floor of the
+//! "Evaluation mean steps" panel) and V*, the mean optimal discounted value of the training
+//! starts (the Episode Q0 a perfect critic would show). PickPlace runs only.
+
+use crate::config::{EnvKind, TrainConfig};
+use crate::env::{Encoding, Env as _, PickPlace, State};
+use crate::plan::{Objective, Planner};
+
+/// Starts of the reset law averaged exactly when there are at most this many.
+pub const EXACT_STARTS: usize = 3000;
+/// Reset seeds `1..=SAMPLED_STARTS` stand for the reset law when it has more starts.
+pub const SAMPLED_STARTS: u64 = 500;
+/// Most states one search may hold: a task too large for that gets no reference line.
+const MAX_STATES: usize = 200_000;
+
+/// A horizontal reference line: its value and what it is, as the plot labels it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Reference {
+    /// Its height.
+    pub value: f64,
+    /// Its label, e.g. "optimum 8.172 (mean over the evaluator's 1000 starts)".
+    pub label: String,
+}
+
+/// The reference lines of one run's config (`None` where unknown).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Optimum {
+    /// Optimal mean steps over the evaluator's starts.
+    pub mean_steps: Option<Reference>,
+    /// Mean V*(s0) over the training starts under the training discount.
+    pub v_star: Option<Reference>,
+}
+
+/// A value shown in a label: four significant digits at most, without trailing zeros.
+fn short(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{}", v.abs());
+    }
+    let digits = (3 - v.abs().log10().floor() as i32).clamp(0, 6) as usize;
+    let s = format!("{v:.digits$}");
+    let s = if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.')
+    } else {
+        &s
+    };
+    if s == "-0" { "0".into() } else { s.into() }
+}
+
+/// The reference lines for `config`: none for bit-flip runs or tasks too large to plan.
+pub fn optimum(config: &TrainConfig) -> Optimum {
+    if config.env.kind != EnvKind::PickPlace {
+        return Optimum::default();
+    }
+    let Ok(task) = config.task() else {
+        return Optimum::default();
+    };
+    let planner = Planner {
+        max_states: MAX_STATES,
+        ..Planner::new(task, config.env.reward)
+    };
+    let mut env = PickPlace::new(task, config.env.reward, Encoding::Raw);
+    let mean_steps = config.evaluator.as_ref().and_then(|ev| {
+        let seeds = ev.seeds();
+        let mut total = 0usize;
+        for &seed in &seeds {
+            total += planner
+                .plan(&env.reset(Some(seed)), Objective::Steps)
+                .ok()?
+                .steps();
+        }
+        let value = total as f64 / seeds.len().max(1) as f64;
+        let starts = match seeds.len() {
+            1 => "start".to_string(),
+            n => format!("{n} starts"),
+        };
+        (!seeds.is_empty()).then(|| Reference {
+            value,
+            label: format!(
+                "optimum {} (mean over the evaluator's {starts})",
+                short(value)
+            ),
+        })
+    });
+    let gamma = config.agent.discount_factor;
+    // The reset law's starts with their probabilities, or a fixed sample standing for it.
+    let (starts, exact) = match task.starts(EXACT_STARTS) {
+        Some(all) => (all, true),
+        None => {
+            let sample: Vec<(State, f64)> = (1..=SAMPLED_STARTS)
+                .map(|seed| (env.reset(Some(seed)), 1.0))
+                .collect();
+            (sample, false)
+        }
+    };
+    let v_star = (|| {
+        let (mut sum, mut weight) = (0.0, 0.0);
+        for (state, w) in &starts {
+            sum += w * planner.optimal_value(state, gamma).ok()?;
+            weight += w;
+        }
+        let value = sum / weight;
+        let label = if exact {
+            format!(
+                "V* = {} (mean over all {} starts, exact)",
+                short(value),
+                starts.len()
+            )
+        } else {
+            format!(
+                "V* ≈ {} (mean over {SAMPLED_STARTS} sampled starts, reset seeds 1–{SAMPLED_STARTS})",
+                short(value)
+            )
+        };
+        value.is_finite().then_some(Reference { value, label })
+    })();
+    Optimum { mean_steps, v_star }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn labels_are_short() {
+        let s = [8.13, -7.4213, 12.0, 0.5, 1234.6, -0.00001, -0.0];
+        assert_eq!(
+            s.map(short),
+            ["8.13", "-7.421", "12", "0.5", "1235", "-0.00001", "0"]
+        );
+    }
+
+    #[test]
+    fn one_object_on_three_locations_by_hand() {
+        // (1,3), shaped reward, γ = 0.5, the evaluator's one start from reset seed 101.
+        let mut config = TrainConfig::preset("fast-1obj").unwrap();
+        config.agent.discount_factor = 0.5;
+        let task = config.task().unwrap();
+        let ev = config.evaluator.clone().unwrap();
+        let o = optimum(&config);
+        let planner = Planner::new(task, config.env.reward);
+        let mut env = PickPlace::new(task, config.env.reward, Encoding::Raw);
+        // Every (1,3) start takes 4 steps: the arm never starts at the object and the target is
+        // never where the object lies, so move to it, pick, move to the target, place.
+        let steps = o.mean_steps.unwrap();
+        assert_eq!(steps.value, 4.0, "{}", steps.label);
+        for &seed in &ev.seeds() {
+            let plan = planner
+                .plan(&env.reset(Some(seed)), Objective::Steps)
+                .unwrap();
+            assert_eq!(plan.steps(), 4);
+        }
+        // V*: all 12 starts are exact, weighted by their reset probability (1/12 each).
+        let v = o.v_star.unwrap();
+        let by_hand: f64 = task
+            .starts(100)
+            .unwrap()
+            .iter()
+            .map(|(s, p)| p * planner.optimal_value(s, 0.5).unwrap())
+            .sum();
+        assert_eq!(v.value, by_hand);
+        assert!(
+            v.label.contains("mean over all 12 starts, exact"),
+            "{}",
+            v.label
+        );
+    }
+
+    #[test]
+    fn bit_flip_runs_get_no_lines_and_big_tasks_a_sample() {
+        let flip = TrainConfig::preset("bit-flip-her").unwrap();
+        assert_eq!(optimum(&flip), Optimum::default());
+        let mut big = TrainConfig::preset("fast-1obj").unwrap();
+        // (3,6): more than 3000 starts (6 · 5·4·3 arm and object places · targets).
+        big.env.objects = 3;
+        big.env.locations = 6;
+        big.evaluator = None;
+        let o = optimum(&big);
+        assert!(o.mean_steps.is_none());
+        let v = o.v_star.unwrap();
+        assert!(v.label.contains("500 sampled starts"), "{}", v.label);
+    }
+}
