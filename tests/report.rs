@@ -1,14 +1,16 @@
-//! report: the pictures, decoded and sampled — frames (PNG and SVG) and episode GIFs.
+//! report: the pictures, decoded and sampled — frames (PNG and SVG) and episode GIFs — and the
+//! picture commands' refusal of output folders that do not exist.
 
 use std::fs;
 use std::path::PathBuf;
 
 use pickplace_rl::env::{Encoding, Env, PickPlace, RewardKind, State, Task};
 use pickplace_rl::report::frame::{
-    ARM_Y, COMPLETED_GREEN, OBJECT_Y, TARGET_Y, location_x, object_colour,
+    ARM_Y, CAPTION_GREY, COMPLETED_GREEN, OBJECT_Y, TARGET_Y, location_x, object_colour,
 };
 use pickplace_rl::report::{
-    RgbImage, draw_frame, frame_size, frame_svg, render_frame, write_episode_gif,
+    RgbImage, draw_frame, frame_size, frame_svg, render_captioned_frame, render_frame,
+    write_captioned_gif, write_episode_gif,
 };
 
 fn tmp(name: &str) -> PathBuf {
@@ -48,6 +50,14 @@ fn rgb(c: plotters::style::RGBColor) -> [u8; 3] {
 fn count(img: &RgbImage, rows: std::ops::Range<u32>, colour: [u8; 3]) -> usize {
     rows.flat_map(|y| (0..img.width).map(move |x| (x, y)))
         .filter(|&(x, y)| img.pixel(x, y) == Some(colour))
+        .count()
+}
+
+/// Caption-grey pixels in the frame's top right corner (right of x = `from`, rows 18..48).
+fn caption_ink(img: &RgbImage, from: u32) -> usize {
+    (18..48)
+        .flat_map(|y| (from..img.width).map(move |x| (x, y)))
+        .filter(|&(x, y)| img.pixel(x, y) == Some(rgb(CAPTION_GREY)))
         .count()
 }
 
@@ -195,6 +205,18 @@ fn an_episode_gif_has_one_frame_per_state_and_loops() {
         });
     }
     assert_eq!(decoded.len(), 9 + 1);
+    // Every frame carries its caption ("Episode 1 · step t/9") in the top right corner, right
+    // of the row of locations; the plain frame has none there.
+    let right = location_x(task, 6) as u32 + 40;
+    for img in &decoded {
+        assert!(caption_ink(img, right) > 50, "no caption");
+    }
+    assert_eq!(
+        caption_ink(&render_frame(task, &start, None).unwrap(), right),
+        0
+    );
+    let captioned = render_captioned_frame(task, &start, None, Some("Episode 2 · step 0/9"));
+    assert!(caption_ink(&captioned.unwrap(), right) > 50);
     // Each frame shows the arm at its state's location, in the figure's exact black.
     for (img, (s, _)) in decoded.iter().zip(&frames) {
         assert_eq!(at(img, location_x(task, s.arm_pos), ARM_Y + 20), [0, 0, 0]);
@@ -208,5 +230,69 @@ fn an_episode_gif_has_one_frame_per_state_and_loops() {
             }
         }
     }
+    fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn captions_of_the_caller_s_own_and_their_count_checked() {
+    let dir = tmp("captions");
+    let task = Task::new(1, 3).unwrap();
+    let s = state(task, &[1, 0, 2, 3]);
+    let path = dir.join("plan.gif");
+    let frames = [(s, None), (s, Some(-0.01))];
+    let captions = ["Plan · step 0/1".to_string(), String::new()];
+    write_captioned_gif(task, &frames, &captions, 2.0, &path).unwrap();
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::RGBA);
+    let mut decoder = options.read_info(fs::File::open(&path).unwrap()).unwrap();
+    let (w, h) = (decoder.width() as u32, decoder.height() as u32);
+    let mut ink = Vec::new();
+    while let Some(frame) = decoder.read_next_frame().unwrap() {
+        let pixels = frame
+            .buffer
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]]);
+        let img = RgbImage {
+            width: w,
+            height: h,
+            pixels: pixels.collect(),
+        };
+        ink.push(caption_ink(&img, location_x(task, 3) as u32 + 40));
+    }
+    // The first frame has its caption, the second (an empty caption) none.
+    assert!(ink[0] > 50 && ink[1] == 0, "{ink:?}");
+    let e = write_captioned_gif(task, &frames, &captions[..1], 2.0, &path)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("1 captions for 2 frames"), "{e}");
+    fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn picture_commands_refuse_an_output_folder_that_does_not_exist() {
+    let dir = tmp("missing-folder");
+    let missing = dir.join("no-such-folder");
+    let out = missing.join("frame.png");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_pickplace"))
+        .args(["render", "--objects", "1", "--locations", "3"])
+        .args(["--state", "1,0,2,3", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(&format!("the folder {} does not exist", missing.display())),
+        "{stderr}"
+    );
+    assert!(!missing.exists());
+    // Into a folder that exists it writes.
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_pickplace"))
+        .args(["render", "--objects", "1", "--locations", "3"])
+        .args(["--state", "1,0,2,3", "--out"])
+        .arg(dir.join("frame.png"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     fs::remove_dir_all(dir).unwrap();
 }

@@ -29,6 +29,10 @@ pub const CYCLE: [RGBColor; 6] = [
 /// The colour of "EPISODE COMPLETED!".
 pub const COMPLETED_GREEN: RGBColor = RGBColor(0, 150, 40);
 
+/// The colour of a frame's caption: a grey the GIF palette holds exactly (black 4/15 of the way
+/// to white).
+pub const CAPTION_GREY: RGBColor = RGBColor(68, 68, 68);
+
 /// The colour of object / target `i` (0-based).
 pub fn object_colour(i: usize) -> RGBColor {
     CYCLE[i % CYCLE.len()]
@@ -97,6 +101,17 @@ pub fn render_frame(
     state: &State,
     reward: Option<f64>,
 ) -> Result<RgbImage, ReportError> {
+    render_captioned_frame(task, state, reward, None)
+}
+
+/// [`render_frame`] with `caption` (e.g. "Episode 2 · step 5/12") in the top right corner,
+/// above the legend.
+pub fn render_captioned_frame(
+    task: Task,
+    state: &State,
+    reward: Option<f64>,
+    caption: Option<&str>,
+) -> Result<RgbImage, ReportError> {
     let state = checked(task, state)?;
     fonts()?;
     let (w, h) = frame_size(task);
@@ -110,7 +125,7 @@ pub fn render_frame(
     let mut img = RgbImage::white(w, h);
     {
         let root = Canvas::new(&mut img.pixels, (w, h)).into_drawing_area();
-        draw(&root, task, &state, reward).map_err(draw_error)?;
+        draw(&root, task, &state, reward, caption).map_err(draw_error)?;
         root.present().map_err(draw_error)?;
     }
     Ok(img)
@@ -123,7 +138,7 @@ pub fn frame_svg(task: Task, state: &State, reward: Option<f64>) -> Result<Strin
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, frame_size(task)).into_drawing_area();
-        draw(&root, task, &state, reward).map_err(draw_error)?;
+        draw(&root, task, &state, reward, None).map_err(draw_error)?;
         root.present().map_err(draw_error)?;
     }
     Ok(svg)
@@ -186,11 +201,21 @@ fn draw<DB: DrawingBackend>(
     task: Task,
     s: &State,
     reward: Option<f64>,
+    caption: Option<&str>,
 ) -> DrawResult<DB> {
     let (n, m) = (task.objects(), task.locations());
     let track = track_width(task) as i32;
     let centre = LEFT as i32 + track / 2;
     root.fill(&WHITE)?;
+    if let Some(caption) = caption {
+        // Right-aligned with the legend's box, on the status line's height.
+        let right = (LEFT + track_width(task) + LEGEND_W - 10) as i32;
+        root.draw(&Text::new(
+            caption.to_string(),
+            (right, STATUS_Y),
+            text_style(18.0, CAPTION_GREY, HPos::Right),
+        ))?;
+    }
 
     // The text above the row.
     root.draw(&Text::new(

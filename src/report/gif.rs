@@ -9,7 +9,7 @@ use gif::{Encoder, Frame, Repeat};
 
 use plotters::style::RGBColor;
 
-use super::frame::{COMPLETED_GREEN, CYCLE, frame_size, render_frame};
+use super::frame::{COMPLETED_GREEN, CYCLE, frame_size, render_captioned_frame};
 use super::{ReportError, RgbImage};
 use crate::env::{State, Task};
 use crate::run::write_atomic;
@@ -51,13 +51,49 @@ fn quantise(img: &RgbImage, palette: &[[u8; 3]], cache: &mut HashMap<[u8; 3], u8
         .collect()
 }
 
+/// A caption per frame of `frames` (as [`write_episode_gif`] takes them): "Episode k · step
+/// t/T", where an episode begins at each start state (a frame without a reward) and T is the
+/// number of steps it has.
+pub fn episode_captions(frames: &[(State, Option<f64>)]) -> Vec<String> {
+    let mut captions = Vec::with_capacity(frames.len());
+    let mut start = 0;
+    let mut episode = 0;
+    while start < frames.len() {
+        let end = (start + 1..frames.len())
+            .find(|&i| frames[i].1.is_none())
+            .unwrap_or(frames.len());
+        episode += 1;
+        let steps = frames[start..end].iter().filter(|f| f.1.is_some()).count();
+        let mut t = 0;
+        for frame in &frames[start..end] {
+            t += frame.1.is_some() as usize;
+            captions.push(format!("Episode {episode} · step {t}/{steps}"));
+        }
+        start = end;
+    }
+    captions
+}
+
 /// Writes an episode to `path` as an animated GIF that loops forever: one frame per entry of
 /// `frames` (the start state with `None`, then each step's state and reward, so a T-step
-/// episode has T + 1 frames), each shown for 1/`fps` seconds (`fps` from 0.01 to 50: GIF delays
-/// are whole hundredths of a second, and viewers slow anything faster).
+/// episode has T + 1 frames; several episodes may follow one another), each shown for
+/// 1/`fps` seconds (`fps` from 0.01 to 50: GIF delays are whole hundredths of a second, and
+/// viewers slow anything faster). Each frame is captioned with [`episode_captions`].
 pub fn write_episode_gif(
     task: Task,
     frames: &[(State, Option<f64>)],
+    fps: f64,
+    path: &Path,
+) -> Result<(), ReportError> {
+    write_captioned_gif(task, frames, &episode_captions(frames), fps, path)
+}
+
+/// [`write_episode_gif`] with a caption of the caller's for each frame (`captions` as long as
+/// `frames`; an empty caption draws none).
+pub fn write_captioned_gif(
+    task: Task,
+    frames: &[(State, Option<f64>)],
+    captions: &[String],
     fps: f64,
     path: &Path,
 ) -> Result<(), ReportError> {
@@ -66,6 +102,12 @@ pub fn write_episode_gif(
     }
     if frames.is_empty() {
         return Err(ReportError::NoFrames);
+    }
+    if captions.len() != frames.len() {
+        return Err(ReportError::Captions {
+            frames: frames.len(),
+            captions: captions.len(),
+        });
     }
     let delay = (100.0 / fps).round() as u16;
     let palette = palette();
@@ -87,8 +129,9 @@ pub fn write_episode_gif(
     {
         let mut encoder = Encoder::new(&mut bytes, w, h, &flat).map_err(fail)?;
         encoder.set_repeat(Repeat::Infinite).map_err(fail)?;
-        for (state, reward) in frames {
-            let img = render_frame(task, state, *reward)?;
+        for ((state, reward), caption) in frames.iter().zip(captions) {
+            let caption = Some(caption.as_str()).filter(|c| !c.is_empty());
+            let img = render_captioned_frame(task, state, *reward, caption)?;
             let indices = quantise(&img, &palette, &mut cache);
             let mut frame = Frame::from_indexed_pixels(w, h, indices, None);
             frame.delay = delay;
@@ -110,6 +153,38 @@ mod tests {
             assert!(p.contains(&c));
         }
         assert!(p.contains(&[255, 255, 255]) && p.contains(&[0, 0, 0]));
+        let grey = super::super::frame::CAPTION_GREY;
+        assert!(p.contains(&[grey.0, grey.1, grey.2]));
+    }
+
+    #[test]
+    fn captions_count_episodes_and_steps() {
+        let t = Task::new(1, 3).unwrap();
+        let s = t.state_from_slice(&[1, 0, 2, 3]).unwrap();
+        // Two episodes of 2 and 1 steps, by hand.
+        let frames = [
+            (s, None),
+            (s, Some(-1.0)),
+            (s, Some(2.0)),
+            (s, None),
+            (s, Some(2.0)),
+        ];
+        assert_eq!(
+            episode_captions(&frames),
+            [
+                "Episode 1 · step 0/2",
+                "Episode 1 · step 1/2",
+                "Episode 1 · step 2/2",
+                "Episode 2 · step 0/1",
+                "Episode 2 · step 1/1",
+            ]
+        );
+        // Frames that do not open with a start state still belong to episode 1.
+        assert_eq!(
+            episode_captions(&frames[1..3]),
+            ["Episode 1 · step 1/2", "Episode 1 · step 2/2"]
+        );
+        assert!(episode_captions(&[]).is_empty());
     }
 
     #[test]
@@ -123,6 +198,8 @@ mod tests {
         }
         let e = write_episode_gif(t, &[], 2.0, &out).unwrap_err();
         assert!(matches!(e, ReportError::NoFrames), "{e}");
+        let e = write_captioned_gif(t, &[(s, None)], &[], 2.0, &out).unwrap_err();
+        assert!(e.to_string().contains("0 captions for 1 frames"), "{e}");
         assert!(!out.exists());
     }
 }

@@ -21,8 +21,8 @@ use plotters::style::{Color as _, FontStyle, IntoFont as _, RGBColor, TextStyle}
 use crate::error::{EnvError, WriteError};
 use crate::records::RecordError;
 
-pub use frame::{draw_frame, frame_size, frame_svg, render_frame};
-pub use gif::write_episode_gif;
+pub use frame::{draw_frame, frame_size, frame_svg, render_captioned_frame, render_frame};
+pub use gif::{episode_captions, write_captioned_gif, write_episode_gif};
 pub use plot::{XAxis, plot_runs, write_run_plots};
 
 /// Why a picture could not be made.
@@ -43,6 +43,9 @@ pub enum ReportError {
 
     #[error("an episode GIF needs at least one frame (the start state), got none")]
     NoFrames,
+
+    #[error("{captions} captions for {frames} frames: expected one caption per frame")]
+    Captions { frames: usize, captions: usize },
 
     #[error("{what} = {got} pixels is too large: expected at most {max}")]
     TooLarge {

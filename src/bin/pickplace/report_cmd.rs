@@ -2,7 +2,7 @@
 //! `pickplace render` (one environment frame, as the lesson's `plot(env)` draws it).
 
 use std::io::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -15,8 +15,8 @@ pub struct PlotArgs {
     /// in the seed are drawn as one mean line with a min–max band.
     #[arg(required = true)]
     runs: Vec<PathBuf>,
-    /// Output file, .png or .svg (default: training-progress.png in the first run folder when
-    /// one run is given, else training-progress.png here).
+    /// Output file, .png or .svg, in an existing folder (default: training-progress.png in the
+    /// first run folder when one run is given, else training-progress.png here).
     #[arg(long)]
     out: Option<PathBuf>,
     /// X axis: episodes or steps (environment steps).
@@ -37,6 +37,9 @@ pub fn plot(args: PlotArgs) -> Result<()> {
             [one] => one.join("training-progress.png"),
             _ => PathBuf::from("training-progress.png"),
         });
+    if let Some(out) = &args.out {
+        existing_folder("--out", out)?;
+    }
     plot_runs(&args.runs, &out, x)?;
     writeln!(std::io::stdout(), "wrote {}", out.display())?;
     Ok(())
@@ -61,7 +64,7 @@ pub struct RenderArgs {
     /// Show "Current Reward: r" on the frame.
     #[arg(long, allow_negative_numbers = true)]
     reward: Option<f64>,
-    /// Output file, .png or .svg.
+    /// Output file, .png or .svg, in an existing folder.
     #[arg(long)]
     out: PathBuf,
 }
@@ -71,7 +74,21 @@ pub fn render(args: RenderArgs) -> Result<()> {
     let state = task
         .state_from_slice(&args.state)
         .with_context(|| format!("--state {:?}", args.state))?;
+    existing_folder("--out", &args.out)?;
     draw_frame(task, &state, args.reward, &args.out)?;
     writeln!(std::io::stdout(), "wrote {}", args.out.display())?;
     Ok(())
+}
+
+/// Refuses an output file whose folder does not exist (bad input, exit 2): a typo in a path
+/// should not quietly create folders.
+fn existing_folder(flag: &str, out: &Path) -> Result<()> {
+    match out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        Some(folder) if !folder.is_dir() => bail!(
+            "{flag} {}: the folder {} does not exist; create it first",
+            out.display(),
+            folder.display()
+        ),
+        _ => Ok(()),
+    }
 }
