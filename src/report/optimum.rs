@@ -9,10 +9,27 @@ use crate::plan::{Objective, Planner};
 
 /// Starts of the reset law averaged exactly when there are at most this many.
 pub const EXACT_STARTS: usize = 3000;
-/// Reset seeds `1..=SAMPLED_STARTS` stand for the reset law when it has more starts.
+/// At most this many reset seeds, `1..=k`, stand for the reset law when it has more starts.
 pub const SAMPLED_STARTS: u64 = 500;
+/// Fewest sampled starts V* is drawn from (a task needing fewer for the budget gets no line).
+const MIN_SAMPLED_STARTS: u64 = 100;
+/// The work V* may take: starts × states value iteration sweeps over (about a second). The
+/// lesson's tasks fit with every start: (2,6) is 2520 starts × 252 states.
+const VALUE_BUDGET: f64 = 2e6;
 /// Most states one search may hold: a task too large for that gets no reference line.
 const MAX_STATES: usize = 200_000;
+
+/// The states value iteration from one start visits, at most: the arm's M places times the
+/// objects' (targets stay put) — N distinct places, or one object carried and N − 1 placed.
+fn reachable_states(objects: usize, locations: usize) -> f64 {
+    let placements = |k: usize| (0..k).map(|i| (locations - i) as f64).product::<f64>();
+    let carried = if objects > 0 {
+        objects as f64 * placements(objects - 1)
+    } else {
+        0.0
+    };
+    locations as f64 * (placements(objects) + carried)
+}
 
 /// A horizontal reference line: its value and what it is, as the plot labels it.
 #[derive(Clone, Debug, PartialEq)]
@@ -84,16 +101,21 @@ pub fn optimum(config: &TrainConfig) -> Optimum {
     });
     let gamma = config.agent.discount_factor;
     // The reset law's starts with their probabilities, or a fixed sample standing for it.
+    let states = reachable_states(task.objects(), task.locations());
+    let affordable = (VALUE_BUDGET / states) as u64;
     let (starts, exact) = match task.starts(EXACT_STARTS) {
-        Some(all) => (all, true),
-        None => {
-            let sample: Vec<(State, f64)> = (1..=SAMPLED_STARTS)
+        Some(all) if all.len() as u64 <= affordable => (all, true),
+        _ => {
+            let sample: Vec<(State, f64)> = (1..=SAMPLED_STARTS.min(affordable))
                 .map(|seed| (env.reset(Some(seed)), 1.0))
                 .collect();
             (sample, false)
         }
     };
     let v_star = (|| {
+        if !exact && (starts.len() as u64) < MIN_SAMPLED_STARTS {
+            return None;
+        }
         let (mut sum, mut weight) = (0.0, 0.0);
         for (state, w) in &starts {
             sum += w * planner.optimal_value(state, gamma).ok()?;
@@ -107,8 +129,9 @@ pub fn optimum(config: &TrainConfig) -> Optimum {
                 starts.len()
             )
         } else {
+            let k = starts.len();
             format!(
-                "V* ≈ {} (mean over {SAMPLED_STARTS} sampled starts, reset seeds 1–{SAMPLED_STARTS})",
+                "V* ≈ {} (mean over {k} sampled starts, reset seeds 1–{k})",
                 short(value)
             )
         };
@@ -164,6 +187,20 @@ mod tests {
             "{}",
             v.label
         );
+    }
+
+    #[test]
+    fn state_counts_by_hand() {
+        // (1,3): arm 3 × (object at 3 places + carried) = 12; (2,6): 6 × (6·5 + 2·6) = 252.
+        assert_eq!(reachable_states(1, 3), 12.0);
+        assert_eq!(reachable_states(2, 6), 252.0);
+        // (4,12): 12 × (12·11·10·9 + 4·12·11·10) = 205,920: fewer than 100 starts fit the
+        // budget, so no V* line rather than minutes of value iteration.
+        assert_eq!(reachable_states(4, 12), 205_920.0);
+        let mut huge = TrainConfig::preset("fast-1obj").unwrap();
+        (huge.env.objects, huge.env.locations) = (4, 12);
+        huge.evaluator = None;
+        assert_eq!(optimum(&huge), Optimum::default());
     }
 
     #[test]
