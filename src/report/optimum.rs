@@ -3,8 +3,10 @@
 //! "Evaluation mean steps" panel) and V*, the mean optimal discounted value of the training
 //! starts (the Episode Q0 a perfect critic would show). PickPlace runs only.
 
+use std::sync::Mutex;
+
 use crate::config::{EnvKind, TrainConfig};
-use crate::env::{Encoding, Env as _, PickPlace, State};
+use crate::env::{Encoding, Env as _, PickPlace, RewardKind, State};
 use crate::plan::{Objective, Planner};
 
 /// Starts of the reset law averaged exactly when there are at most this many.
@@ -65,7 +67,40 @@ fn short(v: f64) -> String {
 }
 
 /// The reference lines for `config`: none for bit-flip runs or tasks too large to plan.
+/// Remembered for the process's life, by what they depend on (task, reward, discount,
+/// evaluator starts): a training run redraws its plots every few evaluations.
 pub fn optimum(config: &TrainConfig) -> Optimum {
+    type Key = (EnvKind, usize, usize, RewardKind, u64, Vec<u64>);
+    static KNOWN: Mutex<Vec<(Key, Optimum)>> = Mutex::new(Vec::new());
+    let env = &config.env;
+    let key: Key = (
+        env.kind,
+        env.objects,
+        env.locations,
+        env.reward,
+        config.agent.discount_factor.to_bits(),
+        config
+            .evaluator
+            .as_ref()
+            .map_or_else(Vec::new, |e| e.seeds()),
+    );
+    let known = |k: &Key| {
+        let list = KNOWN.lock().unwrap_or_else(|e| e.into_inner());
+        list.iter().find(|(x, _)| x == k).map(|(_, o)| o.clone())
+    };
+    if let Some(o) = known(&key) {
+        return o;
+    }
+    let o = compute(config);
+    let mut list = KNOWN.lock().unwrap_or_else(|e| e.into_inner());
+    if list.len() >= 64 {
+        list.remove(0);
+    }
+    list.push((key, o.clone()));
+    o
+}
+
+fn compute(config: &TrainConfig) -> Optimum {
     if config.env.kind != EnvKind::PickPlace {
         return Optimum::default();
     }

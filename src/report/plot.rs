@@ -1027,7 +1027,9 @@ impl Figure {
 /// Plots the runs in `runs` (run folders holding `episodes.csv` and `evaluations.csv`) on one
 /// figure, written to `out` as PNG or SVG by its extension. Runs whose `config.toml` is the same
 /// but for `seed` are drawn as one group: the mean over its runs with a shaded min–max band,
-/// over the episodes every run has, labelled e.g. "fast-1obj (5 seeds)".
+/// each point over the runs that reach it, labelled e.g. "fast-1obj (5 seeds)" (with where
+/// runs end early: "(3 seeds; 2 after episode 1210, 1 after 1500)"). PickPlace runs whose
+/// config this version reads get the planner's optimum as dashed reference lines.
 pub fn plot_runs(runs: &[PathBuf], out: &Path, x: XAxis) -> Result<(), ReportError> {
     let format = Format::of(out)?;
     let bytes = Figure::read(runs, x)?.render(format)?;
