@@ -1,9 +1,9 @@
-//! records: the run folder's two tables, between train/eval and report — `episodes.csv` and
-//! `evaluations.csv`, one row per [`EpisodeRecord`] / [`EvaluationRecord`], written and read
-//! through serde with the csv crate, so each record struct is its file's one schema (columns in
-//! field order, named as the fields). Numbers are written as serde/csv writes them: integers
-//! plainly, floats in their shortest round-trip form (`ryu`: `0.1`, `1e-7`, `NaN`, `inf`),
-//! booleans as `true` / `false`.
+//! records: part of the run stage (after train/eval, before report) — the run folder's two
+//! tables, `episodes.csv` and `evaluations.csv`, one row per [`EpisodeRecord`] /
+//! [`EvaluationRecord`], written and read through serde with the csv crate, so each record
+//! struct is its file's one schema (columns in field order, named as the fields). Numbers are
+//! written as serde/csv writes them: integers plainly, floats in their shortest round-trip form
+//! (`ryu`: `0.1`, `1e-7`, `NaN`, `inf`), booleans as `true` / `false`.
 
 use std::io;
 use std::marker::PhantomData;
@@ -71,6 +71,7 @@ pub enum RecordError {
 }
 
 /// Rows of `R` appended to `W` (a file, or a `Vec<u8>` held in memory), after its header line.
+/// Each row is handed to `W` as it is appended.
 pub struct RecordWriter<R: Record, W: io::Write = Vec<u8>> {
     csv: csv::Writer<W>,
     rows: PhantomData<R>,
@@ -83,6 +84,7 @@ impl<R: Record, W: io::Write> RecordWriter<R, W> {
             .has_headers(false)
             .from_writer(out);
         csv.write_record(R::HEADER.split(','))
+            .and_then(|()| Ok(csv.flush()?))
             .map_err(|e| write_error::<R>(&e))?;
         Ok(RecordWriter {
             csv,
@@ -92,14 +94,17 @@ impl<R: Record, W: io::Write> RecordWriter<R, W> {
 
     /// Appends `row`.
     pub fn append(&mut self, row: &R) -> Result<(), RecordError> {
-        self.csv.serialize(row).map_err(|e| write_error::<R>(&e))
+        self.csv
+            .serialize(row)
+            .and_then(|()| Ok(self.csv.flush()?))
+            .map_err(|e| write_error::<R>(&e))
     }
 
-    /// Flushes the rows so far into the underlying writer.
-    pub fn flush(&mut self) -> Result<(), RecordError> {
-        self.csv.flush().map_err(|e| RecordError::Write {
+    /// The underlying writer.
+    pub fn into_inner(self) -> Result<W, RecordError> {
+        self.csv.into_inner().map_err(|e| RecordError::Write {
             file: R::FILE,
-            detail: e.to_string(),
+            detail: e.error().to_string(),
         })
     }
 }
@@ -111,9 +116,8 @@ impl<R: Record> RecordWriter<R, Vec<u8>> {
     }
 
     /// The whole file so far: the header and every row appended.
-    pub fn bytes(&mut self) -> Result<&[u8], RecordError> {
-        self.flush()?;
-        Ok(self.csv.get_ref())
+    pub fn bytes(&self) -> &[u8] {
+        self.csv.get_ref()
     }
 }
 
@@ -306,13 +310,10 @@ mod tests {
     #[test]
     fn rows_round_trip_and_read_as_written() {
         let mut table = RecordWriter::<EpisodeRecord>::in_memory();
-        assert_eq!(
-            table.bytes().unwrap(),
-            format!("{EPISODES_HEADER}\n").as_bytes()
-        );
+        assert_eq!(table.bytes(), format!("{EPISODES_HEADER}\n").as_bytes());
         table.append(&episode(1)).unwrap();
         table.append(&episode(2)).unwrap();
-        let text = String::from_utf8(table.bytes().unwrap().to_vec()).unwrap();
+        let text = String::from_utf8(table.bytes().to_vec()).unwrap();
         // Written by hand from the values above, as ryu prints them (shortest round trip).
         assert_eq!(
             text.lines().nth(1).unwrap(),
@@ -335,7 +336,7 @@ mod tests {
 
         let mut evals = RecordWriter::<EvaluationRecord>::in_memory();
         evals.append(&evaluation()).unwrap();
-        let text = evals.bytes().unwrap().to_vec();
+        let text = evals.bytes().to_vec();
         assert!(String::from_utf8_lossy(&text).contains(",-inf,"));
         let back: Vec<EvaluationRecord> = read_from(&text[..], "evaluations.csv").unwrap();
         assert_eq!(back, [evaluation()]);
@@ -349,9 +350,15 @@ mod tests {
             let file = std::fs::File::create(&path).unwrap();
             let mut w = RecordWriter::<EvaluationRecord, _>::new(file).unwrap();
             w.append(&evaluation()).unwrap();
-            w.flush().unwrap();
+            // The row is in the file before the writer is dropped.
+            assert_eq!(read_evaluations(&path).unwrap(), [evaluation()]);
+            w.append(&evaluation()).unwrap();
+            w.into_inner().unwrap().sync_all().unwrap();
         }
-        assert_eq!(read_evaluations(&path).unwrap(), [evaluation()]);
+        assert_eq!(
+            read_evaluations(&path).unwrap(),
+            [evaluation(), evaluation()]
+        );
         std::fs::remove_file(&path).unwrap();
     }
 
@@ -427,7 +434,7 @@ mod tests {
             let mut table = RecordWriter::<EvaluationRecord>::in_memory();
             table.append(&row).unwrap();
             let back: Vec<EvaluationRecord> =
-                read_from(table.bytes().unwrap(), "evaluations.csv").unwrap();
+                read_from(table.bytes(), "evaluations.csv").unwrap();
             let bits = |r: &EvaluationRecord| {
                 [r.statistic, r.mean_reward, r.success_rate, r.mean_steps]
                     .map(|v| if v.is_nan() { u64::MAX } else { v.to_bits() })

@@ -15,8 +15,8 @@ use crate::config::{EnvKind, TrainConfig};
 use crate::env::{Encoding, PickPlace, RewardKind, Task};
 use crate::error::{CheckpointError, WriteError};
 use crate::learner::qnet::Mlp;
+use crate::records::RecordWriter;
 pub use crate::records::{EPISODES_HEADER, EVALUATIONS_HEADER};
-use crate::records::{RecordError, RecordWriter};
 use crate::train::{EpisodeRecord, EvaluationRecord};
 
 /// Writes `bytes` to `path` through a temporary file in the same folder and a rename.
@@ -317,15 +317,16 @@ pub struct RunDir {
     pub root: PathBuf,
     episodes: RecordWriter<EpisodeRecord>,
     evaluations: RecordWriter<EvaluationRecord>,
-    /// The first row that could not be written, reported by the next [`RunDir::flush`].
-    failed: Option<RecordError>,
+    /// The first row that could not be written (its file and why), reported by every later
+    /// [`RunDir::flush`].
+    failed: Option<(&'static str, String)>,
 }
 
 impl RunDir {
     /// Creates the folder and writes the resolved config into it.
     pub fn create(root: &Path, config: &TrainConfig) -> Result<RunDir, WriteError> {
         write_atomic(&root.join("config.toml"), config.to_toml().as_bytes())?;
-        let mut dir = RunDir {
+        let dir = RunDir {
             root: root.to_path_buf(),
             episodes: RecordWriter::in_memory(),
             evaluations: RecordWriter::in_memory(),
@@ -338,38 +339,28 @@ impl RunDir {
     /// Adds a row to `episodes.csv` (in memory until [`RunDir::flush`]).
     pub fn record_episode(&mut self, r: &EpisodeRecord) {
         if let Err(e) = self.episodes.append(r) {
-            self.failed.get_or_insert(e);
+            self.failed.get_or_insert(("episodes.csv", e.to_string()));
         }
     }
 
     /// Adds a row to `evaluations.csv` (in memory until [`RunDir::flush`]).
     pub fn record_evaluation(&mut self, r: &EvaluationRecord) {
         if let Err(e) = self.evaluations.append(r) {
-            self.failed.get_or_insert(e);
+            self.failed
+                .get_or_insert(("evaluations.csv", e.to_string()));
         }
     }
 
     /// Rewrites both CSV files atomically with every row so far.
-    pub fn flush(&mut self) -> Result<(), WriteError> {
-        let pending = self.failed.take();
-        let root = &self.root;
-        let failed = |e: RecordError| {
-            let file = match &e {
-                RecordError::Write { file, .. } => file,
-                _ => "",
-            };
-            WriteError {
-                path: root.join(file).display().to_string(),
-                source: std::io::Error::other(e),
-            }
-        };
-        if let Some(e) = pending {
-            return Err(failed(e));
+    pub fn flush(&self) -> Result<(), WriteError> {
+        if let Some((file, detail)) = &self.failed {
+            return Err(WriteError {
+                path: self.root.join(file).display().to_string(),
+                source: std::io::Error::other(detail.clone()),
+            });
         }
-        let episodes = self.episodes.bytes().map_err(failed)?;
-        write_atomic(&root.join("episodes.csv"), episodes)?;
-        let evaluations = self.evaluations.bytes().map_err(failed)?;
-        write_atomic(&root.join("evaluations.csv"), evaluations)
+        write_atomic(&self.root.join("episodes.csv"), self.episodes.bytes())?;
+        write_atomic(&self.root.join("evaluations.csv"), self.evaluations.bytes())
     }
 
     /// Writes `summary.json`.

@@ -1095,10 +1095,10 @@ mod tests {
         fs::create_dir_all(&dir).unwrap();
         let mut e = RecordWriter::<EpisodeRecord>::in_memory();
         episodes.iter().for_each(|r| e.append(r).unwrap());
-        fs::write(dir.join("episodes.csv"), e.bytes().unwrap()).unwrap();
+        fs::write(dir.join("episodes.csv"), e.bytes()).unwrap();
         let mut v = RecordWriter::<EvaluationRecord>::in_memory();
         evaluations.iter().for_each(|r| v.append(r).unwrap());
-        fs::write(dir.join("evaluations.csv"), v.bytes().unwrap()).unwrap();
+        fs::write(dir.join("evaluations.csv"), v.bytes()).unwrap();
         let config =
             format!("name = \"exp\"\nseed = {seed}\n\n[env]\nobjects = 1\nlocations = 3\n");
         fs::write(dir.join("config.toml"), config).unwrap();
