@@ -3,6 +3,8 @@
 //! evaluation and save to an observer; it writes no files itself (the run folder does).
 
 use std::collections::VecDeque;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use rand::{Rng as _, RngCore as _};
@@ -88,12 +90,47 @@ pub enum Event<'a> {
     },
 }
 
+/// A request to stop training at the next episode boundary, shared between the loop and
+/// whoever may ask (the CLI's signal handler, the monitor's Stop button, a Python callback).
+/// The library never installs signal handlers: its caller decides what sets the flag.
+#[derive(Clone, Debug, Default)]
+pub struct StopFlag(Arc<AtomicBool>);
+
+impl StopFlag {
+    /// A flag nobody has raised yet.
+    pub fn new() -> StopFlag {
+        StopFlag::default()
+    }
+
+    /// Asks training to stop after the episode under way.
+    pub fn request(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+
+    /// Whether a stop was asked for.
+    pub fn is_requested(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
 /// Why training ended.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", tag = "kind")]
 pub enum StopReason {
     /// `max_episodes` ran.
     MaxEpisodes,
+    /// A stop was requested ([`StopFlag`]); the episode under way was finished first.
+    Interrupted,
+    /// Training diverged: a loss or a weight stopped being finite in `episode` at `step`. The
+    /// outcome's agent is the last finite one, from the end of the episode before.
+    Diverged {
+        /// The episode it happened in.
+        episode: u64,
+        /// The step of that episode (1-based; 0: found at the episode's end).
+        step: u32,
+        /// What was found.
+        detail: String,
+    },
     /// The stop criterion was met.
     Criterion {
         /// Which.
@@ -124,22 +161,24 @@ pub struct TrainOutcome {
     pub update_time: Duration,
 }
 
-/// Trains a DQN agent on the task `config` describes (PickPlace or bit-flip). Every random
-/// stream derives from `config.seed`, so the same config gives the same records (but for wall
-/// times).
+/// Trains a DQN agent on the task `config` describes (PickPlace or bit-flip), telling `on` of
+/// every episode, evaluation and save, and stopping early at an episode boundary once `stop` is
+/// raised. Every random stream derives from `config.seed`, so the same config gives the same
+/// records (but for wall times).
 pub fn train<Err: From<ConfigError>>(
     config: &TrainConfig,
+    stop: &StopFlag,
     on: impl FnMut(Event<'_>) -> Result<(), Err>,
 ) -> Result<TrainOutcome, Err> {
     config.validate()?;
     match config.env.kind {
         EnvKind::PickPlace => {
             let env = PickPlace::new(config.task()?, config.env.reward, config.env.encoding);
-            train_env(config, env, on)
+            train_env(config, env, stop, on)
         }
         EnvKind::BitFlip => {
             let env = BitFlip::new(config.env.bits).expect("validated bit count");
-            train_env(config, env, on)
+            train_env(config, env, stop, on)
         }
     }
 }
@@ -148,6 +187,7 @@ pub fn train<Err: From<ConfigError>>(
 pub fn train_env<E: GoalEnv + Clone, Err>(
     config: &TrainConfig,
     env: E,
+    stop_flag: &StopFlag,
     mut on: impl FnMut(Event<'_>) -> Result<(), Err>,
 ) -> Result<TrainOutcome, Err> {
     let (agent, opts) = (&config.agent, &config.training);
@@ -182,7 +222,10 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
     let (mut total_steps, mut update_time, started) = (0u64, Duration::ZERO, Instant::now());
     let (mut last_evaluation, mut stop, mut episodes) = (None, StopReason::MaxEpisodes, 0);
 
-    for episode in 1..=opts.max_episodes {
+    // The critic at the end of the last episode whose weights were all finite: what a run that
+    // diverges keeps. A copy per episode, into a buffer allocated once.
+    let mut last_finite = dqn.online.clone();
+    'episodes: for episode in 1..=opts.max_episodes {
         let mut state = env.reset((episode == 1).then_some(first_start));
         let (mut reward, mut steps, mut loss_sum, mut losses) = (0.0f64, 0u32, 0.0f32, 0u32);
         let mut q0 = None;
@@ -215,8 +258,17 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
             if memory.replay.len() >= batch_size {
                 memory.replay.sample(batch_size, &mut sampler, &mut batch);
                 let t = Instant::now();
-                loss_sum += dqn.update(&batch).loss;
+                let loss = dqn.update(&batch).loss;
                 update_time += t.elapsed();
+                if !loss.is_finite() {
+                    stop = StopReason::Diverged {
+                        episode,
+                        step: steps + 1,
+                        detail: format!("the loss is {loss}"),
+                    };
+                    break 'episodes;
+                }
+                loss_sum += loss;
                 losses += 1;
             }
             if epsilon > agent.epsilon_greedy.epsilon_min {
@@ -229,6 +281,15 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
             }
         };
         memory.end_episode(&env.env);
+        if let Some(i) = dqn.online.params.iter().position(|p| !p.is_finite()) {
+            stop = StopReason::Diverged {
+                episode,
+                step: 0,
+                detail: format!("weight {i} is {}", dqn.online.params[i]),
+            };
+            break;
+        }
+        last_finite.params.copy_from_slice(&dqn.online.params);
         episodes = episode;
         if window.len() == opts.score_averaging_window_length {
             window.pop_front();
@@ -297,7 +358,15 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
             };
             break;
         }
+        if stop_flag.is_requested() && episode < opts.max_episodes {
+            stop = StopReason::Interrupted;
+            break;
+        }
     }
+    let agent = match stop {
+        StopReason::Diverged { .. } => last_finite,
+        _ => dqn.online,
+    };
     Ok(TrainOutcome {
         episodes,
         total_steps,
@@ -306,7 +375,7 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
         update_time,
         updates: dqn.updates,
         wall: started.elapsed(),
-        agent: dqn.online,
+        agent,
     })
 }
 
@@ -362,7 +431,7 @@ mod tests {
             let mut c = small_config();
             c.seed = seed;
             let mut rows = Vec::new();
-            train::<ConfigError>(&c, |e| {
+            train::<ConfigError>(&c, &StopFlag::new(), |e| {
                 if let Event::Episode { record: r, .. } = e {
                     rows.push(EpisodeRecord {
                         wall_seconds: 0.0,
@@ -393,7 +462,7 @@ mod tests {
             ..Default::default()
         });
         let (mut episodes, mut evals, mut saves) = (0, Vec::new(), Vec::new());
-        let out = train::<ConfigError>(&c, |e| {
+        let out = train::<ConfigError>(&c, &StopFlag::new(), |e| {
             match e {
                 Event::Episode { .. } => episodes += 1,
                 Event::Evaluation { record, .. } => evals.push(record.episode),
@@ -415,6 +484,30 @@ mod tests {
         );
     }
 
+    /// A learn rate of 1e9 blows the weights up within a few episodes: training stops there,
+    /// naming the episode, and keeps the last critic whose weights were all finite.
+    #[test]
+    fn divergence_stops_training_and_keeps_the_last_finite_agent() {
+        let mut c = small_config();
+        c.agent.optimizer.learn_rate = 1e9;
+        c.training.stop_training_criteria = Criterion::None;
+        let mut rows = Vec::new();
+        let out = train::<ConfigError>(&c, &StopFlag::new(), |e| {
+            if let Event::Episode { record, .. } = e {
+                rows.push(record.clone());
+            }
+            Ok(())
+        })
+        .unwrap();
+        let StopReason::Diverged { episode, .. } = out.stop else {
+            panic!("expected divergence, got {:?}", out.stop);
+        };
+        assert!(episode < c.training.max_episodes, "{episode}");
+        assert_eq!(out.episodes, episode - 1);
+        assert_eq!(rows.len() as u64, episode - 1);
+        assert!(out.agent.params.iter().all(|p| p.is_finite()));
+    }
+
     #[test]
     fn the_average_covers_all_episodes_until_the_window_fills() {
         let mut c = small_config();
@@ -423,7 +516,7 @@ mod tests {
         c.evaluator = None;
         c.training.stop_training_criteria = Criterion::None;
         let mut rows = Vec::new();
-        train::<ConfigError>(&c, |e| {
+        train::<ConfigError>(&c, &StopFlag::new(), |e| {
             if let Event::Episode { record: r, .. } = e {
                 rows.push(r.clone());
             }

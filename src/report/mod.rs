@@ -9,8 +9,8 @@
 mod canvas;
 pub mod frame;
 pub mod gif;
-pub mod optimum;
 pub mod plot;
+pub mod reference;
 
 use std::path::Path;
 use std::sync::OnceLock;

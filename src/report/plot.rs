@@ -4,7 +4,7 @@
 //! differs only in `seed` are one group, drawn as its mean with a shaded min–max band over the
 //! runs present at each point, each run to its own end. For PickPlace runs the planner's
 //! optimum is drawn dashed: the optimal mean steps of the evaluator's starts and V* under the
-//! Q0 panel ([`super::optimum`]).
+//! Q0 panel ([`super::reference`]).
 
 use std::collections::{BTreeSet, HashMap};
 use std::fs;
@@ -16,7 +16,7 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::HPos;
 
 use super::canvas::Canvas;
-use super::optimum::{Optimum, Reference, optimum};
+use super::reference::{Optimum, Reference, optimum};
 use super::{FAMILY, Format, ReportError, RgbImage, draw_error, fonts, text_style};
 use crate::config::TrainConfig;
 use crate::records::{read_episodes, read_evaluations};

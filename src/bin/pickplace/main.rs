@@ -2,9 +2,11 @@
 //! Errors print as `error: ...` with their causes; bad input exits with code 2.
 
 mod bench_cmd;
+mod common;
 mod env_cmd;
 mod eval_cmd;
 mod experiment_cmd;
+mod monitor_cmd;
 mod plan_cmd;
 mod report_cmd;
 mod sim;
@@ -45,6 +47,8 @@ enum Command {
     Plot(report_cmd::PlotArgs),
     /// Draw one environment frame as the lesson's plot(env) does (PNG or SVG).
     Render(report_cmd::RenderArgs),
+    /// Show finished runs in the training monitor's web page, side by side (127.0.0.1 only).
+    Monitor(monitor_cmd::MonitorArgs),
     /// Measure the hot path on this machine (env steps/s, update µs, greedy-action µs).
     Bench(bench_cmd::BenchArgs),
 }
@@ -71,12 +75,26 @@ fn main() -> ExitCode {
         Command::Plot(args) => report_cmd::plot(args),
         Command::Render(args) => report_cmd::render(args),
         Command::Experiment(cmd) => experiment_cmd::run(cmd),
+        Command::Monitor(args) => monitor_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => exit_for(&err),
     }
 }
+
+/// A run stopped by a signal: its files were saved, and the process exits with 130.
+#[derive(Debug, thiserror::Error)]
+#[error("interrupted: {saved}")]
+pub struct Interrupted {
+    /// What was saved, and where.
+    pub saved: String,
+}
+
+/// A run that failed while running (e.g. training diverged): exit code 1.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct Failed(pub String);
 
 /// A failure to write a run's files exits with 1; a closed pipe (`pickplace sim | head`) is a
 /// normal way to stop reading and exits with 0; everything else is bad input (a flag, a config,
@@ -89,10 +107,14 @@ fn exit_for(err: &anyhow::Error) -> ExitCode {
     if broken_pipe {
         return ExitCode::SUCCESS;
     }
+    if let Some(i) = err.downcast_ref::<Interrupted>() {
+        eprintln!("{i}");
+        return ExitCode::from(130);
+    }
     eprintln!("error: {err:#}");
     if err
         .chain()
-        .any(|e| e.is::<pickplace_rl::error::WriteError>())
+        .any(|e| e.is::<pickplace_rl::error::WriteError>() || e.is::<Failed>())
     {
         ExitCode::from(1)
     } else {

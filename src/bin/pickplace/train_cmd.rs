@@ -1,40 +1,45 @@
 //! cli › train: `pickplace train`, MATLAB's `train(agent, env, trainOpts, Evaluator=...)` with a
 //! run folder, a progress bar or MATLAB's verbose lines, and a held-out evaluation at the end.
 
-use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
-
+use std::fs;
 use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
-use pickplace_rl::config::{EnvKind, TrainConfig};
-use pickplace_rl::env::BitFlip;
-use pickplace_rl::eval::{EvalSummary, HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
-use pickplace_rl::policy::Greedy;
-use pickplace_rl::run::{Agent, RunDir};
-use pickplace_rl::train::{Event, StopReason, TrainOutcome, train};
-use serde::Serialize;
+use pickplace_rl::config::{TrainConfig, preset_names};
+use pickplace_rl::eval::HOLDOUT_SEED_BASE;
+use pickplace_rl::monitor::{LiveRun, Monitor, MonitorOptions};
+use pickplace_rl::session::{self, Progress, ProgressMode, RunOptions, RunReport};
+use pickplace_rl::train::{StopFlag, StopReason};
 
 #[derive(Args)]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["preset", "config"])))]
 pub struct TrainArgs {
-    /// A named preset (lesson-1obj-dqn, fast-1obj).
-    #[arg(long, conflicts_with = "config", required_unless_present = "config")]
+    /// A named preset (configs/presets/<name>.toml, built in).
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(preset_names()))]
     preset: Option<String>,
-    /// A TOML config file (see configs/reference.toml).
+    /// A TOML config file (configs/reference.toml documents every field); its runs are named
+    /// after the file unless it sets `name`.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Print the resolved config (after --seed and --episodes) as TOML and exit without training.
+    #[arg(long)]
+    print_config: bool,
     /// Override the run seed (0..=9223372036854775807: it is written to config.toml).
     #[arg(long, value_parser = clap::value_parser!(u64).range(0..=i64::MAX as u64))]
     seed: Option<u64>,
     /// Override training.max_episodes.
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=i64::MAX as u64))]
     episodes: Option<u64>,
-    /// Run folder (default: runs/<name>).
+    /// Run folder [default: runs/<name>, or runs/<name>-2, -3, … when that exists]. A folder
+    /// that already holds a run is refused unless --force.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// With --out: clear the run already in that folder (saved/ included) and train anew.
+    #[arg(long, requires = "out")]
+    force: bool,
     /// Held-out greedy evaluation episodes after training (0: none).
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(0..=10_000_000))]
     holdout: u64,
@@ -44,48 +49,32 @@ pub struct TrainArgs {
     /// Print MATLAB's line for every episode (training.verbose = true).
     #[arg(long)]
     verbose: bool,
+    /// Watch training live in a local web page (127.0.0.1 only; its URL, with a token, is
+    /// printed), with a Stop training button that ends the run as an interrupt.
+    #[arg(long)]
+    monitor: bool,
+    /// The monitor's port (0: a free one).
+    #[arg(long, requires = "monitor", default_value_t = 0)]
+    port: u16,
 }
 
-/// `summary.json`.
-#[derive(Serialize)]
-struct Summary<'a> {
-    name: &'a str,
-    seed: u64,
-    episodes: u64,
-    total_steps: u64,
-    updates: u64,
-    stop: &'a StopReason,
-    wall_seconds: f64,
-    update_seconds: f64,
-    mean_update_us: f64,
-    /// Environment steps per second of wall time, updates included.
-    env_steps_per_second: f64,
-    /// Wall time ÷ time inside updates: the overhead outside the network.
-    wall_over_update_time: f64,
-    last_evaluation: &'a Option<pickplace_rl::train::EvaluationRecord>,
-    /// The best value the stop criterion could reach (return criteria only).
-    stop_bound: &'a Option<pickplace_rl::plan::StopBound>,
-    /// The unreachable-goal warning, if the stop value is above that bound.
-    warning: &'a Option<String>,
-    holdout: Option<Holdout<'a>>,
-}
-
-#[derive(Serialize)]
-struct Holdout<'a> {
-    first_seed: u64,
-    max_steps: u32,
-    #[serde(flatten)]
-    summary: &'a EvalSummary,
-}
-
+/// The preset `preset` or the config file `file` (named after the file unless it sets `name`).
 pub fn load_config(preset: Option<&str>, file: Option<&PathBuf>) -> Result<TrainConfig> {
     Ok(match (preset, file) {
         (Some(name), _) => TrainConfig::preset(name)?,
         (None, Some(path)) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read config {}", path.display()))?;
-            TrainConfig::from_toml(&text)
-                .with_context(|| format!("in config {}", path.display()))?
+            let mut config = TrainConfig::from_toml(&text)
+                .with_context(|| format!("in config {}", path.display()))?;
+            let names_itself = text
+                .parse::<toml::Table>()
+                .is_ok_and(|t| t.contains_key("name"));
+            if let (false, Some(stem)) = (names_itself, path.file_stem()) {
+                config.name = stem.to_string_lossy().into_owned();
+                config.validate()?;
+            }
+            config
         }
         (None, None) => unreachable!("clap requires --preset or --config"),
     })
@@ -101,210 +90,156 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     config.training.verbose |= args.verbose;
     config.validate()?;
-    let root = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(&config.name));
-    let report = run_config(
-        &config,
-        &root,
-        args.quiet,
-        args.holdout as usize,
-        |_| Ok(()),
-    )?;
-    print_summary(&report)
-}
-
-/// What one training run produced.
-pub struct RunReport {
-    pub root: PathBuf,
-    pub outcome: TrainOutcome,
-    pub holdout: Option<EvalSummary>,
-    pub mean_update_us: f64,
-    pub env_steps_per_second: f64,
-    pub wall_over_update_time: f64,
-}
-
-/// Trains `config` into the run folder `root` — progress bar or lines unless `quiet`, CSVs,
-/// checkpoints, training-progress plots, summary — then evaluates on `holdout` held-out
-/// starts. `extra` sees every event too (the experiments measure learning curves with it).
-pub fn run_config(
-    config: &TrainConfig,
-    root: &Path,
-    quiet: bool,
-    holdout_n: usize,
-    mut extra: impl FnMut(&Event<'_>) -> Result<()>,
-) -> Result<RunReport> {
-    let bound = pickplace_rl::plan::stop_bound(config)?;
-    let warning = bound
-        .as_ref()
-        .and_then(|b| pickplace_rl::plan::unreachable_warning(config, b));
-    if let Some(w) = &warning {
-        eprintln!("warning: {w}");
+    if args.print_config {
+        write!(std::io::stdout(), "{}", config.to_toml())?;
+        return Ok(());
     }
-    let mut dir = RunDir::create(root, config)?;
-    let verbose = config.training.verbose && !quiet;
-    let bar = (!quiet && !verbose && std::io::stderr().is_terminal()).then(|| {
-        let bar = ProgressBar::new(config.training.max_episodes);
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{bar:30} {pos}/{len} episodes [{elapsed_precise} < {eta_precise}] {msg}",
-            )
-            .expect("a valid template"),
-        );
-        bar
-    });
-    let max = config.training.max_episodes;
-    let mut last_eval = String::new();
-    let (mut evaluations, mut refreshes) = (0u64, 0u64);
-    let mut last_refresh = Instant::now();
-    let expected_evaluations = config.evaluator.as_ref().map_or(0, |ev| {
-        config.training.max_episodes / ev.evaluation_frequency
-    });
-    let outcome: TrainOutcome = train::<anyhow::Error>(config, |event| {
-        extra(&event)?;
-        match event {
-            Event::Episode { record: r, .. } => {
-                dir.record_episode(r);
-                if verbose {
-                    writeln!(
-                        std::io::stdout(),
-                        "Episode: {:>3}/{max} | Episode reward: {:>7.2} | Episode steps: {:>4} | Average reward: {:>7.2} | Step Count: {:>6} | Episode Q0: {:>7.2}",
-                        r.episode,
-                        r.reward,
-                        r.steps,
-                        r.average_reward,
-                        r.total_steps,
-                        r.q0
-                    )?;
-                }
-                if let Some(bar) = &bar {
-                    bar.set_position(r.episode);
-                    bar.set_message(format!(
-                        "avg reward {:.2} | eps {:.3}{last_eval}",
-                        r.average_reward, r.epsilon
-                    ));
-                }
-                if r.episode % 100 == 0 {
-                    dir.flush()?;
-                }
-            }
-            Event::Evaluation { record: r, agent } => {
-                dir.record_evaluation(r);
-                evaluations += 1;
-                // The last good checkpoint and the CSVs, refreshed at an evaluation once two
-                // seconds have passed since the last refresh (fsync'd writes cost milliseconds;
-                // a run with an evaluation every few episodes would spend its time on them),
-                // and the pictures at every fourth refresh, so a user can open them mid-run.
-                if last_refresh.elapsed() >= Duration::from_secs(2) {
-                    last_refresh = Instant::now();
-                    dir.flush()?;
-                    Agent::new(config, agent.clone(), r.episode).save(&dir.root.join("agent"))?;
-                    refreshes += 1;
-                    if refreshes % 4 == 1 {
-                        plots(&dir.root);
-                    }
-                }
-                last_eval = format!(" | eval success {:.0} %", 100.0 * r.success_rate);
-                // About twenty evaluation lines per run (the summary repeats the last).
-                let every = (expected_evaluations / 20).max(1);
-                if evaluations % every == 0 {
-                    let line = format!(
-                        "Evaluation after episode {}: statistic {:.3}, success {:.0} %, mean steps {:.2}",
-                        r.episode,
-                        r.statistic,
-                        100.0 * r.success_rate,
-                        r.mean_steps
-                    );
-                    match &bar {
-                        Some(bar) => bar.println(line),
-                        None if !quiet => eprintln!("{line}"),
-                        None => {}
-                    }
-                }
-            }
-            Event::SaveAgent { episode, agent } => {
-                Agent::new(config, agent.clone(), episode)
-                    .save(&dir.root.join("saved").join(format!("episode-{episode:06}")))?;
-            }
-        }
-        Ok(())
-    })?;
-    if let Some(bar) = &bar {
-        bar.finish_and_clear();
-    }
-    dir.flush()?;
-    plots(&dir.root);
-    let agent = Agent::new(config, outcome.agent.clone(), outcome.episodes);
-    agent.save(&dir.root.join("agent"))?;
-
-    let holdout = (holdout_n > 0).then(|| {
-        let seeds = holdout_seeds(None, holdout_n);
-        let max_steps = config.training.max_steps_per_episode;
-        let mut policy = Greedy::new(&agent.net, agent.meta.mask_invalid_actions);
-        match config.env.kind {
-            EnvKind::PickPlace => evaluate(&mut agent.env(), &mut policy, &seeds, max_steps),
-            EnvKind::BitFlip => {
-                let mut env = BitFlip::new(config.env.bits).expect("validated bit count");
-                evaluate(&mut env, &mut policy, &seeds, max_steps)
-            }
-        }
-    });
-    let update_s = outcome.update_time.as_secs_f64();
-    let summary = Summary {
-        name: &config.name,
-        seed: config.seed,
-        episodes: outcome.episodes,
-        total_steps: outcome.total_steps,
-        updates: outcome.updates,
-        stop: &outcome.stop,
-        wall_seconds: outcome.wall.as_secs_f64(),
-        update_seconds: update_s,
-        mean_update_us: 1e6 * update_s / outcome.updates.max(1) as f64,
-        env_steps_per_second: outcome.total_steps as f64 / outcome.wall.as_secs_f64().max(1e-12),
-        wall_over_update_time: outcome.wall.as_secs_f64() / update_s.max(1e-12),
-        last_evaluation: &outcome.last_evaluation,
-        stop_bound: &bound,
-        warning: &warning,
-        holdout: holdout.as_ref().map(|summary| Holdout {
-            first_seed: HOLDOUT_SEED_BASE,
-            max_steps: config.training.max_steps_per_episode,
-            summary,
-        }),
+    let root = match &args.out {
+        Some(out) => prepare_out(out, args.force, args.config.as_deref())?,
+        None => fresh_sibling(&PathBuf::from("runs").join(&config.name)),
     };
-    dir.write_summary(&summary)?;
-    let (mean_update_us, env_steps_per_second, wall_over_update_time) = (
-        summary.mean_update_us,
-        summary.env_steps_per_second,
-        summary.wall_over_update_time,
-    );
-    Ok(RunReport {
-        root: dir.root.clone(),
-        outcome,
-        holdout,
-        mean_update_us,
-        env_steps_per_second,
-        wall_over_update_time,
-    })
+    let options = RunOptions {
+        holdout: args.holdout as usize,
+        ..RunOptions::new(root)
+    };
+    let mode = if args.quiet {
+        ProgressMode::Quiet
+    } else if config.training.verbose {
+        ProgressMode::Verbose
+    } else {
+        ProgressMode::Bar
+    };
+    stop_on_signals(&options.stop)?;
+    let mut progress = Progress::new(&config, mode);
+    let report = if args.monitor {
+        let monitor = Monitor::start(MonitorOptions {
+            port: args.port,
+            stop: options.stop.clone(),
+        })?;
+        eprintln!("monitor: {}", monitor.url());
+        let mut live = LiveRun::new(&monitor, &config, &options.root);
+        let report = session::run(&config, &options, &mut [&mut progress, &mut live]);
+        // Let an open page fetch the run's end before the server goes.
+        monitor.close(Duration::from_secs(2));
+        report?
+    } else {
+        session::run(&config, &options, &mut [&mut progress])?
+    };
+    print_summary(&report)?;
+    if let StopReason::Diverged {
+        episode,
+        step,
+        detail,
+    } = &report.outcome.stop
+    {
+        return Err(crate::Failed(format!(
+            "training diverged in episode {episode}{}: {detail}; the last finite agent (after \
+             episode {}) and the CSVs are in {}",
+            if *step > 0 {
+                format!(", step {step}")
+            } else {
+                String::new()
+            },
+            report.outcome.episodes,
+            report.root.display()
+        ))
+        .into());
+    }
+    if report.outcome.stop == StopReason::Interrupted {
+        return Err(crate::Interrupted {
+            saved: format!(
+                "the agent after episode {} and the run's CSVs and summary are in {}",
+                report.outcome.episodes,
+                report.root.display()
+            ),
+        }
+        .into());
+    }
+    Ok(())
 }
 
-/// Writes the run's training-progress plots; a failure is a warning, never the end of a run.
-fn plots(root: &Path) {
-    if let Err(e) = pickplace_rl::report::write_run_plots(root) {
-        eprintln!("warning: training-progress plot not written: {e}");
+/// `base`, or the first of `base-2`, `base-3`, … that does not exist yet (as SB3 numbers its
+/// log folders), so the same command can be run twice.
+fn fresh_sibling(base: &Path) -> PathBuf {
+    if !base.exists() {
+        return base.to_path_buf();
     }
+    let name = base.file_name().unwrap_or_default().to_string_lossy();
+    (2u64..)
+        .map(|k| base.with_file_name(format!("{name}-{k}")))
+        .find(|p| !p.exists())
+        .expect("some number is free")
+}
+
+/// Whether `dir` holds a run (its resolved config and episode records).
+fn holds_run(dir: &Path) -> bool {
+    dir.join("config.toml").is_file() && dir.join("episodes.csv").is_file()
+}
+
+/// Checks an explicit `--out`: a new or empty folder is used as it is; one that holds a run is
+/// refused unless `force`, which clears it (never a folder that is not a run, nor one holding
+/// the config file being trained from).
+fn prepare_out(out: &Path, force: bool, config: Option<&Path>) -> Result<PathBuf> {
+    let empty = fs::read_dir(out).map_or(true, |mut d| d.next().is_none());
+    if empty {
+        return Ok(out.to_path_buf());
+    }
+    if !holds_run(out) {
+        bail!(
+            "--out {}: the folder is not empty and holds no run; give a new or empty folder",
+            out.display()
+        );
+    }
+    if !force {
+        bail!(
+            "--out {} already holds a run; give another folder, or --force to clear it and train \
+             anew",
+            out.display()
+        );
+    }
+    if let Some(config) = config {
+        let (config, out_abs) = (fs::canonicalize(config)?, fs::canonicalize(out)?);
+        if config.starts_with(&out_abs) {
+            bail!(
+                "--force would delete the config file {} being trained from: copy it elsewhere \
+                 first",
+                config.display()
+            );
+        }
+    }
+    fs::remove_dir_all(out).with_context(|| format!("clearing {}", out.display()))?;
+    Ok(out.to_path_buf())
+}
+
+/// Ctrl-C or SIGTERM once: finish the episode under way, save, exit with 130. Twice: exit at
+/// once (the last checkpoint written stays intact: every file is replaced atomically).
+fn stop_on_signals(stop: &StopFlag) -> Result<()> {
+    let stop = stop.clone();
+    ctrlc::set_handler(move || {
+        if stop.is_requested() {
+            eprintln!("interrupted again: exiting now");
+            std::process::exit(130);
+        }
+        eprintln!(
+            "interrupt: finishing the current episode, then saving the agent, CSVs and summary \
+             (interrupt again to exit at once)"
+        );
+        stop.request();
+    })
+    .context("cannot install the interrupt handler")
 }
 
 fn print_summary(report: &RunReport) -> Result<()> {
     let RunReport {
         root,
         outcome,
-        holdout,
-        ..
+        summary,
     } = report;
     let stop = match &outcome.stop {
         StopReason::MaxEpisodes => "max_episodes reached".to_string(),
-        StopReason::Criterion { criterion, value } => format!("{criterion:?} reached {value:.3}"),
+        StopReason::Interrupted => "interrupted".to_string(),
+        StopReason::Diverged { episode, .. } => format!("diverged in episode {episode}"),
+        StopReason::Criterion { criterion, value } => format!("{criterion} reached {value:.3}"),
     };
     writeln!(std::io::stdout(), "run folder:   {}", root.display())?;
     writeln!(
@@ -317,14 +252,14 @@ fn print_summary(report: &RunReport) -> Result<()> {
         "steps:        {} ({} updates, {:.1} µs each; {:.0} env steps/s with training)",
         outcome.total_steps,
         outcome.updates,
-        report.mean_update_us,
-        report.env_steps_per_second
+        summary.mean_update_us,
+        summary.env_steps_per_second
     )?;
     writeln!(
         std::io::stdout(),
         "wall time:    {:.2} s ({:.2} × the time inside updates)",
         outcome.wall.as_secs_f64(),
-        report.wall_over_update_time
+        summary.wall_over_update_time
     )?;
     if let Some(e) = &outcome.last_evaluation {
         writeln!(
@@ -335,7 +270,7 @@ fn print_summary(report: &RunReport) -> Result<()> {
             e.episode
         )?;
     }
-    if let Some(h) = &holdout {
+    if let Some(h) = summary.holdout.as_ref().map(|h| &h.summary) {
         writeln!(
             std::io::stdout(),
             "held-out:     success {:.1} %, mean return {:.3}, mean steps {:.2} ({} starts, seeds {HOLDOUT_SEED_BASE}..)",

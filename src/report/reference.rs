@@ -1,4 +1,4 @@
-//! report › optimum: the progress plot's reference lines — what the exact planner says is best
+//! report › reference: the progress plot's reference lines — what the exact planner says is best
 //! for a run's config: the optimal mean steps over the evaluator's starts (the floor of the
 //! "Evaluation mean steps" panel) and V*, the mean optimal discounted value of the training
 //! starts (the Episode Q0 a perfect critic would show). PickPlace runs only.
