@@ -35,6 +35,7 @@ pub mod optimum;
 pub mod plan;
 pub mod policy;
 pub mod protocol;
+pub mod records;
 pub mod replay;
 pub mod report;
 pub mod run;
