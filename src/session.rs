@@ -438,13 +438,13 @@ impl Observer for Progress {
             }
             Event::Evaluation { record: r, .. } => {
                 self.evaluations += 1;
-                self.last_eval = format!(" | eval success {:.0} %", 100.0 * r.success_rate);
+                self.last_eval = format!(" | eval success {} %", percent(r.success_rate));
                 if self.mode != ProgressMode::Quiet && self.evaluations % self.every == 0 {
                     let line = format!(
-                        "Evaluation after episode {}: statistic {:.3}, success {:.0} %, mean steps {:.2}",
+                        "Evaluation after episode {}: statistic {:.3}, success {} %, mean steps {:.2}",
                         r.episode,
                         r.statistic,
-                        100.0 * r.success_rate,
+                        percent(r.success_rate),
                         r.mean_steps
                     );
                     match &self.bar {
@@ -466,9 +466,23 @@ impl Observer for Progress {
     }
 }
 
+/// A rate as a percentage with one decimal, rounded down, so that it never shows 100 % for
+/// less than 100 % (0.9995 is "99.9", not "100.0").
+pub fn percent(rate: f64) -> String {
+    format!("{:.1}", (rate * 1000.0).floor() / 10.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn percentages_never_round_up_to_a_whole() {
+        assert_eq!(percent(0.9995), "99.9");
+        assert_eq!(percent(0.995), "99.5");
+        assert_eq!(percent(1.0), "100.0");
+        assert_eq!(percent(0.0), "0.0");
+    }
 
     fn tmp(name: &str) -> PathBuf {
         let dir =

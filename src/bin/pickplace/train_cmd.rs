@@ -11,7 +11,7 @@ use clap::Args;
 use pickplace_rl::config::{TrainConfig, preset_names};
 use pickplace_rl::eval::HOLDOUT_SEED_BASE;
 use pickplace_rl::monitor::{LiveRun, Monitor, MonitorOptions};
-use pickplace_rl::session::{self, Progress, ProgressMode, RunOptions, RunReport};
+use pickplace_rl::session::{self, Progress, ProgressMode, RunOptions, RunReport, percent};
 use pickplace_rl::train::{StopFlag, StopReason};
 
 #[derive(Args)]
@@ -264,17 +264,17 @@ fn print_summary(report: &RunReport) -> Result<()> {
     if let Some(e) = &outcome.last_evaluation {
         writeln!(
             std::io::stdout(),
-            "last eval:    statistic {:.3}, success {:.0} % (after episode {})",
+            "last eval:    statistic {:.3}, success {} % (after episode {})",
             e.statistic,
-            100.0 * e.success_rate,
+            percent(e.success_rate),
             e.episode
         )?;
     }
     if let Some(h) = summary.holdout.as_ref().map(|h| &h.summary) {
         writeln!(
             std::io::stdout(),
-            "held-out:     success {:.1} %, mean return {:.3}, mean steps {:.2} ({} starts, seeds {HOLDOUT_SEED_BASE}..)",
-            100.0 * h.success_rate,
+            "held-out:     success {} %, mean return {:.3}, mean steps {:.2} ({} starts, seeds {HOLDOUT_SEED_BASE}..)",
+            percent(h.success_rate),
             h.mean_return,
             h.mean_steps,
             h.episodes
