@@ -1,0 +1,43 @@
+"""python › argument checks shared by the environments: integers arrive as Python ints
+(numpy integers accepted, bools and floats refused) before the Rust core validates their range."""
+
+from __future__ import annotations
+
+import operator
+from typing import Any
+
+_I64 = 2**63
+
+
+def int_arg(name: str, value: Any) -> int:
+    """``value`` as an int, or a ``TypeError`` / ``ValueError`` naming ``name``."""
+    if isinstance(value, bool):
+        raise TypeError(f"{name} must be an integer, got the bool {value!r}")
+    try:
+        number = operator.index(value)
+    except TypeError:
+        raise TypeError(f"{name} must be an integer, got {value!r}") from None
+    if not -_I64 <= number < _I64:
+        raise ValueError(f"{name} = {number} is out of range")
+    return number
+
+
+def seed_arg(seed: Any) -> int | None:
+    """A reset seed: ``None`` or an integer in 0..2**64."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool):
+        raise TypeError(f"seed must be an integer or None, got the bool {seed!r}")
+    try:
+        number = operator.index(seed)
+    except TypeError:
+        raise TypeError(f"seed must be an integer or None, got {seed!r}") from None
+    if not 0 <= number < 2**64:
+        raise ValueError(f"seed must be between 0 and 2**64 - 1, got {number}")
+    return number
+
+
+def render_mode_arg(render_mode: Any, modes: list[str]) -> str | None:
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(f"unknown render_mode {render_mode!r}: expected None or one of {modes}")
+    return render_mode

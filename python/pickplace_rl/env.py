@@ -1,0 +1,114 @@
+"""python › env: the lesson's pick-and-place environment as a ``gymnasium.Env``, stepped by the
+Rust core (``pickplace_rl._pickplace.EnvCore``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ._args import int_arg, render_mode_arg, seed_arg
+from ._pickplace import EnvCore
+
+RENDER_MODES = ["ansi", "rgb_array"]
+
+
+def state_space(objects: int, locations: int) -> spaces.Box:
+    """The lesson's state vector ``[arm_pos, arm_state, objects_pos.., target_pos..]``."""
+    low = np.array([1, 0] + [0] * objects + [1] * objects, dtype=np.int64)
+    high = np.array([locations, objects] + [locations] * (2 * objects), dtype=np.int64)
+    return spaces.Box(low, high, dtype=np.int64)
+
+
+def one_hot_space(objects: int, locations: int) -> spaces.Box:
+    """The one-hot encoding: arm over 1..M, arm state over 0..N, each object over 0..M
+    (0 = carried), each target over 1..M."""
+    n, m = objects, locations
+    return spaces.Box(0.0, 1.0, shape=(m + (n + 1) + n * (m + 1) + n * m,), dtype=np.float32)
+
+
+class PickPlaceEnv(gym.Env):
+    """The MATLAB lesson's ``PickPlaceDiscreteEnv``: a robot arm on a row of ``locations``
+    carries ``objects`` objects to their targets.
+
+    Actions are ``Discrete(locations + 2)``; **action index a is the lesson's action a + 1**:
+    0 pick, 1 place, k >= 2 move the arm to location k - 1.
+
+    Observations (``observation="state"``) are the lesson's 1-based state vector
+    ``[arm_pos, arm_state, objects_pos(1..N), target_pos(1..N)]`` as int64, ``arm_state`` 0 when
+    the arm is empty and k while it holds object k, an object's position 0 while it is carried.
+    ``observation="one-hot"`` gives the one-hot encoding as float32 (35 values for (2, 6)).
+
+    ``reward`` is ``"shaped"`` (the lesson's ``RewardFunc``) or ``"sparse"``, bit for bit the Rust
+    library's. An episode is ``terminated`` when every object lies on its target and
+    ``truncated`` (never both) after ``max_steps`` steps. ``info`` has ``is_success`` and
+    ``action_mask`` (int8, 1 for the actions that change the state: a valid pick or place, moves
+    to other locations).
+
+    ``reset(seed=s)`` gives the same start as the Rust ``PickPlace::reset(Some(s))`` and
+    ``pickplace env serve``; ``reset()`` continues the generator (seeded from entropy by
+    Gymnasium's ``np_random`` if the environment was never seeded).
+    """
+
+    metadata = {"render_modes": RENDER_MODES, "render_fps": 2}
+
+    def __init__(
+        self,
+        objects: int = 2,
+        locations: int = 6,
+        reward: str = "shaped",
+        max_steps: int = 45,
+        observation: str = "state",
+        render_mode: str | None = None,
+    ) -> None:
+        objects = int_arg("objects", objects)
+        locations = int_arg("locations", locations)
+        max_steps = int_arg("max_steps", max_steps)
+        self.render_mode = render_mode_arg(render_mode, RENDER_MODES)
+        self._core = EnvCore(objects, locations, str(reward), max_steps, str(observation), False)
+        self.objects, self.locations = objects, locations
+        self.reward_name, self.max_steps, self.observation = reward, max_steps, observation
+        self.action_space = spaces.Discrete(locations + 2)
+        self.observation_space = (
+            one_hot_space(objects, locations)
+            if observation == "one-hot"
+            else state_space(objects, locations)
+        )
+        self._seeded = False
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        seed = seed_arg(seed)
+        super().reset(seed=seed)
+        if seed is None and not self._seeded:
+            seed = int(self.np_random.integers(0, 2**63))
+        self._seeded = True
+        return self._core.reset(seed)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        return self._core.step(action)
+
+    def render(self) -> Any:
+        if self.render_mode == "ansi":
+            return self._core.render_ansi()
+        if self.render_mode == "rgb_array":
+            return self._core.render_rgb()
+        return None
+
+    @property
+    def state(self) -> list[int]:
+        """The lesson's state vector of the current state."""
+        return self._core.state()
+
+    def set_state(self, state: Any) -> tuple[Any, dict[str, Any]]:
+        """Starts an episode from the lesson's state vector ``state`` (checked; the step count
+        restarts); returns ``(obs, info)`` like ``reset``."""
+        return self._core.set_state([int_arg("state", v) for v in state])
+
+    def action_masks(self) -> np.ndarray:
+        """The valid-action mask of the current state as bools (sb3-contrib's MaskablePPO asks
+        for it under this name)."""
+        return self._core.action_mask()

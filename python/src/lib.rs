@@ -1,0 +1,713 @@
+//! python: the last stage of the flow (env → replay → learner → train/eval → optimum → run →
+//! report → cli, python) — the PyO3 binding `pickplace_rl._pickplace` the Python package wraps:
+//! one environment (plain or goal-conditioned), a batch of environments stepped in one call into
+//! caller-owned numpy buffers with the GIL released, the batched pure reward hindsight
+//! relabelling needs, and the optimal planner.
+//!
+//! Every argument from Python is validated before the library sees it, so a bad value is a
+//! `ValueError` naming it and never a panic. Actions are Gymnasium indices here (`index =
+//! lesson action − 1`, as inside the crate); positions stay the lesson's (1-based, 0 = carried).
+
+use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, ndarray};
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use pickplace_rl::env::pick_place::{self, Action, MAX_OBJECTS, State, Task, transition};
+use pickplace_rl::env::{Encoding, Env, PickPlace, RewardKind, TimeLimit};
+use pickplace_rl::plan::{Objective, Planner};
+use pickplace_rl::report::frame::render_frame;
+
+fn value_error(e: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// The checked settings shared by every environment of this module.
+#[derive(Clone, Copy, Debug)]
+struct Spec {
+    task: Task,
+    reward: RewardKind,
+    max_steps: u32,
+    one_hot: bool,
+}
+
+impl Spec {
+    fn parse(
+        objects: i64,
+        locations: i64,
+        reward: &str,
+        max_steps: i64,
+        observation: &str,
+    ) -> PyResult<Spec> {
+        let task = Task::from_i64(objects, locations).map_err(value_error)?;
+        let reward = reward.parse::<RewardKind>().map_err(value_error)?;
+        if !(1..=u32::MAX as i64).contains(&max_steps) {
+            return Err(value_error(format!(
+                "max_steps must be a positive integer (at most {}), got {max_steps}",
+                u32::MAX
+            )));
+        }
+        let one_hot = match observation {
+            "state" => false,
+            "one-hot" => true,
+            other => {
+                return Err(value_error(format!(
+                    "unknown observation {other:?}: expected \"state\" or \"one-hot\""
+                )));
+            }
+        };
+        Ok(Spec {
+            task,
+            reward,
+            max_steps: max_steps as u32,
+            one_hot,
+        })
+    }
+
+    fn env(&self) -> TimeLimit<PickPlace> {
+        TimeLimit::new(
+            PickPlace::new(self.task, self.reward, Encoding::Raw),
+            self.max_steps,
+        )
+    }
+
+    fn obs_len(&self) -> usize {
+        if self.one_hot {
+            Encoding::OneHot.len(self.task)
+        } else {
+            self.task.state_len()
+        }
+    }
+
+    /// Checks a Gymnasium action index.
+    fn action(&self, index: i64) -> PyResult<usize> {
+        let max = self.task.num_actions() as i64 - 1;
+        if (0..=max).contains(&index) {
+            Ok(index as usize)
+        } else {
+            Err(value_error(format!(
+                "action {index} is out of range: expected 0..={max} (index a is the lesson's \
+                 action a + 1: 0 pick, 1 place, k >= 2 move to location k - 1)"
+            )))
+        }
+    }
+}
+
+/// The lesson's state vector of `s` into `out` (length 2 + 2N).
+fn write_state(task: Task, s: &State, out: &mut [i64]) {
+    let n = task.objects();
+    out[0] = s.arm_pos as i64;
+    out[1] = s.arm_state as i64;
+    for i in 0..n {
+        out[2 + i] = s.objects_pos[i] as i64;
+        out[2 + n + i] = s.target_pos[i] as i64;
+    }
+}
+
+/// The valid-action mask of `s` (1 = the action changes the state) into `out` (length M + 2).
+fn write_mask(s: &State, out: &mut [i8]) {
+    for (i, m) in out.iter_mut().enumerate() {
+        *m = pick_place::is_valid(s, Action::from_index(i)) as i8;
+    }
+}
+
+/// One-hot positions `0..=M` of `values` (0 = carried), `M + 1` slots each, into `out`.
+fn write_positions_one_hot(values: &[u8], m: usize, out: &mut [f32]) {
+    out.fill(0.0);
+    for (i, &p) in values.iter().enumerate() {
+        out[i * (m + 1) + p as usize] = 1.0;
+    }
+}
+
+/// The observation dtype and length of the goal view's three parts.
+fn goal_lens(spec: &Spec) -> (usize, usize) {
+    let (n, m) = (spec.task.objects(), spec.task.locations());
+    if spec.one_hot {
+        (m + (n + 1) + n * (m + 1), n * (m + 1))
+    } else {
+        (2 + n, n)
+    }
+}
+
+/// `PickPlace` with its time limit, as one Gymnasium environment (the Python class
+/// `PickPlaceEnv` or `PickPlaceGoalEnv` wraps it). `step` returns Gymnasium's 5-tuple.
+#[pyclass(module = "pickplace_rl._pickplace")]
+struct EnvCore {
+    spec: Spec,
+    env: TimeLimit<PickPlace>,
+    goal: bool,
+    started: bool,
+    last_reward: Option<f64>,
+}
+
+impl EnvCore {
+    fn observation<'py>(&self, py: Python<'py>, s: &State) -> PyResult<Bound<'py, PyAny>> {
+        let task = self.spec.task;
+        if self.goal {
+            let n = task.objects();
+            let m = task.locations();
+            let dict = PyDict::new(py);
+            if self.spec.one_hot {
+                let (obs_len, goal_len) = goal_lens(&self.spec);
+                let mut obs = vec![0.0f32; obs_len];
+                obs[s.arm_pos as usize - 1] = 1.0;
+                obs[m + s.arm_state as usize] = 1.0;
+                write_positions_one_hot(&s.objects_pos[..n], m, &mut obs[m + n + 1..]);
+                let mut achieved = vec![0.0f32; goal_len];
+                write_positions_one_hot(&s.objects_pos[..n], m, &mut achieved);
+                let mut desired = vec![0.0f32; goal_len];
+                write_positions_one_hot(&s.target_pos[..n], m, &mut desired);
+                dict.set_item("observation", PyArray1::from_vec(py, obs))?;
+                dict.set_item("achieved_goal", PyArray1::from_vec(py, achieved))?;
+                dict.set_item("desired_goal", PyArray1::from_vec(py, desired))?;
+            } else {
+                let mut v = vec![0i64; task.state_len()];
+                write_state(task, s, &mut v);
+                dict.set_item("observation", PyArray1::from_slice(py, &v[..2 + n]))?;
+                dict.set_item("achieved_goal", PyArray1::from_slice(py, &v[2..2 + n]))?;
+                dict.set_item("desired_goal", PyArray1::from_slice(py, &v[2 + n..]))?;
+            }
+            Ok(dict.into_any())
+        } else if self.spec.one_hot {
+            let mut out = vec![0.0f32; self.spec.obs_len()];
+            Encoding::OneHot.encode(task, s, &mut out);
+            Ok(PyArray1::from_vec(py, out).into_any())
+        } else {
+            let mut out = vec![0i64; task.state_len()];
+            write_state(task, s, &mut out);
+            Ok(PyArray1::from_vec(py, out).into_any())
+        }
+    }
+
+    fn info<'py>(
+        &self,
+        py: Python<'py>,
+        s: &State,
+        previous: Option<(&State, usize)>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let info = PyDict::new(py);
+        info.set_item("is_success", pick_place::is_done(s))?;
+        let mut mask = vec![0i8; self.spec.task.num_actions()];
+        write_mask(s, &mut mask);
+        info.set_item("action_mask", PyArray1::from_vec(py, mask))?;
+        if self.goal {
+            let mut v = vec![0i64; self.spec.task.state_len()];
+            let action = match previous {
+                Some((prev, action)) => {
+                    write_state(self.spec.task, prev, &mut v);
+                    action as i64
+                }
+                // A start has no previous state: the start itself, and no action (−1).
+                None => {
+                    write_state(self.spec.task, s, &mut v);
+                    -1
+                }
+            };
+            info.set_item("previous_state", PyArray1::from_vec(py, v))?;
+            info.set_item("action", action)?;
+        }
+        Ok(info)
+    }
+}
+
+#[pymethods]
+impl EnvCore {
+    #[new]
+    #[pyo3(signature = (objects, locations, reward, max_steps, observation, goal))]
+    fn new(
+        objects: i64,
+        locations: i64,
+        reward: &str,
+        max_steps: i64,
+        observation: &str,
+        goal: bool,
+    ) -> PyResult<EnvCore> {
+        let spec = Spec::parse(objects, locations, reward, max_steps, observation)?;
+        Ok(EnvCore {
+            spec,
+            env: spec.env(),
+            goal,
+            started: false,
+            last_reward: None,
+        })
+    }
+
+    /// Starts an episode: `seed` reseeds the generator (same seed, same start as the Rust
+    /// `PickPlace::reset(Some(seed))`), `None` draws the next start. Returns `(obs, info)`.
+    #[pyo3(signature = (seed=None))]
+    fn reset<'py>(
+        &mut self,
+        py: Python<'py>,
+        seed: Option<u64>,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyDict>)> {
+        let s = self.env.reset(seed);
+        self.started = true;
+        self.last_reward = None;
+        Ok((self.observation(py, &s)?, self.info(py, &s, None)?))
+    }
+
+    /// Applies Gymnasium action `action` (0..M+1). Returns `(obs, reward, terminated,
+    /// truncated, info)`.
+    #[allow(clippy::type_complexity)]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        action: i64,
+    ) -> PyResult<(Bound<'py, PyAny>, f64, bool, bool, Bound<'py, PyDict>)> {
+        let a = self.spec.action(action)?;
+        if !self.started {
+            return Err(PyRuntimeError::new_err(
+                "call reset() before step(): no episode has started",
+            ));
+        }
+        let previous = self.env.state();
+        let step = self.env.step(a);
+        self.last_reward = Some(step.reward);
+        Ok((
+            self.observation(py, &step.state)?,
+            step.reward,
+            step.terminated,
+            step.truncated,
+            self.info(py, &step.state, Some((&previous, a)))?,
+        ))
+    }
+
+    /// The lesson's state vector of the current state.
+    fn state(&self) -> Vec<i64> {
+        self.spec.task.state_vec(&self.env.state())
+    }
+
+    /// Puts the environment in the state with the lesson's vector `state` (checked) and starts
+    /// an episode there (the step count restarts).
+    fn set_state<'py>(
+        &mut self,
+        py: Python<'py>,
+        state: Vec<i64>,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyDict>)> {
+        let s = self.spec.task.state_from_slice(&state).map_err(value_error)?;
+        self.env.reset(None);
+        self.env.env.set_state(s).map_err(value_error)?;
+        self.started = true;
+        self.last_reward = None;
+        Ok((self.observation(py, &s)?, self.info(py, &s, None)?))
+    }
+
+    /// The valid-action mask of the current state as bools.
+    fn action_mask<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        let s = self.env.state();
+        let mask: Vec<bool> = (0..self.spec.task.num_actions())
+            .map(|i| pick_place::is_valid(&s, Action::from_index(i)))
+            .collect();
+        PyArray1::from_vec(py, mask)
+    }
+
+    /// Steps taken since the last reset.
+    fn elapsed(&self) -> u32 {
+        self.env.elapsed()
+    }
+
+    /// The ASCII frame of the current state (`Task::render`).
+    fn render_ansi(&self) -> String {
+        self.spec.task.render(&self.env.state())
+    }
+
+    /// The lesson-style figure of the current state as an H×W×3 uint8 array, with the last
+    /// step's reward ("Current Reward") unless the episode has just started.
+    fn render_rgb<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        let (task, state, reward) = (self.spec.task, self.env.state(), self.last_reward);
+        let img = py
+            .detach(|| render_frame(task, &state, reward))
+            .map_err(value_error)?;
+        let shape = (img.height as usize, img.width as usize, 3);
+        let array = ndarray::Array3::from_shape_vec(shape, img.pixels)
+            .map_err(|e| PyRuntimeError::new_err(format!("frame of the wrong size: {e}")))?;
+        Ok(PyArray3::from_owned_array(py, array))
+    }
+}
+
+/// Writable, C-contiguous views of the caller's numpy buffers, checked against the batch.
+struct Buffers<'a> {
+    obs_i: Option<&'a mut [i64]>,
+    obs_f: Option<&'a mut [f32]>,
+    rewards: &'a mut [f64],
+    terminated: &'a mut [bool],
+    truncated: &'a mut [bool],
+    success: &'a mut [bool],
+    mask: &'a mut [i8],
+}
+
+fn contiguous<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
+    array: &'a mut numpy::PyReadwriteArray<'_, T, D>,
+    name: &str,
+    len: usize,
+) -> PyResult<&'a mut [T]> {
+    let slice = array
+        .as_slice_mut()
+        .map_err(|_| value_error(format!("buffer {name} must be C-contiguous")))?;
+    if slice.len() != len {
+        return Err(value_error(format!(
+            "buffer {name} has {} elements, expected {len}",
+            slice.len()
+        )));
+    }
+    Ok(slice)
+}
+
+/// A batch of `PickPlace` environments with time limits, stepped together in one call with
+/// Gymnasium's next-step autoreset: a sub-environment whose episode ended on the previous step
+/// is reset (from its own generator) instead of stepped, with reward 0 and both flags false.
+#[pyclass(module = "pickplace_rl._pickplace")]
+struct VecCore {
+    spec: Spec,
+    envs: Vec<TimeLimit<PickPlace>>,
+    needs_reset: Vec<bool>,
+    started: bool,
+}
+
+impl VecCore {
+    fn write(&self, i: usize, s: &State, b: &mut Buffers<'_>) {
+        let task = self.spec.task;
+        let len = self.spec.obs_len();
+        if let Some(obs) = b.obs_i.as_deref_mut() {
+            write_state(task, s, &mut obs[i * len..(i + 1) * len]);
+        }
+        if let Some(obs) = b.obs_f.as_deref_mut() {
+            Encoding::OneHot.encode(task, s, &mut obs[i * len..(i + 1) * len]);
+        }
+        let k = task.num_actions();
+        write_mask(s, &mut b.mask[i * k..(i + 1) * k]);
+        b.success[i] = pick_place::is_done(s);
+    }
+}
+
+#[pymethods]
+impl VecCore {
+    #[new]
+    #[pyo3(signature = (num_envs, objects, locations, reward, max_steps, observation))]
+    fn new(
+        num_envs: i64,
+        objects: i64,
+        locations: i64,
+        reward: &str,
+        max_steps: i64,
+        observation: &str,
+    ) -> PyResult<VecCore> {
+        let spec = Spec::parse(objects, locations, reward, max_steps, observation)?;
+        if !(1..=1 << 24).contains(&num_envs) {
+            return Err(value_error(format!(
+                "num_envs must be between 1 and {}, got {num_envs}",
+                1 << 24
+            )));
+        }
+        Ok(VecCore {
+            spec,
+            envs: (0..num_envs).map(|_| spec.env()).collect(),
+            needs_reset: vec![false; num_envs as usize],
+            started: false,
+        })
+    }
+
+    /// Resets every sub-environment where `mask` (if given) is true: sub-environment i from
+    /// `seeds[i]` (`None`: its generator's next start). Writes observations, success flags and
+    /// action masks of the reset rows into the buffers.
+    #[pyo3(signature = (seeds, obs, success, action_mask, rows=None))]
+    fn reset(
+        &mut self,
+        py: Python<'_>,
+        seeds: Vec<Option<u64>>,
+        obs: &Bound<'_, PyAny>,
+        success: &Bound<'_, PyArray1<bool>>,
+        action_mask: &Bound<'_, numpy::PyArray2<i8>>,
+        rows: Option<PyReadonlyArray1<'_, bool>>,
+    ) -> PyResult<()> {
+        let n = self.envs.len();
+        if seeds.len() != n {
+            return Err(value_error(format!(
+                "got {} seeds, expected one per sub-environment ({n})",
+                seeds.len()
+            )));
+        }
+        let rows: Vec<bool> = match &rows {
+            Some(r) => {
+                let r = r.as_slice().map_err(value_error)?.to_vec();
+                if r.len() != n {
+                    return Err(value_error(format!(
+                        "reset_mask has length {}, expected {n}",
+                        r.len()
+                    )));
+                }
+                if !self.started && r.iter().any(|&x| !x) {
+                    return Err(value_error(
+                        "the first reset must reset every sub-environment",
+                    ));
+                }
+                r
+            }
+            None => vec![true; n],
+        };
+        let (mut rewards, mut terminated, mut truncated) = (vec![0.0; n], vec![false; n], vec![false; n]);
+        let mut success = success.readwrite();
+        let mut mask = action_mask.readwrite();
+        let (mut oi, mut of) = obs_arrays(obs, self.spec.one_hot)?;
+        let len = n * self.spec.obs_len();
+        let mut b = Buffers {
+            obs_i: match oi.as_mut() {
+                Some(a) => Some(contiguous(a, "obs", len)?),
+                None => None,
+            },
+            obs_f: match of.as_mut() {
+                Some(a) => Some(contiguous(a, "obs", len)?),
+                None => None,
+            },
+            rewards: &mut rewards,
+            terminated: &mut terminated,
+            truncated: &mut truncated,
+            success: contiguous(&mut success, "success", n)?,
+            mask: contiguous(&mut mask, "action_mask", n * self.spec.task.num_actions())?,
+        };
+        py.detach(|| {
+            for i in 0..n {
+                if rows[i] {
+                    let s = self.envs[i].reset(seeds[i]);
+                    self.needs_reset[i] = false;
+                    let this = &*self;
+                    this.write(i, &s, &mut b);
+                }
+            }
+        });
+        self.started = true;
+        Ok(())
+    }
+
+    /// Steps every sub-environment with its action (Gymnasium indices, checked first), or
+    /// resets it if its episode ended on the previous step, writing all results into the
+    /// buffers.
+    #[allow(clippy::too_many_arguments)]
+    fn step(
+        &mut self,
+        py: Python<'_>,
+        actions: PyReadonlyArray1<'_, i64>,
+        obs: &Bound<'_, PyAny>,
+        rewards: &Bound<'_, PyArray1<f64>>,
+        terminated: &Bound<'_, PyArray1<bool>>,
+        truncated: &Bound<'_, PyArray1<bool>>,
+        success: &Bound<'_, PyArray1<bool>>,
+        action_mask: &Bound<'_, numpy::PyArray2<i8>>,
+    ) -> PyResult<()> {
+        let n = self.envs.len();
+        if !self.started {
+            return Err(PyRuntimeError::new_err(
+                "call reset() before step(): no episode has started",
+            ));
+        }
+        let actions = actions.as_slice().map_err(value_error)?;
+        if actions.len() != n {
+            return Err(value_error(format!(
+                "got {} actions, expected one per sub-environment ({n})",
+                actions.len()
+            )));
+        }
+        for (i, &a) in actions.iter().enumerate() {
+            self.spec
+                .action(a)
+                .map_err(|e| value_error(format!("sub-environment {i}: {e}")))?;
+        }
+        let (mut rewards, mut terminated, mut truncated) =
+            (rewards.readwrite(), terminated.readwrite(), truncated.readwrite());
+        let (mut success, mut mask) = (success.readwrite(), action_mask.readwrite());
+        let (mut oi, mut of) = obs_arrays(obs, self.spec.one_hot)?;
+        let len = n * self.spec.obs_len();
+        let mut b = Buffers {
+            obs_i: match oi.as_mut() {
+                Some(a) => Some(contiguous(a, "obs", len)?),
+                None => None,
+            },
+            obs_f: match of.as_mut() {
+                Some(a) => Some(contiguous(a, "obs", len)?),
+                None => None,
+            },
+            rewards: contiguous(&mut rewards, "rewards", n)?,
+            terminated: contiguous(&mut terminated, "terminated", n)?,
+            truncated: contiguous(&mut truncated, "truncated", n)?,
+            success: contiguous(&mut success, "success", n)?,
+            mask: contiguous(&mut mask, "action_mask", n * self.spec.task.num_actions())?,
+        };
+        py.detach(|| {
+            for i in 0..n {
+                let s = if self.needs_reset[i] {
+                    self.needs_reset[i] = false;
+                    b.rewards[i] = 0.0;
+                    b.terminated[i] = false;
+                    b.truncated[i] = false;
+                    self.envs[i].reset(None)
+                } else {
+                    let step = self.envs[i].step(actions[i] as usize);
+                    b.rewards[i] = step.reward;
+                    b.terminated[i] = step.terminated;
+                    b.truncated[i] = step.truncated;
+                    self.needs_reset[i] = step.terminated || step.truncated;
+                    step.state
+                };
+                let this = &*self;
+                this.write(i, &s, &mut b);
+            }
+        });
+        Ok(())
+    }
+
+    /// The lesson's state vectors of every sub-environment, one row each.
+    fn states(&self) -> Vec<Vec<i64>> {
+        self.envs
+            .iter()
+            .map(|e| self.spec.task.state_vec(&e.state()))
+            .collect()
+    }
+
+    /// The ASCII frame of sub-environment `i`.
+    fn render_ansi(&self, i: usize) -> PyResult<String> {
+        let env = self.envs.get(i).ok_or_else(|| {
+            value_error(format!(
+                "sub-environment {i} does not exist: expected 0..{}",
+                self.envs.len()
+            ))
+        })?;
+        Ok(self.spec.task.render(&env.state()))
+    }
+}
+
+type ObsArrays<'py> = (
+    Option<numpy::PyReadwriteArray2<'py, i64>>,
+    Option<numpy::PyReadwriteArray2<'py, f32>>,
+);
+
+/// The observation buffer as int64 (state vectors) or float32 (one-hot).
+fn obs_arrays<'py>(obs: &Bound<'py, PyAny>, one_hot: bool) -> PyResult<ObsArrays<'py>> {
+    if one_hot {
+        let a = obs
+            .cast::<numpy::PyArray2<f32>>()
+            .map_err(|_| value_error("buffer obs must be a 2-d float32 array (one-hot)"))?;
+        Ok((None, Some(a.readwrite())))
+    } else {
+        let a = obs
+            .cast::<numpy::PyArray2<i64>>()
+            .map_err(|_| value_error("buffer obs must be a 2-d int64 array (state vectors)"))?;
+        Ok((Some(a.readwrite()), None))
+    }
+}
+
+/// The step reward of every row, recomputed by the environment's own pure reward function:
+/// State is `previous_states[r]` with its targets replaced by `desired[r]`, NextState is
+/// `transition(State, actions[r])` with its object positions replaced by `achieved[r]` (and the
+/// same targets). Equal to the step reward bit for bit when the goals are the step's own.
+#[pyfunction]
+#[pyo3(signature = (objects, locations, reward, previous_states, actions, achieved, desired))]
+#[allow(clippy::too_many_arguments)]
+fn compute_rewards<'py>(
+    py: Python<'py>,
+    objects: i64,
+    locations: i64,
+    reward: &str,
+    previous_states: PyReadonlyArray2<'py, i64>,
+    actions: PyReadonlyArray1<'py, i64>,
+    achieved: PyReadonlyArray2<'py, i64>,
+    desired: PyReadonlyArray2<'py, i64>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let spec = Spec::parse(objects, locations, reward, 1, "state")?;
+    let (task, kind) = (spec.task, spec.reward);
+    let (n, m) = (task.objects(), task.locations() as i64);
+    let prev = previous_states.as_array();
+    let (achieved, desired) = (achieved.as_array(), desired.as_array());
+    let actions = actions.as_array();
+    let rows = actions.len();
+    for (name, shape, cols) in [
+        ("previous_states", prev.shape(), task.state_len()),
+        ("achieved_goal", achieved.shape(), n),
+        ("desired_goal", desired.shape(), n),
+    ] {
+        if shape != [rows, cols] {
+            return Err(value_error(format!(
+                "{name} has shape {shape:?}, expected [{rows}, {cols}] (one row per action)"
+            )));
+        }
+    }
+    let mut pairs = Vec::with_capacity(rows);
+    let mut row = vec![0i64; task.state_len()];
+    for r in 0..rows {
+        row.iter_mut().zip(prev.row(r)).for_each(|(d, &s)| *d = s);
+        let mut state = task
+            .state_from_slice(&row)
+            .map_err(|e| value_error(format!("previous_state of row {r}: {e}")))?;
+        let action = Action::from_index(
+            spec.action(actions[r])
+                .map_err(|e| value_error(format!("row {r}: {e}")))?,
+        );
+        let goal = |name: &str, values: ndarray::ArrayView1<'_, i64>| {
+            let mut g = [0u8; MAX_OBJECTS];
+            for (i, &p) in values.iter().enumerate() {
+                if !(0..=m).contains(&p) {
+                    return Err(value_error(format!(
+                        "{name}[{r}][{i}] = {p} is out of range: expected 0..={m} (a location, \
+                         or 0 for a carried object)"
+                    )));
+                }
+                g[i] = p as u8;
+            }
+            Ok(g)
+        };
+        let achieved_goal = goal("achieved_goal", achieved.row(r))?;
+        state.target_pos = goal("desired_goal", desired.row(r))?;
+        let mut next = transition(&state, action);
+        next.objects_pos = achieved_goal;
+        pairs.push((state, action, next));
+    }
+    let rewards: Vec<f64> = py.detach(|| {
+        pairs
+            .iter()
+            .map(|(s, a, next)| kind.reward(s, *a, next))
+            .collect()
+    });
+    Ok(PyArray1::from_vec(py, rewards))
+}
+
+/// An optimal plan from the lesson's state vector `state`: `(actions, rewards, states)` with
+/// the actions as the lesson numbers them (1-based) and the states visited (start first).
+#[pyfunction]
+#[pyo3(signature = (objects, locations, state, reward, objective))]
+#[allow(clippy::type_complexity)]
+fn plan(
+    py: Python<'_>,
+    objects: i64,
+    locations: i64,
+    state: Vec<i64>,
+    reward: &str,
+    objective: &str,
+) -> PyResult<(Vec<usize>, Vec<f64>, Vec<Vec<i64>>)> {
+    let spec = Spec::parse(objects, locations, reward, 1, "state")?;
+    let objective = objective.parse::<Objective>().map_err(value_error)?;
+    let start = spec.task.state_from_slice(&state).map_err(value_error)?;
+    let planner = Planner::new(spec.task, spec.reward);
+    let plan = py
+        .detach(|| planner.plan(&start, objective))
+        .map_err(value_error)?;
+    Ok((
+        plan.actions.iter().map(|a| a.number()).collect(),
+        plan.rewards,
+        plan.states
+            .iter()
+            .map(|s| spec.task.state_vec(s))
+            .collect(),
+    ))
+}
+
+/// The native module of the `pickplace_rl` package.
+#[pymodule]
+fn _pickplace(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<EnvCore>()?;
+    m.add_class::<VecCore>()?;
+    m.add_function(wrap_pyfunction!(compute_rewards, m)?)?;
+    m.add_function(wrap_pyfunction!(plan, m)?)?;
+    m.add("MAX_OBJECTS", MAX_OBJECTS)?;
+    m.add("MAX_LOCATIONS", pick_place::MAX_LOCATIONS)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}
