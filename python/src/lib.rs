@@ -80,15 +80,15 @@ impl Spec {
     }
 
     /// Checks a Gymnasium action index.
-    fn action(&self, index: i64) -> PyResult<usize> {
+    fn action(&self, index: i64) -> Result<usize, String> {
         let max = self.task.num_actions() as i64 - 1;
         if (0..=max).contains(&index) {
             Ok(index as usize)
         } else {
-            Err(value_error(format!(
+            Err(format!(
                 "action {index} is out of range: expected 0..={max} (index a is the lesson's \
                  action a + 1: 0 pick, 1 place, k >= 2 move to location k - 1)"
-            )))
+            ))
         }
     }
 }
@@ -254,7 +254,7 @@ impl EnvCore {
         py: Python<'py>,
         action: i64,
     ) -> PyResult<(Bound<'py, PyAny>, f64, bool, bool, Bound<'py, PyDict>)> {
-        let a = self.spec.action(action)?;
+        let a = self.spec.action(action).map_err(value_error)?;
         if !self.started {
             return Err(PyRuntimeError::new_err(
                 "call reset() before step(): no episode has started",
@@ -284,7 +284,11 @@ impl EnvCore {
         py: Python<'py>,
         state: Vec<i64>,
     ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyDict>)> {
-        let s = self.spec.task.state_from_slice(&state).map_err(value_error)?;
+        let s = self
+            .spec
+            .task
+            .state_from_slice(&state)
+            .map_err(value_error)?;
         self.env.reset(None);
         self.env.env.set_state(s).map_err(value_error)?;
         self.started = true;
@@ -445,7 +449,8 @@ impl VecCore {
             }
             None => vec![true; n],
         };
-        let (mut rewards, mut terminated, mut truncated) = (vec![0.0; n], vec![false; n], vec![false; n]);
+        let (mut rewards, mut terminated, mut truncated) =
+            (vec![0.0; n], vec![false; n], vec![false; n]);
         let mut success = success.readwrite();
         let mut mask = action_mask.readwrite();
         let (mut oi, mut of) = obs_arrays(obs, self.spec.one_hot)?;
@@ -512,8 +517,11 @@ impl VecCore {
                 .action(a)
                 .map_err(|e| value_error(format!("sub-environment {i}: {e}")))?;
         }
-        let (mut rewards, mut terminated, mut truncated) =
-            (rewards.readwrite(), terminated.readwrite(), truncated.readwrite());
+        let (mut rewards, mut terminated, mut truncated) = (
+            rewards.readwrite(),
+            terminated.readwrite(),
+            truncated.readwrite(),
+        );
         let (mut success, mut mask) = (success.readwrite(), action_mask.readwrite());
         let (mut oi, mut of) = obs_arrays(obs, self.spec.one_hot)?;
         let len = n * self.spec.obs_len();
@@ -692,10 +700,7 @@ fn plan(
     Ok((
         plan.actions.iter().map(|a| a.number()).collect(),
         plan.rewards,
-        plan.states
-            .iter()
-            .map(|s| spec.task.state_vec(s))
-            .collect(),
+        plan.states.iter().map(|s| spec.task.state_vec(s)).collect(),
     ))
 }
 
