@@ -541,7 +541,7 @@ impl VecCore {
             mask: contiguous(&mut mask, "action_mask", n * self.spec.task.num_actions())?,
         };
         py.detach(|| {
-            for i in 0..n {
+            for (i, &action) in actions.iter().enumerate() {
                 let s = if self.needs_reset[i] {
                     self.needs_reset[i] = false;
                     b.rewards[i] = 0.0;
@@ -549,7 +549,7 @@ impl VecCore {
                     b.truncated[i] = false;
                     self.envs[i].reset(None)
                 } else {
-                    let step = self.envs[i].step(actions[i] as usize);
+                    let step = self.envs[i].step(action as usize);
                     b.rewards[i] = step.reward;
                     b.terminated[i] = step.terminated;
                     b.truncated[i] = step.truncated;

@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# scripts/test.sh: installs what the tests need and runs every test — the Rust crate's
+# (`cargo test --release`) and the Python package's (`pytest python/tests`).
+#
+#   bash scripts/test.sh
+#
+# Creates the virtualenv .venv/ at the repository root with the machine's python3 if it is
+# missing (or $VENV, with $PYTHON), installs maturin, numpy, gymnasium and pytest into it,
+# builds the `pickplace` binary and the Python extension (sharing target/, so the library and
+# its dependencies compile once), installs the package, then runs both test suites.
+set -euo pipefail
+
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+ROOT=$PWD
+PYTHON=${PYTHON:-python3}
+VENV=${VENV:-$ROOT/.venv}
+PIP_FLAGS=(--quiet --disable-pip-version-check --no-input)
+
+step() { printf '\n== %s (%ss)\n' "$1" "$SECONDS"; }
+
+step "virtualenv $VENV"
+if [ ! -x "$VENV/bin/python" ]; then
+    "$PYTHON" -m venv "$VENV"
+fi
+PY=$VENV/bin/python
+"$PY" -m pip install "${PIP_FLAGS[@]}" --upgrade pip
+"$PY" -m pip install "${PIP_FLAGS[@]}" "maturin>=1.9.4,<2" numpy gymnasium pytest
+"$PY" --version
+
+step "cargo build --release"
+cargo build --release
+
+step "pip install ./python (maturin build of the extension)"
+# The extension's crate is not in the root's build (python/Cargo.toml has its own empty
+# [workspace]); CARGO_TARGET_DIR=target lets it reuse the library already compiled above.
+CARGO_TARGET_DIR=$ROOT/target "$PY" -m pip install "${PIP_FLAGS[@]}" --no-build-isolation \
+    --force-reinstall --no-deps ./python
+"$PY" -m pip install "${PIP_FLAGS[@]}" "./python[test]"
+
+step "cargo test --release"
+cargo test --release
+
+step "pytest python/tests"
+"$PY" -m pytest -q python/tests
+
+step "all tests passed"
