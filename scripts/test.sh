@@ -33,9 +33,10 @@ cargo build --release
 step "pip install ./python (maturin build of the extension)"
 # The extension's crate is not in the root's build (python/Cargo.toml has its own empty
 # [workspace]); CARGO_TARGET_DIR=target lets it reuse the library already compiled above.
-CARGO_TARGET_DIR=$ROOT/target "$PY" -m pip install "${PIP_FLAGS[@]}" --no-build-isolation \
-    --force-reinstall --no-deps ./python
-"$PY" -m pip install "${PIP_FLAGS[@]}" "./python[test]"
+# The build backend (maturin, installed above) runs from the virtualenv's bin/. pip rebuilds
+# and reinstalls a local directory every time, so the installed package is always this tree's.
+PATH=$VENV/bin:$PATH CARGO_TARGET_DIR=$ROOT/target \
+    "$PY" -m pip install "${PIP_FLAGS[@]}" --no-build-isolation "./python[test]"
 
 step "cargo test --release"
 cargo test --release
