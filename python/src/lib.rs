@@ -9,7 +9,7 @@
 //! lesson action − 1`, as inside the crate); positions stay the lesson's (1-based, 0 = carried).
 
 use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, ndarray};
-use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyOverflowError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -81,15 +81,19 @@ impl Spec {
 
     /// Checks a Gymnasium action index.
     fn action(&self, index: i64) -> Result<usize, String> {
-        let max = self.task.num_actions() as i64 - 1;
-        if (0..=max).contains(&index) {
+        if (0..self.task.num_actions() as i64).contains(&index) {
             Ok(index as usize)
         } else {
-            Err(format!(
-                "action {index} is out of range: expected 0..={max} (index a is the lesson's \
-                 action a + 1: 0 pick, 1 place, k >= 2 move to location k - 1)"
-            ))
+            Err(self.action_error(&index.to_string()))
         }
+    }
+
+    fn action_error(&self, got: &str) -> String {
+        format!(
+            "action {got} is out of range: expected 0..={} (index a is the lesson's action \
+             a + 1: 0 pick, 1 place, k >= 2 move to location k - 1)",
+            self.task.num_actions() - 1
+        )
     }
 }
 
@@ -252,9 +256,16 @@ impl EnvCore {
     fn step<'py>(
         &mut self,
         py: Python<'py>,
-        action: i64,
+        action: &Bound<'py, PyAny>,
     ) -> PyResult<(Bound<'py, PyAny>, f64, bool, bool, Bound<'py, PyDict>)> {
-        let a = self.spec.action(action).map_err(value_error)?;
+        let a = match action.extract::<i64>() {
+            Ok(a) => self.spec.action(a).map_err(value_error)?,
+            // An integer beyond i64 is out of range like any other.
+            Err(e) if e.is_instance_of::<PyOverflowError>(py) => {
+                return Err(value_error(self.spec.action_error(&action.to_string())));
+            }
+            Err(e) => return Err(e),
+        };
         if !self.started {
             return Err(PyRuntimeError::new_err(
                 "call reset() before step(): no episode has started",
@@ -289,8 +300,10 @@ impl EnvCore {
             .task
             .state_from_slice(&state)
             .map_err(value_error)?;
-        self.env.reset(None);
-        self.env.env.set_state(s).map_err(value_error)?;
+        // A fresh time limit around the same environment: the generator is left as it was.
+        let mut inner = self.env.env.clone();
+        inner.set_state(s).map_err(value_error)?;
+        self.env = TimeLimit::new(inner, self.spec.max_steps);
         self.started = true;
         self.last_reward = None;
         Ok((self.observation(py, &s)?, self.info(py, &s, None)?))

@@ -158,6 +158,17 @@ def test_render_ansi_and_rgb_array():
     assert PickPlaceEnv().render() is None
 
 
+def test_set_state_leaves_the_generator_and_restarts_the_step_count():
+    a, b = PickPlaceEnv(max_steps=2), PickPlaceEnv(max_steps=2)
+    a.reset(seed=4)
+    b.reset(seed=4)
+    b.step(2)
+    b.set_state([1, 0, 2, 3, 4, 5])
+    assert b.step(2)[3] is False  # one step after set_state: not truncated yet
+    assert b.step(2)[3] is True
+    assert a.reset()[0].tolist() == b.reset()[0].tolist()
+
+
 def test_goal_observation_splits_the_state():
     env = PickPlaceGoalEnv(objects=2, locations=6)
     obs, info = env.reset(seed=9)

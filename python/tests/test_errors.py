@@ -55,8 +55,10 @@ def test_action_out_of_range(action):
         with pytest.raises(ValueError, match=f"action {action} is out of range: expected 0..=7"):
             env.step(action)
         assert env.state == before
-    with pytest.raises((ValueError, OverflowError)):
-        PickPlaceEnv().step(2**64)
+    env = PickPlaceEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=f"action {2**64} is out of range"):
+        env.step(2**64)
 
 
 def test_numpy_actions_are_accepted():
