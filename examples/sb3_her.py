@@ -73,7 +73,10 @@ def main() -> None:
         "MultiInputPolicy",
         env,
         replay_buffer_class=HerReplayBuffer,
-        replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
+        # copy_info_dict: compute_reward needs each stored step's info (state before, action).
+        replay_buffer_kwargs=dict(
+            n_sampled_goal=4, goal_selection_strategy="future", copy_info_dict=True
+        ),
         learning_rate=1e-3,
         buffer_size=100_000,
         learning_starts=1_000,

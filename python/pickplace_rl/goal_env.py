@@ -40,7 +40,8 @@ class PickPlaceGoalEnv(gym.Env):
     ``achieved_goal``, and calls the Rust reward on every row in one call: with the step's own
     goals it equals the step reward bit for bit, and on relabelled goals it is the lesson's
     reward of the relabelled transition (the action part read on State, the -2 terms and
-    is-done on NextState).
+    is-done on NextState). Stable-Baselines3's ``HerReplayBuffer`` hands the stored infos to
+    ``compute_reward`` only with ``replay_buffer_kwargs=dict(copy_info_dict=True)``.
     """
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": 2}
@@ -153,7 +154,9 @@ class PickPlaceGoalEnv(gym.Env):
             actions = np.fromiter((int(i["action"]) for i in infos), dtype=np.int64, count=rows)
         except (KeyError, TypeError) as e:
             raise ValueError(
-                f"each info must be a step's info dict with previous_state and action ({e!r})"
+                f"each info must be a step's info dict with previous_state and action ({e!r}); "
+                "with Stable-Baselines3's HerReplayBuffer pass "
+                "replay_buffer_kwargs=dict(copy_info_dict=True), else it passes empty infos"
             ) from None
         if (actions < 0).any():
             row = int(np.argmax(actions < 0))
