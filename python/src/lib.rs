@@ -13,7 +13,9 @@ use pyo3::exceptions::{PyOverflowError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use pickplace_rl::env::pick_place::{self, Action, MAX_OBJECTS, State, Task, transition};
+use pickplace_rl::env::pick_place::{
+    self, Action, MAX_LOCATIONS, MAX_OBJECTS, State, Task, transition,
+};
 use pickplace_rl::env::{Encoding, Env, PickPlace, RewardKind, TimeLimit};
 use pickplace_rl::plan::{Objective, Planner};
 use pickplace_rl::report::frame::render_frame;
@@ -161,9 +163,9 @@ impl EnvCore {
                 write_positions_one_hot(&s.objects_pos[..n], m, &mut achieved);
                 let mut desired = vec![0.0f32; goal_len];
                 write_positions_one_hot(&s.target_pos[..n], m, &mut desired);
-                dict.set_item("observation", PyArray1::from_vec(py, obs))?;
-                dict.set_item("achieved_goal", PyArray1::from_vec(py, achieved))?;
-                dict.set_item("desired_goal", PyArray1::from_vec(py, desired))?;
+                dict.set_item("observation", PyArray1::from_slice(py, &obs))?;
+                dict.set_item("achieved_goal", PyArray1::from_slice(py, &achieved))?;
+                dict.set_item("desired_goal", PyArray1::from_slice(py, &desired))?;
             } else {
                 let mut v = vec![0i64; task.state_len()];
                 write_state(task, s, &mut v);
@@ -175,11 +177,11 @@ impl EnvCore {
         } else if self.spec.one_hot {
             let mut out = vec![0.0f32; self.spec.obs_len()];
             Encoding::OneHot.encode(task, s, &mut out);
-            Ok(PyArray1::from_vec(py, out).into_any())
+            Ok(PyArray1::from_slice(py, &out).into_any())
         } else {
-            let mut out = vec![0i64; task.state_len()];
+            let mut out = [0i64; 2 + 2 * MAX_OBJECTS];
             write_state(task, s, &mut out);
-            Ok(PyArray1::from_vec(py, out).into_any())
+            Ok(PyArray1::from_slice(py, &out[..task.state_len()]).into_any())
         }
     }
 
@@ -191,9 +193,10 @@ impl EnvCore {
     ) -> PyResult<Bound<'py, PyDict>> {
         let info = PyDict::new(py);
         info.set_item("is_success", pick_place::is_done(s))?;
-        let mut mask = vec![0i8; self.spec.task.num_actions()];
-        write_mask(s, &mut mask);
-        info.set_item("action_mask", PyArray1::from_vec(py, mask))?;
+        let mut mask = [0i8; MAX_LOCATIONS + 2];
+        let mask = &mut mask[..self.spec.task.num_actions()];
+        write_mask(s, mask);
+        info.set_item("action_mask", PyArray1::from_slice(py, mask))?;
         if self.goal {
             let mut v = vec![0i64; self.spec.task.state_len()];
             let action = match previous {
@@ -207,7 +210,7 @@ impl EnvCore {
                     -1
                 }
             };
-            info.set_item("previous_state", PyArray1::from_vec(py, v))?;
+            info.set_item("previous_state", PyArray1::from_slice(py, &v))?;
             info.set_item("action", action)?;
         }
         Ok(info)
@@ -725,7 +728,7 @@ fn _pickplace(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(compute_rewards, m)?)?;
     m.add_function(wrap_pyfunction!(plan, m)?)?;
     m.add("MAX_OBJECTS", MAX_OBJECTS)?;
-    m.add("MAX_LOCATIONS", pick_place::MAX_LOCATIONS)?;
+    m.add("MAX_LOCATIONS", MAX_LOCATIONS)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
