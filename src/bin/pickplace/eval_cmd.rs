@@ -6,9 +6,12 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::Args;
-use pickplace_rl::env::{Encoding, PickPlace, RewardKind, Task};
-use pickplace_rl::eval::{
-    HOLDOUT_SEED_BASE, all_starts, evaluate_against_optimum, holdout_seeds, seeded_starts,
+
+use crate::common::TaskArgs;
+use pickplace_rl::env::{Encoding, PickPlace, RewardKind};
+use pickplace_rl::eval::{HOLDOUT_SEED_BASE, holdout_seeds};
+use pickplace_rl::optimum::{
+    Critic, OptimumEvaluation, all_starts, evaluate_against_optimum, seeded_starts,
 };
 use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
 use pickplace_rl::policy::Greedy;
@@ -16,25 +19,23 @@ use pickplace_rl::run::Agent;
 use serde_json::json;
 
 #[derive(Args)]
+#[command(group(clap::ArgGroup::new("policy").required(true).args(["agent", "planner"])))]
 pub struct EvalArgs {
     /// The agent: a run folder, its agent/ folder, or agent.safetensors.
-    #[arg(long, required_unless_present = "planner", conflicts_with = "planner")]
+    #[arg(long)]
     agent: Option<PathBuf>,
     /// Evaluate the optimal planner instead of an agent (needs --objects and --locations).
-    #[arg(long, requires_all = ["objects", "locations"])]
+    #[arg(long)]
     planner: bool,
-    /// Planner only: number of objects.
-    #[arg(long)]
-    objects: Option<usize>,
-    /// Planner only: number of locations.
-    #[arg(long)]
-    locations: Option<usize>,
-    /// Planner only: what it optimises, steps or return.
-    #[arg(long, default_value = "steps")]
-    objective: Objective,
-    /// Planner only: reward function (shaped or sparse).
-    #[arg(long, default_value = "shaped")]
-    reward: RewardKind,
+    /// Planner only (an agent brings its own task).
+    #[command(flatten)]
+    task: TaskArgs,
+    /// Planner only: what it optimises [default: steps].
+    #[arg(long, value_enum, conflicts_with = "agent")]
+    objective: Option<Objective>,
+    /// Planner only: reward function [default: shaped].
+    #[arg(long, value_enum, conflicts_with = "agent")]
+    reward: Option<RewardKind>,
     /// Number of held-out starts.
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
     episodes: u64,
@@ -58,21 +59,24 @@ pub struct EvalArgs {
 
 pub fn run(args: EvalArgs) -> Result<()> {
     let agent = args.agent.as_deref().map(Agent::load).transpose()?;
-    if let Some(a) = &agent {
-        a.pick_place()?; // eval measures PickPlace agents against the planner
-    }
-    let (task, reward, encoding) = match &agent {
-        Some(a) => (a.task(), a.meta.reward, a.meta.encoding),
-        None => {
-            let (n, m) = (args.objects.unwrap_or(1), args.locations.unwrap_or(3));
-            (Task::new(n, m)?, args.reward, Encoding::Raw)
+    // eval measures PickPlace agents against the planner.
+    let mut env = match &agent {
+        Some(a) => {
+            args.task.refuse("--agent")?;
+            a.pick_place()?
         }
+        None => PickPlace::new(
+            args.task.task(None)?,
+            args.reward.unwrap_or_default(),
+            Encoding::Raw,
+        ),
     };
+    let objective = args.objective.unwrap_or_default();
+    let (task, reward) = (env.task, env.reward);
     let max_steps = args.max_steps.unwrap_or(match &agent {
-        Some(a) => a.meta.max_steps_per_episode,
+        Some(a) => a.max_steps(),
         None => 10 * task.objects() as u32 + 10,
     });
-    let mut env = PickPlace::new(task, reward, encoding);
     let planner = Planner::new(task, reward);
     let (starts, first_seed) = if args.all_starts {
         match all_starts(task, 200_000) {
@@ -94,17 +98,22 @@ pub fn run(args: EvalArgs) -> Result<()> {
             Some(first),
         )
     };
-    let (s, opt, reports) = match &agent {
+    let OptimumEvaluation {
+        summary: s,
+        optimum: opt,
+        starts: reports,
+    } = match &agent {
         Some(a) => {
-            let discount = pickplace_rl::config::TrainConfig::from_toml(&a.meta.config)
-                .map(|c| c.agent.discount_factor)
-                .unwrap_or(0.99);
-            let mut policy = Greedy::new(&a.net, a.meta.mask_invalid_actions);
-            let critic = Some((&a.net, a.meta.mask_invalid_actions, discount));
+            let mut policy = Greedy::new(&a.net, a.mask_invalid_actions());
+            let critic = Some(Critic {
+                net: &a.net,
+                mask_invalid: a.mask_invalid_actions(),
+                discount: a.discount(),
+            });
             evaluate_against_optimum(&mut env, &mut policy, &starts, max_steps, &planner, critic)?
         }
         None => {
-            let mut policy = PlannerPolicy::new(planner.clone(), args.objective);
+            let mut policy = PlannerPolicy::new(planner.clone(), objective);
             evaluate_against_optimum(&mut env, &mut policy, &starts, max_steps, &planner, None)?
         }
     };
@@ -130,7 +139,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             p.display(),
             agent.as_ref().unwrap().meta.episode
         ),
-        None => format!("optimal planner ({:?})", args.objective),
+        None => format!("optimal planner ({objective:?})"),
     };
     writeln!(
         out,
@@ -163,7 +172,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     )?;
     writeln!(
         out,
-        "optimality gap:      {:.4} (agent steps ÷ optimal steps, successful episodes)",
+        "optimality gap:      {:.4} (mean steps, failures at {max_steps}, ÷ optimal mean steps)",
         opt.optimality_gap
     )?;
     writeln!(
