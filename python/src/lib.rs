@@ -345,13 +345,11 @@ impl EnvCore {
     }
 }
 
-/// Writable, C-contiguous views of the caller's numpy buffers, checked against the batch.
+/// Writable, C-contiguous views of the caller's numpy buffers for what a state shows (its
+/// observation, success flag and action mask), checked against the batch.
 struct Buffers<'a> {
     obs_i: Option<&'a mut [i64]>,
     obs_f: Option<&'a mut [f32]>,
-    rewards: &'a mut [f64],
-    terminated: &'a mut [bool],
-    truncated: &'a mut [bool],
     success: &'a mut [bool],
     mask: &'a mut [i8],
 }
@@ -427,7 +425,7 @@ impl VecCore {
         })
     }
 
-    /// Resets every sub-environment where `mask` (if given) is true: sub-environment i from
+    /// Resets every sub-environment where `rows` (if given) is true: sub-environment i from
     /// `seeds[i]` (`None`: its generator's next start). Writes observations, success flags and
     /// action masks of the reset rows into the buffers.
     #[pyo3(signature = (seeds, obs, success, action_mask, rows=None))]
@@ -465,8 +463,6 @@ impl VecCore {
             }
             None => vec![true; n],
         };
-        let (mut rewards, mut terminated, mut truncated) =
-            (vec![0.0; n], vec![false; n], vec![false; n]);
         let mut success = success.readwrite();
         let mut mask = action_mask.readwrite();
         let (mut oi, mut of) = obs_arrays(obs, self.spec.one_hot)?;
@@ -480,9 +476,6 @@ impl VecCore {
                 Some(a) => Some(contiguous(a, "obs", len)?),
                 None => None,
             },
-            rewards: &mut rewards,
-            terminated: &mut terminated,
-            truncated: &mut truncated,
             success: contiguous(&mut success, "success", n)?,
             mask: contiguous(&mut mask, "action_mask", n * self.spec.task.num_actions())?,
         };
@@ -491,8 +484,7 @@ impl VecCore {
                 if rows[i] {
                     let s = self.envs[i].reset(seeds[i]);
                     self.needs_reset[i] = false;
-                    let this = &*self;
-                    this.write(i, &s, &mut b);
+                    self.write(i, &s, &mut b);
                 }
             }
         });
@@ -550,30 +542,29 @@ impl VecCore {
                 Some(a) => Some(contiguous(a, "obs", len)?),
                 None => None,
             },
-            rewards: contiguous(&mut rewards, "rewards", n)?,
-            terminated: contiguous(&mut terminated, "terminated", n)?,
-            truncated: contiguous(&mut truncated, "truncated", n)?,
             success: contiguous(&mut success, "success", n)?,
             mask: contiguous(&mut mask, "action_mask", n * self.spec.task.num_actions())?,
         };
+        let rewards = contiguous(&mut rewards, "rewards", n)?;
+        let terminated = contiguous(&mut terminated, "terminated", n)?;
+        let truncated = contiguous(&mut truncated, "truncated", n)?;
         py.detach(|| {
             for (i, &action) in actions.iter().enumerate() {
                 let s = if self.needs_reset[i] {
                     self.needs_reset[i] = false;
-                    b.rewards[i] = 0.0;
-                    b.terminated[i] = false;
-                    b.truncated[i] = false;
+                    rewards[i] = 0.0;
+                    terminated[i] = false;
+                    truncated[i] = false;
                     self.envs[i].reset(None)
                 } else {
                     let step = self.envs[i].step(action as usize);
-                    b.rewards[i] = step.reward;
-                    b.terminated[i] = step.terminated;
-                    b.truncated[i] = step.truncated;
+                    rewards[i] = step.reward;
+                    terminated[i] = step.terminated;
+                    truncated[i] = step.truncated;
                     self.needs_reset[i] = step.terminated || step.truncated;
                     step.state
                 };
-                let this = &*self;
-                this.write(i, &s, &mut b);
+                self.write(i, &s, &mut b);
             }
         });
         Ok(())
