@@ -4,7 +4,6 @@
 //! never leaves a half-written file in place of the last good one.
 
 use std::collections::HashMap;
-use std::fmt::Write as _;
 use std::fs;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -16,9 +15,13 @@ use crate::config::{EnvConfig, EnvKind, TrainConfig};
 use crate::env::{PickPlace, Task};
 use crate::error::{CheckpointError, WriteError};
 use crate::learner::qnet::Mlp;
+use crate::records::RecordWriter;
+pub use crate::records::{EPISODES_HEADER, EVALUATIONS_HEADER};
 use crate::train::{EpisodeRecord, EvaluationRecord};
 
-/// Writes `bytes` to `path` through a temporary file in the same folder and a rename.
+/// Writes `bytes` to `path` through a temporary file in the same folder and a rename. The
+/// temporary file is created exclusively under an unpredictable name (`tempfile`, from OS
+/// randomness: no result depends on it), so a planted file or link is never followed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
     let err = |source| WriteError {
         path: path.display().to_string(),
@@ -33,17 +36,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
         .file_name()
         .map(|n| n.to_string_lossy())
         .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result.map_err(err)
+    let mut tmp = tempfile::Builder::new()
+        .prefix(&format!(".{name}."))
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(err)?;
+    tmp.write_all(bytes).map_err(err)?;
+    tmp.as_file().sync_all().map_err(err)?;
+    tmp.persist(path).map_err(|e| err(e.error))?;
+    Ok(())
 }
 
 /// What a checkpoint says about its agent, besides the weights: its format, the episode after
@@ -137,8 +138,12 @@ impl Agent {
 
     /// A PickPlace agent's environment; an error naming the kind for other agents.
     pub fn pick_place(&self) -> Result<PickPlace, CheckpointError> {
-        let env = &self.config.env;
-        Ok(PickPlace::new(self.task()?, env.reward, env.encoding))
+        self.task()?;
+        Ok(self
+            .config
+            .env
+            .pick_place()
+            .expect("the config was validated when loaded"))
     }
 
     /// The tensors as safetensors wants them: `layers.{l}.weight` (shape `[out, in]`, as
@@ -189,6 +194,28 @@ impl Agent {
         let bytes = safetensors::serialize(views, Some(info)).expect("tensors serialise");
         write_atomic(&dir.join("agent.safetensors"), &bytes)?;
         write_atomic(&dir.join("agent.json"), json.as_bytes())
+    }
+
+    /// Writes the agent into the new folder `dir` whole: into a temporary folder beside it,
+    /// then a rename, so a kill never leaves `dir` half written.
+    pub fn save_whole(&self, dir: &Path) -> Result<(), WriteError> {
+        let err = |source| WriteError {
+            path: dir.display().to_string(),
+            source,
+        };
+        let parent = dir.parent().unwrap_or(Path::new("."));
+        fs::create_dir_all(parent).map_err(err)?;
+        let name = dir.file_name().unwrap_or_default().to_string_lossy();
+        let tmp = tempfile::Builder::new()
+            .prefix(&format!(".{name}."))
+            .suffix(".tmp")
+            .tempdir_in(parent)
+            .map_err(err)?;
+        self.save(tmp.path())?;
+        if dir.exists() {
+            fs::remove_dir_all(dir).map_err(err)?;
+        }
+        fs::rename(tmp.keep(), dir).map_err(err)
     }
 
     /// Reads an agent from `agent.safetensors`, from a folder holding it, or from a run folder
@@ -392,15 +419,12 @@ fn resolve_agent_path(path: &Path) -> PathBuf {
 pub struct RunDir {
     /// The folder.
     pub root: PathBuf,
-    episodes: String,
-    evaluations: String,
+    episodes: RecordWriter<EpisodeRecord>,
+    evaluations: RecordWriter<EvaluationRecord>,
+    /// The first row that could not be written (its file and why), reported by every later
+    /// [`RunDir::flush`].
+    failed: Option<(&'static str, String)>,
 }
-
-/// Columns of `episodes.csv`.
-pub const EPISODES_HEADER: &str = "episode,reward,steps,success,average_reward,average_steps,total_steps,q0,epsilon,mean_loss,wall_seconds";
-/// Columns of `evaluations.csv`.
-pub const EVALUATIONS_HEADER: &str =
-    "episode,total_steps,statistic,mean_reward,success_rate,mean_steps";
 
 impl RunDir {
     /// Creates the folder and writes the resolved config into it.
@@ -408,8 +432,9 @@ impl RunDir {
         write_atomic(&root.join("config.toml"), config.to_toml().as_bytes())?;
         let dir = RunDir {
             root: root.to_path_buf(),
-            episodes: format!("{EPISODES_HEADER}\n"),
-            evaluations: format!("{EVALUATIONS_HEADER}\n"),
+            episodes: RecordWriter::in_memory(),
+            evaluations: RecordWriter::in_memory(),
+            failed: None,
         };
         dir.flush()?;
         Ok(dir)
@@ -417,39 +442,29 @@ impl RunDir {
 
     /// Adds a row to `episodes.csv` (in memory until [`RunDir::flush`]).
     pub fn record_episode(&mut self, r: &EpisodeRecord) {
-        let _ = writeln!(
-            self.episodes,
-            "{},{},{},{},{},{},{},{},{},{},{:.6}",
-            r.episode,
-            r.reward,
-            r.steps,
-            r.success as u8,
-            r.average_reward,
-            r.average_steps,
-            r.total_steps,
-            r.q0,
-            r.epsilon,
-            r.mean_loss,
-            r.wall_seconds
-        );
+        if let Err(e) = self.episodes.append(r) {
+            self.failed.get_or_insert(("episodes.csv", e.to_string()));
+        }
     }
 
     /// Adds a row to `evaluations.csv` (in memory until [`RunDir::flush`]).
     pub fn record_evaluation(&mut self, r: &EvaluationRecord) {
-        let _ = writeln!(
-            self.evaluations,
-            "{},{},{},{},{},{}",
-            r.episode, r.total_steps, r.statistic, r.mean_reward, r.success_rate, r.mean_steps
-        );
+        if let Err(e) = self.evaluations.append(r) {
+            self.failed
+                .get_or_insert(("evaluations.csv", e.to_string()));
+        }
     }
 
     /// Rewrites both CSV files atomically with every row so far.
     pub fn flush(&self) -> Result<(), WriteError> {
-        write_atomic(&self.root.join("episodes.csv"), self.episodes.as_bytes())?;
-        write_atomic(
-            &self.root.join("evaluations.csv"),
-            self.evaluations.as_bytes(),
-        )
+        if let Some((file, detail)) = &self.failed {
+            return Err(WriteError {
+                path: self.root.join(file).display().to_string(),
+                source: std::io::Error::other(detail.clone()),
+            });
+        }
+        write_atomic(&self.root.join("episodes.csv"), self.episodes.bytes())?;
+        write_atomic(&self.root.join("evaluations.csv"), self.evaluations.bytes())
     }
 
     /// Writes `summary.json`.
@@ -629,6 +644,26 @@ mod tests {
             let e = Agent::load(Path::new(path)).unwrap_err().to_string();
             assert!(e.contains("not a regular file"), "{path}: {e}");
         }
+    }
+
+    /// A link planted where the file goes is replaced, never written through.
+    #[cfg(unix)]
+    #[test]
+    fn atomic_writes_never_follow_a_planted_link() {
+        let dir = tmp("link");
+        fs::create_dir_all(&dir).unwrap();
+        let victim = dir.join("victim.txt");
+        fs::write(&victim, b"precious").unwrap();
+        std::os::unix::fs::symlink(&victim, dir.join("a.txt")).unwrap();
+        write_atomic(&dir.join("a.txt"), b"new").unwrap();
+        assert_eq!(fs::read(&victim).unwrap(), b"precious");
+        assert!(
+            !fs::symlink_metadata(dir.join("a.txt"))
+                .unwrap()
+                .is_symlink()
+        );
+        assert_eq!(fs::read(dir.join("a.txt")).unwrap(), b"new");
+        fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]

@@ -10,6 +10,7 @@ mod canvas;
 pub mod frame;
 pub mod gif;
 pub mod plot;
+pub mod reference;
 
 use std::path::Path;
 use std::sync::OnceLock;
@@ -18,9 +19,10 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::{Color as _, FontStyle, IntoFont as _, RGBColor, TextStyle};
 
 use crate::error::{EnvError, WriteError};
+use crate::records::RecordError;
 
-pub use frame::{draw_frame, frame_size, frame_svg, render_frame};
-pub use gif::write_episode_gif;
+pub use frame::{draw_frame, frame_size, frame_svg, render_captioned_frame, render_frame};
+pub use gif::{episode_captions, write_captioned_gif, write_episode_gif};
 pub use plot::{XAxis, plot_runs, write_run_plots};
 
 /// Why a picture could not be made.
@@ -42,6 +44,9 @@ pub enum ReportError {
     #[error("an episode GIF needs at least one frame (the start state), got none")]
     NoFrames,
 
+    #[error("{captions} captions for {frames} frames: expected one caption per frame")]
+    Captions { frames: usize, captions: usize },
+
     #[error("{what} = {got} pixels is too large: expected at most {max}")]
     TooLarge {
         what: &'static str,
@@ -55,26 +60,8 @@ pub enum ReportError {
     #[error("run folder {path} does not exist or is not a folder")]
     NotARunFolder { path: String },
 
-    #[error("cannot read {path}")]
-    Read {
-        path: String,
-        #[source]
-        source: std::io::Error,
-    },
-
-    #[error("{path} line 1: header {found:?} is not the expected {expected:?}")]
-    Header {
-        path: String,
-        found: String,
-        expected: &'static str,
-    },
-
-    #[error("{path} line {line}: {detail}")]
-    Row {
-        path: String,
-        line: usize,
-        detail: String,
-    },
+    #[error(transparent)]
+    Records(#[from] RecordError),
 
     #[error("{path} is not a readable config: {detail}")]
     Config { path: String, detail: String },
