@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # scripts/test.sh: installs what the tests need and runs every test — the Rust crate's
-# (`cargo test --release`) and the Python package's (`pytest python/tests`).
+# (`cargo test --release`), the Python package's (`pytest python/tests`) and the browser test
+# of the training monitor (`scripts/browser-test.sh`: headless Chromium and chromedriver from
+# Debian's packages, installed if missing).
 #
 #   bash scripts/test.sh
 #
@@ -43,5 +45,8 @@ cargo test --release
 
 step "pytest python/tests"
 "$PY" -m pytest -q python/tests
+
+step "browser test of the training monitor (scripts/browser-test.sh)"
+bash scripts/browser-test.sh
 
 step "all tests passed"
