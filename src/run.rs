@@ -414,7 +414,44 @@ fn resolve_agent_path(path: &Path) -> PathBuf {
     path.to_path_buf()
 }
 
-/// A run folder: `config.toml`, `episodes.csv`, `evaluations.csv`, `summary.json`, the final
+/// The run folder format this build writes (`run.json`), versioned apart from the crate. A
+/// folder without `run.json` was written before the format was versioned (format 0, the same
+/// layout but for `agent-final/`) and still reads; a newer format is refused.
+pub const RUN_FORMAT: u32 = 1;
+
+/// `run.json`: what wrote a run folder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunFormat {
+    /// [`RUN_FORMAT`] when written by this build.
+    pub format: u32,
+    /// The pickplace-rl version that wrote it (for information).
+    pub crate_version: String,
+}
+
+/// The format of the run folder `dir`: 0 without `run.json`; an error naming the problem when
+/// `run.json` is unreadable or newer than this build reads.
+pub fn run_format(dir: &Path) -> Result<u32, String> {
+    let path = dir.join("run.json");
+    let text = match fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(format!("cannot read {}: {e}", path.display())),
+    };
+    let marker: RunFormat = serde_json::from_str(&text)
+        .map_err(|e| format!("{} is not a run format marker: {e}", path.display()))?;
+    if marker.format > RUN_FORMAT {
+        return Err(format!(
+            "{} is a run folder of format {} (written by pickplace-rl {}); this build reads \
+             formats up to {RUN_FORMAT}: use a newer build",
+            dir.display(),
+            marker.format,
+            marker.crate_version
+        ));
+    }
+    Ok(marker.format)
+}
+
+/// A run folder: `run.json`, `config.toml`, `episodes.csv`, `evaluations.csv`, `summary.json`, the final
 /// `agent/` and any `saved/episode-<k>/` checkpoints.
 pub struct RunDir {
     /// The folder.
@@ -429,6 +466,12 @@ pub struct RunDir {
 impl RunDir {
     /// Creates the folder and writes the resolved config into it.
     pub fn create(root: &Path, config: &TrainConfig) -> Result<RunDir, WriteError> {
+        let marker = RunFormat {
+            format: RUN_FORMAT,
+            crate_version: env!("CARGO_PKG_VERSION").into(),
+        };
+        let json = serde_json::to_string_pretty(&marker).expect("the marker serialises");
+        write_atomic(&root.join("run.json"), json.as_bytes())?;
         write_atomic(&root.join("config.toml"), config.to_toml().as_bytes())?;
         let dir = RunDir {
             root: root.to_path_buf(),
@@ -663,6 +706,29 @@ mod tests {
                 .is_symlink()
         );
         assert_eq!(fs::read(dir.join("a.txt")).unwrap(), b"new");
+        fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// A run folder says its format; older folders (no `run.json`) read as format 0, newer
+    /// ones are refused with a message saying so.
+    #[test]
+    fn run_folders_carry_their_format() {
+        let dir = tmp("format");
+        let config = TrainConfig::preset("fast-1obj").unwrap();
+        RunDir::create(&dir, &config).unwrap();
+        assert_eq!(run_format(&dir), Ok(RUN_FORMAT));
+        fs::remove_file(dir.join("run.json")).unwrap();
+        assert_eq!(run_format(&dir), Ok(0));
+        fs::write(
+            dir.join("run.json"),
+            r#"{"format": 9, "crate_version": "9.0.0"}"#,
+        )
+        .unwrap();
+        let e = run_format(&dir).unwrap_err();
+        assert!(
+            e.contains("format 9") && e.contains("use a newer build"),
+            "{e}"
+        );
         fs::remove_dir_all(dir).unwrap();
     }
 

@@ -60,6 +60,9 @@ pub enum ReportError {
     #[error("run folder {path} does not exist or is not a folder")]
     NotARunFolder { path: String },
 
+    #[error("{detail}")]
+    RunFormat { detail: String },
+
     #[error(transparent)]
     Records(#[from] RecordError),
 

@@ -66,6 +66,7 @@ fn read_run(dir: &Path) -> Result<Run, ReportError> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| dir.display().to_string());
+    crate::run::run_format(dir).map_err(|detail| ReportError::RunFormat { detail })?;
     let episodes = read_episodes(&dir.join("episodes.csv"))?;
     let evaluations = read_evaluations(&dir.join("evaluations.csv"))?;
     let path = dir.join("config.toml");

@@ -72,6 +72,17 @@ fn spread(xs: &[f64], scale: f64, digits: usize) -> String {
     format!("{mean:.digits$} ({min:.digits$}–{max:.digits$})")
 }
 
+/// The command line that ran this experiment, every flag as given (for `results.md`).
+fn command_line() -> String {
+    let mut words = vec!["pickplace".to_string()];
+    words.extend(std::env::args().skip(1).map(
+        |a| {
+            if a.contains(' ') { format!("'{a}'") } else { a }
+        },
+    ));
+    words.join(" ")
+}
+
 pub fn run(cmd: ExperimentCommand) -> Result<()> {
     let text = match cmd {
         ExperimentCommand::LessonClaim {
@@ -165,9 +176,10 @@ fn lesson_claim(
         final_rows.push((label, finals));
     }
     let mut t = String::new();
+    let command = command_line();
     let _ = writeln!(
         t,
-        "Greedy success on 1,000 held-out (2,6) starts, mean (min–max) over {seeds} training seeds, against environment steps (`pickplace experiment lesson-claim --seeds {seeds}`):\n"
+        "Greedy success on 1,000 held-out (2,6) starts, mean (min–max) over {seeds} training seeds, against environment steps (`{command}`):\n"
     );
     curve_table(
         &mut t,
@@ -263,9 +275,10 @@ fn curve_table(
 fn bit_flip_table(bits: &[u32], seeds: u64, out: &std::path::Path) -> Result<String> {
     let held_out = holdout_seeds(None, 1000);
     let mut t = String::new();
+    let command = command_line();
     let _ = writeln!(
         t,
-        "Greedy success on 1,000 random bit-flip starts after 100·n episodes of n steps, mean (min–max) over {seeds} training seeds (`pickplace experiment bit-flip --seeds {seeds}`):\n\n| bits n | DQN | DQN + HER (future, k = 4) | wall time per run, DQN / HER (s) |\n|---|---|---|---|"
+        "Greedy success on 1,000 random bit-flip starts after 100·n episodes of n steps, mean (min–max) over {seeds} training seeds (`{command}`):\n\n| bits n | DQN | DQN + HER (future, k = 4) | wall time per run, DQN / HER (s) |\n|---|---|---|---|"
     );
     for &n in bits {
         let mut cells = Vec::new();

@@ -31,25 +31,53 @@ struct Cli {
 enum Command {
     /// Drive the environment over JSON lines on stdin/stdout.
     #[command(subcommand)]
+    #[command(
+        after_help = "Examples:\n  echo '{\"n\":1,\"m\":3,\"state\":[1,0,2,3],\"action\":4}' | pickplace env transition\n  pickplace env serve --objects 2 --locations 6 --max-steps 45"
+    )]
     Env(env_cmd::EnvCommand),
     /// Train a DQN agent (MATLAB's train with rlTrainingOptions and rlEvaluator).
+    #[command(
+        after_help = "Examples:\n  pickplace train --preset fast-2obj\n  pickplace train --preset lesson-2obj-her --seed 3 --out runs/her-3 --monitor\n  pickplace train --preset fast-1obj --print-config > my.toml && pickplace train --config my.toml"
+    )]
     Train(train_cmd::TrainArgs),
     /// Evaluate a trained agent (or the planner) on held-out or all starts against the optimum.
+    #[command(
+        after_help = "Examples:\n  pickplace eval --agent runs/fast-2obj\n  pickplace eval --agent runs/fast-2obj --all-starts --json\n  pickplace eval --planner --objects 2 --locations 6 --all-starts"
+    )]
     Eval(eval_cmd::EvalArgs),
     /// The exact optimal plan from a state (fewest steps or best return).
+    #[command(
+        after_help = "Examples:\n  pickplace plan --objects 2 --locations 6 --state 1,0,2,3,3,2 --json\n  pickplace plan --objects 3 --locations 8 --seed 7 --objective return --gif plan.gif"
+    )]
     Plan(plan_cmd::PlanArgs),
     /// Run a random or trained policy and print ASCII frames with each step's reward.
+    #[command(
+        after_help = "Examples:\n  pickplace sim --objects 2 --locations 6 --valid-only\n  pickplace sim --agent runs/fast-2obj --episodes 3 --gif episodes.gif\n  pickplace sim --planner --objects 2 --locations 6 --noise grasp=0.1,move=0.1"
+    )]
     Sim(sim::SimArgs),
     /// Run the README's experiments (the lesson's DQN-vs-HER claim, the HER bit-flip result).
     #[command(subcommand)]
+    #[command(
+        after_help = "Examples:\n  pickplace experiment lesson-claim --settings fast --seeds 5\n  pickplace experiment bit-flip --bits 5,10 --seeds 3"
+    )]
     Experiment(experiment_cmd::ExperimentCommand),
     /// Draw training-progress figures from run folders (PNG or SVG).
+    #[command(
+        after_help = "Examples:\n  pickplace plot runs/fast-2obj\n  pickplace plot runs/a runs/b runs/c --x steps --out compare.svg"
+    )]
     Plot(report_cmd::PlotArgs),
     /// Draw one environment frame as the lesson's plot(env) does (PNG or SVG).
+    #[command(
+        after_help = "Examples:\n  pickplace render --objects 2 --locations 6 --state 1,0,2,3,1,2 --out frame.png\n  pickplace render --objects 3 --locations 8 --seed 4 --out start.svg"
+    )]
     Render(report_cmd::RenderArgs),
     /// Show finished runs in the training monitor's web page, side by side (127.0.0.1 only).
+    #[command(
+        after_help = "Examples:\n  pickplace monitor runs/fast-2obj\n  pickplace monitor runs/fast-2obj runs/fast-2obj-2 --port 8080"
+    )]
     Monitor(monitor_cmd::MonitorArgs),
     /// Measure the hot path on this machine (env steps/s, update µs, greedy-action µs).
+    #[command(after_help = "Examples:\n  pickplace bench\n  pickplace bench --simd avx2")]
     Bench(bench_cmd::BenchArgs),
 }
 

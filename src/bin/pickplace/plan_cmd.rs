@@ -52,6 +52,7 @@ pub fn run(args: PlanArgs) -> Result<()> {
             .collect();
         pickplace_rl::report::write_episode_gif(task, &frames, args.fps, path)
             .with_context(|| format!("writing the GIF {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
     }
     let mut out = std::io::stdout().lock();
     let numbers: Vec<usize> = plan.actions.iter().map(|a| a.number()).collect();

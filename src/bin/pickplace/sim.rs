@@ -225,9 +225,11 @@ fn simulate(
     if let Some(path) = &args.gif {
         pickplace_rl::report::write_episode_gif(task, &gif_frames, args.fps, path)
             .with_context(|| format!("writing the GIF {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
     }
     if let Some(path) = &args.trajectories {
         write_atomic(path, lines.as_bytes()).context("writing the trajectories")?;
+        eprintln!("wrote {}", path.display());
     }
     Ok(())
 }
