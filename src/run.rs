@@ -131,7 +131,13 @@ impl Agent {
             EnvKind::PickPlace => Ok(self.config.task().expect("checked when loaded")),
             other => Err(CheckpointError::Mismatch {
                 path: "the agent".into(),
-                detail: format!("it was trained on {other:?}, not PickPlace"),
+                detail: format!(
+                    "it was trained on the {} task, not pick-place",
+                    serde_json::to_value(other)
+                        .expect("a unit variant")
+                        .as_str()
+                        .unwrap_or("other")
+                ),
             }),
         }
     }

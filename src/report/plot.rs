@@ -24,7 +24,7 @@ use crate::run::write_atomic;
 use crate::train::{EpisodeRecord, EvaluationRecord};
 
 /// What the x axis of the progress plot counts.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum XAxis {
     /// Training episodes (MATLAB's default).
     #[default]

@@ -21,16 +21,12 @@ pub struct PlotArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// X axis: episodes or steps (environment steps).
-    #[arg(long, default_value = "episodes")]
-    x: String,
+    #[arg(long, value_enum, default_value_t = XAxis::Episodes)]
+    x: XAxis,
 }
 
 pub fn plot(args: PlotArgs) -> Result<()> {
-    let x = match args.x.as_str() {
-        "episodes" => XAxis::Episodes,
-        "steps" => XAxis::Steps,
-        other => bail!("--x {other:?}: expected \"episodes\" or \"steps\""),
-    };
+    let x = args.x;
     let out = args
         .out
         .clone()
