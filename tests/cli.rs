@@ -521,3 +521,46 @@ fn a_second_run_goes_to_a_fresh_folder_or_is_refused() {
     assert!(out.join("my.toml").is_file());
     fs::remove_dir_all(work).unwrap();
 }
+
+/// Bit-flip agents can be inspected after training: `eval` against the optimum (one step per
+/// differing bit) and `sim` with one line per step.
+#[test]
+fn bit_flip_agents_can_be_evaluated_and_simulated() {
+    let dir = tmp("bitflip");
+    let o = pickplace(&[
+        "train",
+        "--preset",
+        "bit-flip-her",
+        "--episodes",
+        "100",
+        "--holdout",
+        "0",
+        "--quiet",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let e = pickplace(&[
+        "eval",
+        "--agent",
+        dir.to_str().unwrap(),
+        "--episodes",
+        "50",
+        "--json",
+    ]);
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&e.stdout).unwrap();
+    assert_eq!(v["episodes"], 50);
+    assert!(v["optimal_mean_steps"].as_f64().unwrap() > 0.0);
+    assert!(v["optimality_gap"].as_f64().unwrap() >= 1.0 - 1e-12);
+    let s = pickplace(&["sim", "--agent", dir.to_str().unwrap(), "--episodes", "2"]);
+    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+    let text = String::from_utf8_lossy(&s.stdout);
+    assert!(
+        text.contains("bit-flip with 10 bits") && text.contains("step   1: flip"),
+        "{text}"
+    );
+    let g = pickplace(&["sim", "--agent", dir.to_str().unwrap(), "--gif", "x.gif"]);
+    assert_eq!(g.status.code(), Some(2));
+    fs::remove_dir_all(dir).unwrap();
+}

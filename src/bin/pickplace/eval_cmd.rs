@@ -8,8 +8,9 @@ use anyhow::{Result, bail};
 use clap::Args;
 
 use crate::common::TaskArgs;
-use pickplace_rl::env::{Encoding, PickPlace, RewardKind};
-use pickplace_rl::eval::{HOLDOUT_SEED_BASE, holdout_seeds};
+use pickplace_rl::config::EnvKind;
+use pickplace_rl::env::{BitFlip, Encoding, Env, PickPlace, RewardKind};
+use pickplace_rl::eval::{HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
 use pickplace_rl::optimum::{
     Critic, OptimumEvaluation, all_starts, evaluate_against_optimum, seeded_starts,
 };
@@ -59,6 +60,12 @@ pub struct EvalArgs {
 
 pub fn run(args: EvalArgs) -> Result<()> {
     let agent = args.agent.as_deref().map(Agent::load).transpose()?;
+    if let Some(a) = agent
+        .as_ref()
+        .filter(|a| a.env_config().kind == EnvKind::BitFlip)
+    {
+        return eval_bit_flip(&args, a);
+    }
     // eval measures PickPlace agents against the planner.
     let mut env = match &agent {
         Some(a) => {
@@ -200,5 +207,66 @@ pub fn run(args: EvalArgs) -> Result<()> {
             opt.q0_mean_abs_error.unwrap_or(f64::NAN)
         )?;
     }
+    Ok(())
+}
+
+/// A bit-flip agent on held-out starts: success, steps and return, against the optimum (one
+/// step per bit that differs from the goal).
+fn eval_bit_flip(args: &EvalArgs, agent: &Agent) -> Result<()> {
+    args.task.refuse("--agent")?;
+    let n = agent.env_config().bits;
+    if args.all_starts {
+        bail!(
+            "--all-starts: a bit-flip task of {n} bits has 4^{n} starts; sample them with \
+             --episodes instead"
+        );
+    }
+    let first = args.seed.unwrap_or(HOLDOUT_SEED_BASE);
+    let seeds = holdout_seeds(Some(first), args.episodes as usize);
+    let max_steps = args.max_steps.unwrap_or(agent.max_steps());
+    let mut env = BitFlip::new(n).expect("validated when loaded");
+    let optimal_mean_steps = seeds
+        .iter()
+        .map(|&s| {
+            let start = env.reset(Some(s));
+            (start.bits ^ start.goal).count_ones() as f64
+        })
+        .sum::<f64>()
+        / seeds.len() as f64;
+    let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
+    let s = evaluate(&mut env, &mut policy, &seeds, max_steps);
+    let gap = pickplace_rl::optimum::optimality_gap(s.mean_steps, optimal_mean_steps);
+    let mut out = std::io::stdout().lock();
+    if args.json {
+        let mut v = serde_json::to_value(&s)?;
+        v["optimal_mean_steps"] = optimal_mean_steps.into();
+        v["optimality_gap"] = gap.into();
+        v["max_steps"] = max_steps.into();
+        v["first_seed"] = first.into();
+        writeln!(out, "{v}")?;
+        return Ok(());
+    }
+    let shown = args.agent.as_ref().expect("an agent").display();
+    writeln!(
+        out,
+        "policy:              agent {shown} (episode {}), bit-flip with {n} bits",
+        agent.meta.episode
+    )?;
+    writeln!(
+        out,
+        "starts:              {} held-out (reset seeds {first}..), at most {max_steps} steps",
+        s.episodes
+    )?;
+    writeln!(out, "success rate:        {:.2} %", 100.0 * s.success_rate)?;
+    writeln!(out, "mean return:         {:.3}", s.mean_return)?;
+    writeln!(
+        out,
+        "mean steps:          {:.3} (successful: {:.3}; optimal {optimal_mean_steps:.3}: one per differing bit)",
+        s.mean_steps, s.mean_steps_success
+    )?;
+    writeln!(
+        out,
+        "optimality gap:      {gap:.4} (mean steps, failures at the limit ÷ optimal mean steps)"
+    )?;
     Ok(())
 }

@@ -8,7 +8,8 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use crate::common::TaskArgs;
-use pickplace_rl::env::{Action, Encoding, Noise, PickPlace, RewardKind, State};
+use pickplace_rl::config::EnvKind;
+use pickplace_rl::env::{Action, BitFlip, Encoding, Noise, PickPlace, RewardKind, State};
 use pickplace_rl::eval::{StepInfo, run_episode};
 use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
 use pickplace_rl::policy::{Greedy, Policy, Random};
@@ -67,6 +68,12 @@ pub struct SimArgs {
 
 pub fn run(args: SimArgs) -> Result<()> {
     let agent = args.agent.as_deref().map(Agent::load).transpose()?;
+    if let Some(a) = agent
+        .as_ref()
+        .filter(|a| a.env_config().kind == EnvKind::BitFlip)
+    {
+        return sim_bit_flip(&args, a);
+    }
     let env = match &agent {
         Some(agent) => {
             args.task.refuse("--agent")?;
@@ -244,4 +251,90 @@ pub fn round(x: f64) -> String {
     let s = format!("{x:.6}");
     let s = s.trim_end_matches('0').trim_end_matches('.');
     if s == "-0" { "0".into() } else { s.into() }
+}
+
+/// A bit-flip agent's episodes, one line per step: the flipped bit, the bits, the goal.
+fn sim_bit_flip(args: &SimArgs, agent: &Agent) -> Result<()> {
+    args.task.refuse("--agent")?;
+    for (flag, given) in [
+        ("--gif", args.gif.is_some()),
+        ("--noise", args.noise.is_some()),
+        ("--reward", args.reward.is_some()),
+    ] {
+        if given {
+            bail!("{flag} does not apply to a bit-flip agent");
+        }
+    }
+    let n = agent.env_config().bits;
+    let mut env = BitFlip::new(n).expect("validated when loaded");
+    let max_steps = args.max_steps.unwrap_or(agent.max_steps());
+    let show = |x: u64| -> String {
+        (0..n)
+            .map(|i| if x >> i & 1 == 1 { '1' } else { '0' })
+            .collect()
+    };
+    let mut out = BufWriter::new(io::stdout().lock());
+    let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
+    let (mut solved, mut lines) = (0u64, String::new());
+    writeln!(
+        out,
+        "bit-flip with {n} bits, greedy agent {}, at most {max_steps} steps (bit i is character i)\n",
+        args.agent.as_ref().expect("an agent").display()
+    )?;
+    for i in 0..args.episodes {
+        let reset_seed = args.seed.wrapping_add(i);
+        writeln!(
+            out,
+            "== Episode {}/{} (reset seed {reset_seed}) ==",
+            i + 1,
+            args.episodes
+        )?;
+        let mut text = String::new();
+        let result = run_episode(&mut env, &mut policy, reset_seed, max_steps, |info| {
+            if info.t == 1 {
+                text.push_str(&format!(
+                    "start:    bits {} | goal {}\n",
+                    show(info.state.bits),
+                    show(info.state.goal)
+                ));
+            }
+            text.push_str(&format!(
+                "step {:>3}: flip {:>2} | bits {} | reward {}\n",
+                info.t,
+                info.action,
+                show(info.step.state.bits),
+                info.step.reward
+            ));
+            if args.trajectories.is_some() {
+                let line = serde_json::json!({
+                    "episode": i + 1, "seed": reset_seed, "t": info.t,
+                    "bits": show(info.state.bits), "goal": show(info.state.goal),
+                    "action": info.action, "reward": info.step.reward,
+                    "next_bits": show(info.step.state.bits),
+                    "terminated": info.step.terminated, "truncated": info.step.truncated,
+                });
+                lines.push_str(&line.to_string());
+                lines.push('\n');
+            }
+        });
+        let end = if result.success {
+            "solved"
+        } else {
+            "truncated"
+        };
+        writeln!(out, "{text}-> {end} after {} steps\n", result.steps)?;
+        solved += result.success as u64;
+    }
+    writeln!(
+        out,
+        "{} episode(s): {solved} solved ({:.0} %)",
+        args.episodes,
+        100.0 * solved as f64 / args.episodes as f64
+    )?;
+    out.flush()?;
+    if let Some(path) = &args.trajectories {
+        write_atomic(path, lines.as_bytes()).context("writing the trajectories")?;
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
 }
