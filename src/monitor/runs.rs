@@ -6,7 +6,8 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use crate::config::TrainConfig;
-use crate::run::{Agent, EPISODES_HEADER, EVALUATIONS_HEADER};
+use crate::records::{read_episodes, read_evaluations};
+use crate::run::Agent;
 use crate::train::{EpisodeRecord, EvaluationRecord};
 
 use super::board::RunStatus;
@@ -39,44 +40,6 @@ fn run_error(path: &Path, detail: impl Into<String>) -> MonitorError {
     }
 }
 
-/// Reads the rows of a run CSV whose header must be `header`; `fix` may rewrite a row's
-/// fields before they are deserialised (`episodes.csv` writes `success` as 0 / 1).
-fn read_rows<T: serde::de::DeserializeOwned>(
-    path: &Path,
-    header: &str,
-    fix: impl Fn(&mut Vec<String>),
-) -> Result<Vec<T>, MonitorError> {
-    let text =
-        fs::read_to_string(path).map_err(|e| run_error(path, format!("cannot read: {e}")))?;
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .from_reader(text.as_bytes());
-    let found = reader
-        .headers()
-        .map_err(|e| run_error(path, e.to_string()))?
-        .clone();
-    let found_line = found.iter().collect::<Vec<_>>().join(",");
-    if found_line != header {
-        return Err(run_error(
-            path,
-            format!("header {found_line:?}, expected {header:?}"),
-        ));
-    }
-    let mut rows = Vec::new();
-    for (k, record) in reader.records().enumerate() {
-        let line = k + 2;
-        let record = record.map_err(|e| run_error(path, format!("line {line}: {e}")))?;
-        let mut fields: Vec<String> = record.iter().map(|f| f.trim().to_string()).collect();
-        fix(&mut fields);
-        let fixed = csv::StringRecord::from(fields);
-        let row: T = fixed
-            .deserialize(Some(&found))
-            .map_err(|e| run_error(path, format!("line {line} ({:?}): {e}", record.as_slice())))?;
-        rows.push(row);
-    }
-    Ok(rows)
-}
-
 /// Reads the run folder `dir`. A missing folder, CSV or config, or a row that is not a
 /// record, is an error naming the file (and line); a missing `summary.json` is not (the run
 /// may still be going).
@@ -89,20 +52,10 @@ pub fn read_run(dir: &Path) -> Result<FinishedRun, MonitorError> {
     let config_text = fs::read_to_string(&config_path)
         .map_err(|e| run_error(&config_path, format!("cannot read: {e}")))?;
     let config = TrainConfig::from_toml(&config_text).ok();
-    let success = EPISODES_HEADER
-        .split(',')
-        .position(|c| c == "success")
-        .expect("episodes.csv has a success column");
-    let episodes = read_rows(&dir.join("episodes.csv"), EPISODES_HEADER, |f| {
-        if let Some(v) = f.get_mut(success) {
-            match v.as_str() {
-                "1" => *v = "true".into(),
-                "0" => *v = "false".into(),
-                _ => {}
-            }
-        }
-    })?;
-    let evaluations = read_rows(&dir.join("evaluations.csv"), EVALUATIONS_HEADER, |_| {})?;
+    // The run folder's own schema (`records`): the same reader as `pickplace plot`.
+    let record_error = |e: crate::records::RecordError| run_error(dir, format!("{e:#}"));
+    let episodes = read_episodes(&dir.join("episodes.csv")).map_err(record_error)?;
+    let evaluations = read_evaluations(&dir.join("evaluations.csv")).map_err(record_error)?;
     let summary_path = dir.join("summary.json");
     let summary = match fs::read_to_string(&summary_path) {
         Ok(text) => Some(
