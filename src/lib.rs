@@ -2,7 +2,8 @@
 //! the MATLAB lesson "Reinforcement Learning for task planning" exactly. The flow runs one way:
 //!
 //! ```text
-//! env  ──►  replay  ──►  learner  ──►  train / eval  ──►  report  ──►  cli (bin)
+//! env ──► replay ──► learner ──► train / eval ──► optimum ──► run ──► session ──► report / monitor ──► cli
+//!  └──► plan, stochastic (the exact optima) ──────────┘
 //! ```
 //!
 //! The environment, driven as the lesson's `resetFuncSolution` / `stepFuncSolution` /

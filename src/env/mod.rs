@@ -1,4 +1,5 @@
-//! env: the first stage of the flow (env → replay → learner → train/eval → report → cli).
+//! env: the first stage of the flow (env → replay → learner → train/eval → optimum → run →
+//! session → report/monitor → cli).
 //! The `Env` trait, the goal view hindsight replay relabels through, the time limit, and the
 //! environments themselves. Nothing here knows of networks or files.
 //!
