@@ -747,6 +747,48 @@ impl TrainConfig {
     }
 }
 
+impl TrainConfig {
+    /// This config with dotted-key overrides applied, e.g. `("agent.optimizer.learn_rate",
+    /// "5e-4")` or `("evaluator.num_episodes", "500")`: each value is read as a TOML value
+    /// (a bare word that is not one is taken as a string), set at its key (tables created as
+    /// needed), and the result read and validated as a config file is — so an unknown key or a
+    /// bad value is refused with the usual message.
+    pub fn with_overrides(
+        &self,
+        overrides: &[(String, String)],
+    ) -> Result<TrainConfig, ConfigError> {
+        let mut root = toml::Table::try_from(self).expect("a config always serialises");
+        for (key, text) in overrides {
+            let value = toml::from_str::<toml::Table>(&format!("v = {text}"))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(text.clone()));
+            let parts: Vec<&str> = key.split('.').collect();
+            if parts.iter().any(|p| p.is_empty()) {
+                return Err(ConfigError::Parse(format!(
+                    "override {key:?}: expected a dotted key such as agent.optimizer.learn_rate"
+                )));
+            }
+            let (last, path) = parts.split_last().expect("split gives one part at least");
+            let mut table = &mut root;
+            for part in path {
+                let entry = table
+                    .entry(part.to_string())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                table = entry.as_table_mut().ok_or_else(|| {
+                    ConfigError::Parse(format!("override {key:?}: {part} is not a table"))
+                })?;
+            }
+            table.insert(last.to_string(), value);
+        }
+        let text = toml::to_string(&root).expect("a TOML table always serialises");
+        TrainConfig::from_toml(&text).map_err(|e| match e {
+            ConfigError::Parse(msg) => ConfigError::Parse(format!("overrides: {msg}")),
+            other => other,
+        })
+    }
+}
+
 /// The HER paper's bit-flipping experiment (§4.1) on `bits` bits, with or without hindsight:
 /// the preset `bit-flip-her` or `bit-flip-dqn` (10 bits) with env.bits = n, episodes of n steps
 /// and 100 · n episodes, named `bit-flip-<her|dqn>-<n>`.
@@ -816,6 +858,34 @@ mod tests {
         assert!(c.agent.optimizer.gradient_threshold.is_infinite());
         assert_eq!(c.training.max_episodes, 500);
         assert_eq!(c.training.score_averaging_window_length, 5);
+    }
+
+    #[test]
+    fn overrides_set_dotted_keys_and_are_validated() {
+        let base = TrainConfig::preset("fast-2obj").unwrap();
+        let set = |pairs: &[(&str, &str)]| {
+            let pairs: Vec<(String, String)> = pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect();
+            base.with_overrides(&pairs)
+        };
+        let c = set(&[
+            ("agent.optimizer.learn_rate", "5e-4"),
+            ("seed", "7"),
+            ("env.reward", "sparse"),
+            ("agent.hidden", "[32, 32]"),
+        ])
+        .unwrap();
+        assert_eq!(c.agent.optimizer.learn_rate, 5e-4);
+        assert_eq!((c.seed, c.env.reward), (7, RewardKind::Sparse));
+        assert_eq!(c.agent.hidden, [32, 32]);
+        assert_eq!(set(&[]).unwrap(), base);
+        let err = |pairs: &[(&str, &str)]| set(pairs).unwrap_err().to_string();
+        assert!(err(&[("agent.learn_rat", "1")]).contains("learn_rat"));
+        assert!(err(&[("agent.optimizer.learn_rate", "-1")]).contains("learn_rate"));
+        assert!(err(&[("agent..x", "1")]).contains("dotted key"));
+        assert!(err(&[("seed.x", "1")]).contains("seed is not a table"));
     }
 
     #[test]

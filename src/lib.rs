@@ -26,6 +26,7 @@
 //! # Ok::<(), pickplace_rl::error::EnvError>(())
 //! ```
 
+pub mod aggregate;
 pub mod config;
 pub mod env;
 pub mod error;
@@ -42,5 +43,6 @@ pub mod report;
 pub mod run;
 pub mod seed;
 pub mod session;
+pub mod stats;
 pub mod stochastic;
 pub mod train;

@@ -16,9 +16,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use crate::config::{EnvKind, TrainConfig};
-use crate::env::BitFlip;
+use crate::env::{BitFlip, Env as _};
 use crate::eval::{EvalSummary, HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
-use crate::optimum::{StopBound, stop_bound, unreachable_warning};
+use crate::optimum::{StopBound, optimality_gap, stop_bound, unreachable_warning};
+use crate::plan::{Objective, Planner};
 use crate::policy::Greedy;
 use crate::run::{Agent, RunDir};
 use crate::train::{EvaluationRecord, Event, StopFlag, StopReason, TrainOutcome, train};
@@ -106,6 +107,19 @@ pub struct HoldoutSummary {
     /// The figures.
     #[serde(flatten)]
     pub summary: EvalSummary,
+    /// The shortest plans' mean steps over the same starts (noise-free PickPlace tasks; the
+    /// planner's figure), and the optimality gap against it (`optimum::optimality_gap`).
+    #[serde(skip_serializing_if = "Option::is_none", flatten)]
+    pub optimum: Option<HoldoutOptimum>,
+}
+
+/// The optimum over the held-out starts.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct HoldoutOptimum {
+    /// Mean steps of shortest plans from the held-out starts.
+    pub optimal_mean_steps: f64,
+    /// Mean steps (failures counted at the step limit) ÷ `optimal_mean_steps`.
+    pub optimality_gap: f64,
 }
 
 /// What one run produced.
@@ -139,10 +153,19 @@ pub fn run(
     })?;
     let (agent, agent_choice) = folder.finish(&outcome)?;
 
-    let holdout = (options.holdout > 0).then(|| HoldoutSummary {
-        first_seed: HOLDOUT_SEED_BASE,
-        max_steps: config.training.max_steps_per_episode,
-        summary: evaluate_holdout(config, &agent, options.holdout),
+    let holdout = (options.holdout > 0).then(|| {
+        let summary = evaluate_holdout(config, &agent, options.holdout);
+        HoldoutSummary {
+            first_seed: HOLDOUT_SEED_BASE,
+            max_steps: config.training.max_steps_per_episode,
+            optimum: holdout_optimum(config, options.holdout).map(|optimal_mean_steps| {
+                HoldoutOptimum {
+                    optimal_mean_steps,
+                    optimality_gap: optimality_gap(summary.mean_steps, optimal_mean_steps),
+                }
+            }),
+            summary,
+        }
     });
     let (wall, update) = (
         outcome.wall.as_secs_f64(),
@@ -193,6 +216,23 @@ fn evaluate_holdout(config: &TrainConfig, agent: &Agent, count: usize) -> EvalSu
             evaluate(&mut env, &mut policy, &seeds, max_steps)
         }
     }
+}
+
+/// The planner's mean shortest-plan length over the `count` held-out starts of a noise-free
+/// PickPlace task (`None` for other tasks, or when a start's search outgrows the planner).
+fn holdout_optimum(config: &TrainConfig, count: usize) -> Option<f64> {
+    if config.env.kind != EnvKind::PickPlace || !config.env.noise.is_zero() {
+        return None;
+    }
+    let mut env = config.env.pick_place().ok()?;
+    let planner = Planner::new(env.task, config.env.reward);
+    let seeds = holdout_seeds(None, count);
+    let mut total = 0usize;
+    for seed in &seeds {
+        let start = env.reset(Some(*seed));
+        total += planner.plan(&start, Objective::Steps).ok()?.steps();
+    }
+    Some(total as f64 / seeds.len() as f64)
 }
 
 /// How often the run folder's files are refreshed while training: at an evaluation once this
@@ -547,6 +587,14 @@ mod tests {
         assert_eq!(summary["stop"]["kind"], "interrupted");
         assert_eq!(summary["episodes"], 3);
         assert_eq!(summary["holdout"]["episodes"], 10);
+        // On (1,3) a shortest plan takes 3 steps (the arm starts at the object) or 4.
+        let h = &summary["holdout"];
+        let optimal = h["optimal_mean_steps"].as_f64().unwrap();
+        assert!((3.0..=4.0).contains(&optimal), "{optimal}");
+        assert_eq!(
+            h["optimality_gap"].as_f64().unwrap(),
+            h["mean_steps"].as_f64().unwrap() / optimal
+        );
         let rows = std::fs::read_to_string(root.join("episodes.csv")).unwrap();
         assert_eq!(rows.lines().count(), 1 + 3);
         std::fs::remove_dir_all(root).unwrap();

@@ -564,3 +564,57 @@ fn bit_flip_agents_can_be_evaluated_and_simulated() {
     assert_eq!(g.status.code(), Some(2));
     fs::remove_dir_all(dir).unwrap();
 }
+
+/// `experiment seeds` trains one run per seed, aggregates their summaries, and reads finished
+/// runs back the next time instead of training them again; `--set` overrides reach the runs.
+#[test]
+fn a_seed_experiment_aggregates_runs_and_skips_finished_ones() {
+    let out = tmp("seed-experiment");
+    let args = [
+        "experiment",
+        "seeds",
+        "--preset",
+        "fast-1obj",
+        "--seeds",
+        "0-1",
+        "--set",
+        "training.max_episodes=200",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let first = pickplace(&args);
+    assert!(first.status.success(), "{first:?}");
+    let table = String::from_utf8_lossy(&first.stdout).into_owned();
+    assert!(table.contains("| 0 | ") && table.contains("| 1 | "), "{table}");
+    assert!(table.contains("IQM [95 % interval]"), "{table}");
+    let results: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    for seed in 0..2u64 {
+        let summary: serde_json::Value = serde_json::from_str(
+            &fs::read_to_string(out.join(format!("seed-{seed}/summary.json"))).unwrap(),
+        )
+        .unwrap();
+        let row = &results["rows"][seed as usize];
+        assert_eq!(row["seed"], seed);
+        assert_eq!(row["env_steps"], summary["total_steps"]);
+        assert_eq!(row["success_rate"], summary["holdout"]["success_rate"]);
+        let config = fs::read_to_string(out.join(format!("seed-{seed}/config.toml"))).unwrap();
+        assert!(config.contains("max_episodes = 200"), "{config}");
+    }
+    assert!(out.join("results.md").is_file());
+    let again = pickplace(&args);
+    assert!(again.status.success());
+    assert_eq!(String::from_utf8_lossy(&again.stdout), table);
+    assert!(String::from_utf8_lossy(&again.stderr).contains("finished before, read back"));
+    let bad = pickplace(&[
+        "experiment",
+        "seeds",
+        "--preset",
+        "fast-1obj",
+        "--set",
+        "agent.learn_rat=1",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("learn_rat"));
+    fs::remove_dir_all(out).unwrap();
+}

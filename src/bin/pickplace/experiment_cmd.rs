@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Subcommand;
-use pickplace_rl::config::{TrainConfig, bit_flip};
+use pickplace_rl::config::{TrainConfig, bit_flip, preset_names};
 use pickplace_rl::env::{BitFlip, RewardKind};
 use pickplace_rl::eval::{evaluate, holdout_seeds};
 use pickplace_rl::policy::Greedy;
@@ -15,6 +15,9 @@ use pickplace_rl::replay::hindsight::HindsightConfig;
 use pickplace_rl::run::write_atomic;
 use pickplace_rl::session::{self, Observer, RunOptions};
 use pickplace_rl::train::Event;
+
+use crate::seeds_cmd::{self, SeedList, Variant};
+use crate::train_cmd::load_config;
 
 #[derive(Subcommand)]
 pub enum ExperimentCommand {
@@ -39,6 +42,39 @@ pub enum ExperimentCommand {
         #[arg(long, default_value = "runs/experiments/lesson-claim")]
         out: PathBuf,
     },
+    /// One config over many training seeds: per-seed held-out success, mean steps, optimality
+    /// gap, env steps and wall time, then the mean, the IQM with its 95 % bootstrap interval,
+    /// the min and the max over the seeds (rliable's practice). Finished runs are read back.
+    Seeds {
+        #[command(flatten)]
+        source: ConfigSource,
+        /// Training seeds, e.g. 0-9 or 0,3,5-7.
+        #[arg(long, default_value = "0-9")]
+        seeds: SeedList,
+        /// Override a config field, KEY=VALUE with a dotted key (repeatable), e.g.
+        /// --set agent.optimizer.learn_rate=5e-4.
+        #[arg(long = "set", value_parser = seeds_cmd::parse_override)]
+        overrides: Vec<(String, String)>,
+        /// Folder for the runs and results.md (default runs/experiments/seeds-<name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Variants of one config over the same training seeds, side by side: one row per variant
+    /// with the IQM [95 % interval] and the worst seed of held-out success and optimality gap,
+    /// and the median env steps and wall time.
+    Ablation {
+        #[command(flatten)]
+        source: ConfigSource,
+        /// Training seeds, e.g. 0-9.
+        #[arg(long, default_value = "0-9")]
+        seeds: SeedList,
+        /// A variant, LABEL:KEY=VALUE;KEY=VALUE (repeatable; `base` alone: the config as is).
+        #[arg(long = "variant", required = true)]
+        variants: Vec<Variant>,
+        /// Folder for the runs and results.md (default runs/experiments/ablation-<name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// The HER paper's bit-flip result: greedy success on 1,000 random starts after training
     /// DQN and DQN + HER (future, k = 4) on n bits.
     BitFlip {
@@ -52,6 +88,24 @@ pub enum ExperimentCommand {
         #[arg(long, default_value = "runs/experiments/bit-flip")]
         out: PathBuf,
     },
+}
+
+/// The config an experiment starts from.
+#[derive(clap::Args)]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["preset", "config"])))]
+pub struct ConfigSource {
+    /// A named preset.
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(preset_names()))]
+    preset: Option<String>,
+    /// A TOML config file.
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+impl ConfigSource {
+    fn load(&self) -> Result<TrainConfig> {
+        load_config(self.preset.as_deref(), self.config.as_ref())
+    }
 }
 
 /// Per seed, the (success rate, mean steps) at each checkpoint.
@@ -92,6 +146,30 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
             settings,
             out,
         } => lesson_claim(seeds, checkpoint, episodes, &settings, out.clone()).map(|t| (t, out))?,
+        ExperimentCommand::Seeds {
+            source,
+            seeds,
+            overrides,
+            out,
+        } => {
+            let config = source.load()?.with_overrides(&overrides)?;
+            let out = out.unwrap_or_else(|| seeds_cmd::default_out("seeds", &config));
+            (
+                seeds_cmd::seeds(&config, &seeds.0, &out, &command_line())?,
+                out,
+            )
+        }
+        ExperimentCommand::Ablation {
+            source,
+            seeds,
+            variants,
+            out,
+        } => {
+            let config = source.load()?;
+            let out = out.unwrap_or_else(|| seeds_cmd::default_out("ablation", &config));
+            let text = seeds_cmd::ablation(&config, &variants, &seeds.0, &out, &command_line())?;
+            (text, out)
+        }
         ExperimentCommand::BitFlip { bits, seeds, out } => {
             bit_flip_table(&bits, seeds, &out).map(|t| (t, out))?
         }

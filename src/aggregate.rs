@@ -1,0 +1,295 @@
+//! aggregate: many runs in one table, read from their `summary.json` — after session in the
+//! flow (session → aggregate → cli / python). `pickplace experiment seeds` and the Python Ray
+//! sweep both end with [`SeedTable::markdown`], so their tables come from the same code: a row
+//! per run, then mean, IQM with its 95 % bootstrap interval, min and max over the runs
+//! (`stats`).
+
+use std::fmt::Write as _;
+
+use serde::Serialize;
+use serde_json::Value;
+
+use crate::stats::Aggregate;
+
+/// One run's figures, as its `summary.json` holds them.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RunRow {
+    /// The config's name.
+    pub name: String,
+    /// The run seed.
+    pub seed: u64,
+    /// Held-out success rate (NaN without a held-out evaluation).
+    pub success_rate: f64,
+    /// Held-out mean steps, failures counted at the step limit.
+    pub mean_steps: f64,
+    /// Held-out optimality gap (NaN where the summary has none: noisy or bit-flip tasks).
+    pub optimality_gap: f64,
+    /// Environment steps of training.
+    pub env_steps: u64,
+    /// Training episodes.
+    pub episodes: u64,
+    /// Wall time of training.
+    pub wall_seconds: f64,
+    /// Why training stopped (`summary.json`'s `stop.kind`).
+    pub stop: String,
+}
+
+impl RunRow {
+    /// Reads the row from a parsed `summary.json`; the error names the missing field.
+    pub fn from_summary(summary: &Value) -> Result<RunRow, String> {
+        let num = |v: &Value, key: &str| -> Result<f64, String> {
+            v.get(key)
+                .and_then(Value::as_f64)
+                .ok_or_else(|| format!("summary.json has no number `{key}`"))
+        };
+        let int = |key: &str| -> Result<u64, String> {
+            summary
+                .get(key)
+                .and_then(Value::as_u64)
+                .ok_or_else(|| format!("summary.json has no integer `{key}`"))
+        };
+        let holdout = summary.get("holdout").filter(|h| !h.is_null());
+        let held = |key: &str| match holdout {
+            Some(h) => num(h, key),
+            None => Ok(f64::NAN),
+        };
+        Ok(RunRow {
+            name: summary
+                .get("name")
+                .and_then(Value::as_str)
+                .ok_or("summary.json has no string `name`")?
+                .to_string(),
+            seed: int("seed")?,
+            success_rate: held("success_rate")?,
+            mean_steps: held("mean_steps")?,
+            optimality_gap: holdout
+                .and_then(|h| h.get("optimality_gap"))
+                .and_then(Value::as_f64)
+                .unwrap_or(f64::NAN),
+            env_steps: int("total_steps")?,
+            episodes: int("episodes")?,
+            wall_seconds: num(summary, "wall_seconds")?,
+            stop: summary
+                .get("stop")
+                .and_then(|s| s.get("kind"))
+                .and_then(Value::as_str)
+                .unwrap_or("?")
+                .to_string(),
+        })
+    }
+}
+
+/// A figure a table aggregates.
+struct Metric {
+    label: &'static str,
+    pick: fn(&RunRow) -> f64,
+    /// Shown as `scale` × the value…
+    scale: f64,
+    /// …with this many decimals…
+    digits: usize,
+    /// …rounded down (success rates: a table never shows 100.0 % for less than 100 %).
+    floor: bool,
+}
+
+const METRICS: [Metric; 5] = [
+    Metric {
+        label: "held-out success (%)",
+        pick: |r| r.success_rate,
+        scale: 100.0,
+        digits: 1,
+        floor: true,
+    },
+    Metric {
+        label: "mean steps",
+        pick: |r| r.mean_steps,
+        scale: 1.0,
+        digits: 3,
+        floor: false,
+    },
+    Metric {
+        label: "optimality gap",
+        pick: |r| r.optimality_gap,
+        scale: 1.0,
+        digits: 4,
+        floor: false,
+    },
+    Metric {
+        label: "env steps",
+        pick: |r| r.env_steps as f64,
+        scale: 1.0,
+        digits: 0,
+        floor: false,
+    },
+    Metric {
+        label: "wall time (s)",
+        pick: |r| r.wall_seconds,
+        scale: 1.0,
+        digits: 2,
+        floor: false,
+    },
+];
+
+impl Metric {
+    fn show(&self, x: f64) -> String {
+        let x = x * self.scale;
+        if self.floor {
+            let unit = 10f64.powi(self.digits as i32);
+            // The product can land a hair below an exact value (0.995·100·10 = 994.999…):
+            // round down only what is more than 1e-9 below the next step.
+            fixed(((x * unit) + 1e-9).floor() / unit, self.digits)
+        } else {
+            fixed(x, self.digits)
+        }
+    }
+}
+
+/// One aggregated figure of a table.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MetricAggregate {
+    /// Its label.
+    pub metric: &'static str,
+    /// Mean, IQM and interval, min and max, in the row's units (success as a rate 0–1).
+    #[serde(flatten)]
+    pub aggregate: Aggregate,
+}
+
+/// Runs and their aggregates.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SeedTable {
+    /// One row per run, in seed order.
+    pub rows: Vec<RunRow>,
+    /// One per figure that at least one run has.
+    pub aggregates: Vec<MetricAggregate>,
+}
+
+impl SeedTable {
+    /// The table of `rows` (sorted by seed).
+    pub fn new(mut rows: Vec<RunRow>) -> SeedTable {
+        rows.sort_by_key(|r| r.seed);
+        let aggregates = METRICS
+            .iter()
+            .filter_map(|m| {
+                let xs: Vec<f64> = rows.iter().map(m.pick).collect();
+                Aggregate::of(&xs).map(|aggregate| MetricAggregate {
+                    metric: m.label,
+                    aggregate,
+                })
+            })
+            .collect();
+        SeedTable { rows, aggregates }
+    }
+
+    /// The table from parsed `summary.json` values.
+    pub fn from_summaries(summaries: &[Value]) -> Result<SeedTable, String> {
+        let rows = summaries
+            .iter()
+            .map(RunRow::from_summary)
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(SeedTable::new(rows))
+    }
+
+    /// Markdown: the runs, then the aggregates over them.
+    pub fn markdown(&self) -> String {
+        let mut t = String::new();
+        let _ = writeln!(
+            t,
+            "| seed | held-out success | mean steps | optimality gap | env steps | episodes | wall time (s) | stop |\n|---|---|---|---|---|---|---|---|"
+        );
+        for r in &self.rows {
+            let _ = writeln!(
+                t,
+                "| {} | {} % | {} | {} | {} | {} | {:.2} | {} |",
+                r.seed,
+                METRICS[0].show(r.success_rate),
+                METRICS[1].show(r.mean_steps),
+                METRICS[2].show(r.optimality_gap),
+                r.env_steps,
+                r.episodes,
+                r.wall_seconds,
+                r.stop
+            );
+        }
+        let n = self.rows.len();
+        let _ = writeln!(
+            t,
+            "\nOver {n} runs (IQM: interquartile mean; its 95 % percentile-bootstrap interval, {} resamples):\n\n| figure | mean | IQM [95 % interval] | min | max |\n|---|---|---|---|---|",
+            crate::stats::BOOTSTRAP_REPS
+        );
+        for m in &self.aggregates {
+            let metric = METRICS
+                .iter()
+                .find(|x| x.label == m.metric)
+                .expect("aggregates come from METRICS");
+            let a = &m.aggregate;
+            let f = |x: f64| metric.show(x);
+            let _ = writeln!(
+                t,
+                "| {} | {} | {} [{}, {}] | {} | {} |",
+                m.metric,
+                f(a.mean),
+                f(a.iqm),
+                f(a.iqm_interval.low),
+                f(a.iqm_interval.high),
+                f(a.min),
+                f(a.max)
+            );
+        }
+        t
+    }
+}
+
+/// `x` with `digits` decimals, "—" for a missing figure.
+fn fixed(x: f64, digits: usize) -> String {
+    if x.is_nan() {
+        return "—".into();
+    }
+    format!("{x:.digits$}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn summary(seed: u64, success: f64, gap: Option<f64>) -> Value {
+        let mut holdout = serde_json::json!({ "success_rate": success, "mean_steps": 8.25 });
+        if let Some(g) = gap {
+            holdout["optimality_gap"] = g.into();
+        }
+        serde_json::json!({
+            "name": "fast-2obj", "seed": seed, "episodes": 900, "total_steps": 40_000,
+            "wall_seconds": 9.5, "stop": { "kind": "criterion" }, "holdout": holdout,
+        })
+    }
+
+    #[test]
+    fn rows_come_from_summaries_and_aggregates_skip_missing_figures() {
+        let table =
+            SeedTable::from_summaries(&[summary(3, 0.995, Some(1.01)), summary(1, 1.0, None)])
+                .unwrap();
+        assert_eq!(table.rows[0].seed, 1, "sorted by seed");
+        assert!(table.rows[0].optimality_gap.is_nan());
+        let gap = table
+            .aggregates
+            .iter()
+            .find(|m| m.metric == "optimality gap")
+            .unwrap();
+        assert_eq!(gap.aggregate.n, 1);
+        let success = &table.aggregates[0].aggregate;
+        assert_eq!((success.n, success.min, success.max), (2, 0.995, 1.0));
+        let md = table.markdown();
+        assert!(md.contains("| 3 | 99.5 % | 8.250 | 1.0100 | 40000 | 900 | 9.50 | criterion |"));
+        assert!(md.contains("| 1 | 100.0 % | 8.250 | — |"), "{md}");
+        // Mean 0.9975 shows rounded down: 99.7, not 99.8.
+        assert!(md.contains("| held-out success (%) | 99.7 |"), "{md}");
+        let nearly = SeedTable::from_summaries(&[summary(0, 0.9999, None)]).unwrap();
+        assert!(nearly.markdown().contains("| 0 | 99.9 % |"));
+    }
+
+    #[test]
+    fn a_summary_without_a_field_is_refused_by_name() {
+        let mut s = summary(0, 1.0, None);
+        s.as_object_mut().unwrap().remove("total_steps");
+        let err = SeedTable::from_summaries(&[s]).unwrap_err();
+        assert!(err.contains("total_steps"), "{err}");
+    }
+}

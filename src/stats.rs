@@ -1,0 +1,194 @@
+//! stats: figures over several training seeds as the field's best practice asks (Agarwal et al.
+//! 2021, "Deep RL at the edge of the statistical precipice", the `rliable` library) — the mean,
+//! the interquartile mean, the min and the max, and a 95 % percentile-bootstrap interval. Pure
+//! arithmetic beside the flow, used by `aggregate` (the experiment tables) and the noise
+//! experiment.
+
+use rand::{Rng as _, SeedableRng as _};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+/// Bootstrap resamples per interval (rliable's default, 50,000; a 10-seed IQM takes ~15 ms).
+pub const BOOTSTRAP_REPS: usize = 50_000;
+
+/// The seed of the bootstrap's own stream. The resampling is part of a reported figure, so it
+/// is fixed: the same runs always give the same interval.
+const BOOTSTRAP_SEED: u64 = 0x5EED_B007;
+
+/// The interquartile mean, exactly as rliable computes it (`scipy.stats.trim_mean(x, 0.25)`):
+/// sort, cut ⌊n/4⌋ values from each end, average the rest. NaN for no values.
+pub fn iqm(xs: &[f64]) -> f64 {
+    let mut sorted = xs.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    iqm_sorted(&sorted)
+}
+
+fn iqm_sorted(sorted: &[f64]) -> f64 {
+    let cut = sorted.len() / 4;
+    let middle = &sorted[cut..sorted.len() - cut];
+    middle.iter().sum::<f64>() / middle.len() as f64
+}
+
+/// The arithmetic mean; NaN for no values.
+pub fn mean(xs: &[f64]) -> f64 {
+    xs.iter().sum::<f64>() / xs.len() as f64
+}
+
+/// The `q`-quantile of sorted values by linear interpolation between order statistics
+/// (numpy's default `percentile` method): position q·(n − 1).
+pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let pos = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
+    let (lo, frac) = (pos.floor() as usize, pos.fract());
+    match sorted.get(lo + 1) {
+        Some(&hi) if frac > 0.0 => sorted[lo] + frac * (hi - sorted[lo]),
+        _ => sorted[lo],
+    }
+}
+
+/// A two-sided interval.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Interval {
+    /// Lower end.
+    pub low: f64,
+    /// Upper end.
+    pub high: f64,
+}
+
+/// The 95 % percentile-bootstrap interval of `statistic` over `xs` (rliable's method for one
+/// task): `reps` resamples of n values drawn with replacement, the statistic of each, and the
+/// 2.5 % and 97.5 % quantiles of those. Degenerate (both ends the statistic) for one value.
+pub fn bootstrap_interval(xs: &[f64], reps: usize, statistic: fn(&[f64]) -> f64) -> Interval {
+    if xs.len() < 2 {
+        let s = statistic(xs);
+        return Interval { low: s, high: s };
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED);
+    let mut sample = vec![0.0; xs.len()];
+    let mut stats: Vec<f64> = (0..reps)
+        .map(|_| {
+            for s in sample.iter_mut() {
+                *s = xs[rng.random_range(0..xs.len())];
+            }
+            statistic(&sample)
+        })
+        .collect();
+    stats.sort_by(f64::total_cmp);
+    Interval {
+        low: quantile_sorted(&stats, 0.025),
+        high: quantile_sorted(&stats, 0.975),
+    }
+}
+
+/// One figure over several runs: what an experiment table shows of it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Aggregate {
+    /// Number of runs.
+    pub n: usize,
+    /// Arithmetic mean.
+    pub mean: f64,
+    /// Interquartile mean ([`iqm`]).
+    pub iqm: f64,
+    /// 95 % bootstrap interval of the IQM.
+    pub iqm_interval: Interval,
+    /// Smallest value (the worst seed for success rates).
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+impl Aggregate {
+    /// The aggregate of `xs`, NaN values left out (a run without the figure); `None` when no
+    /// value is left.
+    pub fn of(xs: &[f64]) -> Option<Aggregate> {
+        let xs: Vec<f64> = xs.iter().copied().filter(|x| !x.is_nan()).collect();
+        if xs.is_empty() {
+            return None;
+        }
+        let iqm_fn: fn(&[f64]) -> f64 = iqm;
+        Some(Aggregate {
+            n: xs.len(),
+            mean: mean(&xs),
+            iqm: iqm(&xs),
+            iqm_interval: bootstrap_interval(&xs, BOOTSTRAP_REPS, iqm_fn),
+            min: xs.iter().copied().fold(f64::INFINITY, f64::min),
+            max: xs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Values checked against `scipy.stats.trim_mean(x, 0.25)` by hand: for 1..=10 it cuts
+    /// two from each end and averages 3..=8 (5.5); for 1..=7 it cuts one from each end,
+    /// averaging 2..=6 (4); below four values it cuts nothing.
+    #[test]
+    fn the_iqm_is_scipys_trimmed_mean() {
+        let ten: Vec<f64> = (1..=10).map(f64::from).collect();
+        assert_eq!(iqm(&ten), 5.5);
+        let seven: Vec<f64> = [7.0, 1.0, 3.0, 2.0, 6.0, 5.0, 4.0].to_vec();
+        assert_eq!(iqm(&seven), 4.0);
+        assert_eq!(iqm(&[1.0, 2.0, 9.0]), 4.0);
+        // An outlier seed moves the mean but not the IQM.
+        let mut outlier = ten.clone();
+        outlier[0] = -1000.0;
+        assert_eq!(iqm(&outlier), 5.5);
+        assert!(iqm(&[]).is_nan());
+    }
+
+    /// numpy.percentile([1, 2, 3, 4], 25) = 1.75 and (…, 97.5) = 3.925 (position q·(n − 1)).
+    #[test]
+    fn quantiles_interpolate_like_numpy() {
+        let xs = [1.0, 2.0, 3.0, 4.0];
+        assert_eq!(quantile_sorted(&xs, 0.25), 1.75);
+        assert!((quantile_sorted(&xs, 0.975) - 3.925).abs() < 1e-12);
+        assert_eq!(quantile_sorted(&xs, 0.0), 1.0);
+        assert_eq!(quantile_sorted(&xs, 1.0), 4.0);
+    }
+
+    #[test]
+    fn the_interval_brackets_the_iqm_is_deterministic_and_collapses_on_equal_values() {
+        let xs = [0.99, 0.995, 1.0, 0.998, 0.97, 1.0, 0.999, 0.993, 1.0, 0.996];
+        let a = Aggregate::of(&xs).unwrap();
+        assert!(
+            a.iqm_interval.low <= a.iqm && a.iqm <= a.iqm_interval.high,
+            "{a:?}"
+        );
+        assert!(a.iqm_interval.low >= a.min && a.iqm_interval.high <= a.max);
+        assert!(a.iqm_interval.low < a.iqm_interval.high);
+        assert_eq!(a, Aggregate::of(&xs).unwrap());
+        assert_eq!((a.min, a.max, a.n), (0.97, 1.0, 10));
+        let same = Aggregate::of(&[0.5; 6]).unwrap();
+        assert_eq!(
+            same.iqm_interval,
+            Interval {
+                low: 0.5,
+                high: 0.5
+            }
+        );
+        let one = Aggregate::of(&[0.25, f64::NAN]).unwrap();
+        assert_eq!(
+            (one.n, one.iqm_interval.low, one.iqm_interval.high),
+            (1, 0.25, 0.25)
+        );
+        assert_eq!(Aggregate::of(&[f64::NAN]), None);
+    }
+
+    /// The bootstrap distribution of the mean of {0, 1} (n = 2) puts mass ¼, ½, ¼ on 0, ½, 1,
+    /// so its 2.5 % and 97.5 % quantiles are 0 and 1.
+    #[test]
+    fn a_two_point_bootstrap_has_the_derived_ends() {
+        let iv = bootstrap_interval(&[0.0, 1.0], 4000, mean);
+        assert_eq!(
+            iv,
+            Interval {
+                low: 0.0,
+                high: 1.0
+            }
+        );
+    }
+}
