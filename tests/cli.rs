@@ -585,7 +585,10 @@ fn a_seed_experiment_aggregates_runs_and_skips_finished_ones() {
     let first = pickplace(&args);
     assert!(first.status.success(), "{first:?}");
     let table = String::from_utf8_lossy(&first.stdout).into_owned();
-    assert!(table.contains("| 0 | ") && table.contains("| 1 | "), "{table}");
+    assert!(
+        table.contains("| 0 | ") && table.contains("| 1 | "),
+        "{table}"
+    );
     assert!(table.contains("IQM [95 % interval]"), "{table}");
     let results: serde_json::Value =
         serde_json::from_str(&fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
