@@ -103,6 +103,10 @@ pub struct AgentConfig {
     pub target_smooth_factor: f64,
     /// `TargetUpdateFrequency`, in learning steps.
     pub target_update_frequency: u64,
+    /// `NumStepsToLookAhead` n: n-step returns, each stored transition summing n discounted
+    /// rewards and bootstrapping from the state n steps later with γⁿ (fewer where the episode
+    /// ends first). 1 (MATLAB's default): one-step transitions. Not combined with hindsight.
+    pub num_steps_to_look_ahead: usize,
     /// `ExperienceBufferLength`.
     pub experience_buffer_length: usize,
     /// `MiniBatchSize`.
@@ -128,6 +132,7 @@ impl Default for AgentConfig {
             discount_factor: 0.99,
             target_smooth_factor: 1e-3,
             target_update_frequency: 1,
+            num_steps_to_look_ahead: 1,
             experience_buffer_length: 10_000,
             mini_batch_size: 64,
             loss: Loss::Mse,
@@ -344,6 +349,8 @@ pub const MAX_LAYERS: usize = 16;
 pub const MAX_HIDDEN_WEIGHTS: usize = 16_777_216;
 /// Largest mini-batch.
 pub const MAX_BATCH: usize = 65_536;
+/// Most steps of an n-step return (`agent.num_steps_to_look_ahead`).
+pub const MAX_LOOK_AHEAD: usize = 64;
 /// Largest experience buffer, in transitions.
 pub const MAX_BUFFER: usize = 10_000_000;
 /// Largest experience buffer, in bytes of stored observations.
@@ -493,6 +500,18 @@ impl AgentConfig {
             self.target_update_frequency,
             1,
             TOML_MAX,
+        )?;
+        in_range(
+            "agent.num_steps_to_look_ahead",
+            self.num_steps_to_look_ahead,
+            1,
+            MAX_LOOK_AHEAD,
+        )?;
+        check(
+            self.num_steps_to_look_ahead == 1 || self.hindsight.is_none(),
+            "agent.num_steps_to_look_ahead",
+            self.num_steps_to_look_ahead,
+            "1 with [agent.hindsight] (n-step returns are not combined with relabelling)",
         )?;
         in_range("agent.mini_batch_size", self.mini_batch_size, 1, MAX_BATCH)?;
         check(

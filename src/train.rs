@@ -209,7 +209,8 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
         obs_len,
         n,
         mask,
-    );
+    )
+    .with_n_step(agent.num_steps_to_look_ahead, agent.discount_factor);
     let (mut explore, mut sampler) = (
         seed::stream(config.seed, Stream::Explore),
         seed::stream(config.seed, Stream::Replay),

@@ -40,6 +40,7 @@ pub fn filled_buffer() -> ReplayBuffer {
             next_obs: &next,
             terminated: rng.random_bool(0.05),
             next_valid: None,
+            discount: None,
         });
     }
     buf

@@ -180,10 +180,12 @@ impl Dqn {
             };
             let best = argmax_where(chooser, valid)
                 .unwrap_or_else(|| argmax_where(chooser, |_| true).unwrap());
+            // An n-step transition carries its own γᵏ; a one-step one uses γ.
+            let discount = batch.discounts.get(k).copied().unwrap_or(s.discount_factor);
             let bootstrap = if batch.terminated[k] {
                 0.0
             } else {
-                s.discount_factor * q_next_target[k * a + best]
+                discount * q_next_target[k * a + best]
             };
             self.targets[k] = batch.rewards[k] + bootstrap;
         }
@@ -250,6 +252,11 @@ impl Dqn {
              actions = {}",
             batch.next_valid.len(),
             b * a
+        );
+        assert!(
+            batch.discounts.is_empty() || batch.discounts.len() == b,
+            "Dqn::update: batch.discounts has {} values, expected none or {b}",
+            batch.discounts.len()
         );
     }
 }
@@ -359,6 +366,7 @@ mod tests {
             rewards: vec![2.0],
             terminated: vec![false],
             next_valid: vec![],
+            discounts: vec![],
         };
         assert_eq!(dqn.update(&batch).loss, 2.0);
     }
@@ -383,6 +391,7 @@ mod tests {
                 next_obs: &[1.0],
                 terminated,
                 next_valid: None,
+                discount: None,
             });
             let mut batch = Batch::default();
             let mut rng = seed::stream(1, seed::Stream::Replay);
@@ -418,6 +427,7 @@ mod tests {
             rewards: vec![0.0],
             terminated: vec![false],
             next_valid: valid,
+            discounts: vec![],
         };
         // Q(s=0, a=0) = 0; target = 0.99 · Q(s'=1, best valid).
         let mut dqn = Dqn::from_network(s.clone(), net.clone(), 1);
@@ -426,6 +436,26 @@ mod tests {
         let mut dqn = Dqn::from_network(s, net, 1);
         let loss_all = dqn.update(&batch(vec![true, true])).loss;
         assert!((loss_all - 0.5 * (0.99f32 * 5.0).powi(2)).abs() < 1e-4);
+    }
+
+    /// An n-step transition's own discount replaces γ in its target: with Q(1) = (1, 5) and no
+    /// masking the target is d · 5, so the loss is ½ · (d · 5)² for d = 0.25 (a 2-step window
+    /// under γ = ½), and ½ · (0.99 · 5)² without per-transition discounts.
+    #[test]
+    fn a_transitions_own_discount_is_used_in_its_target() {
+        let batch = |discounts: Vec<f32>| Batch {
+            size: 1,
+            x: vec![0.0, 1.0],
+            actions: vec![0],
+            rewards: vec![0.0],
+            terminated: vec![false],
+            next_valid: vec![],
+            discounts,
+        };
+        let own = masking_learner(false, 1).update(&batch(vec![0.25])).loss;
+        assert!((own - 0.5 * (0.25f32 * 5.0).powi(2)).abs() < 1e-6, "{own}");
+        let plain = masking_learner(false, 1).update(&batch(vec![])).loss;
+        assert!((plain - 0.5 * (0.99f32 * 5.0).powi(2)).abs() < 1e-4, "{plain}");
     }
 
     /// The linear critic of the masking tests: Q(x) = W x + b with W = [1, 5]ᵀ, b = 0, so
@@ -453,6 +483,7 @@ mod tests {
             rewards: vec![0.0],
             terminated: vec![false],
             next_valid: vec![true, false],
+            discounts: vec![],
         };
         let loss = dqn.update(&batch).loss;
         assert!(
@@ -475,6 +506,7 @@ mod tests {
             rewards: vec![0.0, 0.0],
             terminated: vec![false, false],
             next_valid: vec![true, false, true, true],
+            discounts: vec![],
         };
         let loss = dqn.update(&batch).loss;
         assert!(
@@ -499,6 +531,7 @@ mod tests {
             rewards: vec![3.0, 0.5],
             terminated: vec![false, true],
             next_valid: vec![],
+            discounts: vec![],
         };
         assert_eq!(dqn.update(&batch).loss, 1.3125);
         let out_bias = dqn.online.layers()[1].bias.clone();
@@ -529,6 +562,7 @@ mod tests {
                 rewards: vec![0.0, 0.0],
                 terminated: vec![false, false],
                 next_valid: vec![],
+                discounts: vec![],
             };
             let loss = dqn.update(&batch).loss;
             assert!(
@@ -547,6 +581,7 @@ mod tests {
             rewards: vec![2.0],
             terminated: vec![false],
             next_valid: vec![],
+            discounts: vec![],
         };
         (dqn, batch)
     }

@@ -4,6 +4,8 @@
 //! same episode achieved; reward and done of a copy are recomputed with the environment's own
 //! pure functions on the relabelled (s, a, s'), so the full shaped reward is kept.
 
+use std::collections::VecDeque;
+
 use rand::Rng as _;
 use serde::{Deserialize, Serialize};
 
@@ -112,6 +114,12 @@ pub fn relabel<E: GoalEnv>(
 /// The agent's experience memory: MATLAB's `rlReplayMemory` (each transition stored as it
 /// happens) or, with a [`HindsightConfig`], `rlHindsightReplayMemory` (the episode stored at
 /// its end, with its relabelled copies). It encodes states into the replay buffer's rows.
+///
+/// With n-step returns ([`Memory::with_n_step`], MATLAB's `NumStepsToLookAhead`; plain memory
+/// only) it stores (sₜ, aₜ, Σᵢ<ₖ γⁱ rₜ₊ᵢ, sₜ₊ₖ) with its discount γᵏ, k = n, or less where
+/// the episode ends within n steps: a terminal transition ends every window it is in (none of
+/// them bootstraps), and at a time-limit cut each pending window bootstraps from the last
+/// state reached.
 pub struct Memory<S> {
     /// The replay buffer learning samples from.
     pub replay: ReplayBuffer,
@@ -123,6 +131,12 @@ pub struct Memory<S> {
     next_obs: Vec<f32>,
     next_valid: Vec<bool>,
     keep_masks: bool,
+    /// n of n-step returns (1: one-step transitions).
+    n_step: usize,
+    /// γ of n-step sums.
+    discount: f64,
+    /// The last < n transitions, not yet stored (n-step returns).
+    window: VecDeque<StateTransition<S>>,
 }
 
 impl<S: Copy> Memory<S> {
@@ -146,33 +160,94 @@ impl<S: Copy> Memory<S> {
             next_obs: vec![0.0; obs_len],
             next_valid: vec![true; num_actions],
             keep_masks,
+            n_step: 1,
+            discount: 1.0,
+            window: VecDeque::new(),
         }
+    }
+
+    /// The memory with n-step returns under discount γ (n = 1: one-step transitions, as
+    /// built). Call before the first transition.
+    ///
+    /// # Panics
+    /// If n is 0, or n > 1 with hindsight (config validation refuses both).
+    pub fn with_n_step(mut self, n: usize, discount: f64) -> Self {
+        assert!(n >= 1, "n-step returns need n ≥ 1");
+        assert!(
+            n == 1 || self.hindsight.is_none(),
+            "n-step returns are not combined with hindsight relabelling"
+        );
+        if n > 1 {
+            self.replay.keep_discounts();
+        }
+        (self.n_step, self.discount) = (n, discount);
+        self
     }
 
     /// Records one transition of the current episode.
     pub fn record<E: GoalEnv<State = S>>(&mut self, env: &E, t: StateTransition<S>) {
-        match self.hindsight {
-            Some(_) => self.episode.push(t),
-            None => self.store(env, &t),
+        match (self.hindsight, self.n_step) {
+            (Some(_), _) => self.episode.push(t),
+            (None, 1) => self.store(env, &t, None),
+            (None, n) => {
+                self.window.push_back(t);
+                if t.terminated {
+                    while !self.window.is_empty() {
+                        self.store_window(env);
+                    }
+                } else if self.window.len() == n {
+                    self.store_window(env);
+                }
+            }
         }
     }
 
-    /// Ends the episode: with hindsight, stores its transitions and their relabelled copies.
+    /// Stores the n-step transition from the window's first step to its last, and drops the
+    /// first step. The sum runs in f64 in step order, r₀ + γ r₁ + γ² r₂ + …
+    fn store_window<E: GoalEnv<State = S>>(&mut self, env: &E) {
+        let (first, last) = (self.window[0], self.window[self.window.len() - 1]);
+        let (mut reward, mut scale) = (0.0f64, 1.0f64);
+        for t in &self.window {
+            reward += scale * t.reward;
+            scale *= self.discount;
+        }
+        let t = StateTransition {
+            state: first.state,
+            action: first.action,
+            next: last.next,
+            reward,
+            terminated: last.terminated,
+        };
+        self.store(env, &t, Some(scale as f32));
+        self.window.pop_front();
+    }
+
+    /// Ends the episode: with hindsight, stores its transitions and their relabelled copies;
+    /// with n-step returns, stores the windows still pending (they bootstrap from the last
+    /// state: the episode was cut by the step limit).
     pub fn end_episode<E: GoalEnv<State = S>>(&mut self, env: &E) {
+        while !self.window.is_empty() {
+            self.store_window(env);
+        }
         let Some(config) = self.hindsight else { return };
         let mut relabelled = std::mem::take(&mut self.relabelled);
         relabelled.clear();
         relabel(env, &self.episode, &config, &mut self.rng, &mut relabelled);
         let episode = std::mem::take(&mut self.episode);
         for t in episode.iter().chain(&relabelled) {
-            self.store(env, t);
+            self.store(env, t, None);
         }
         self.episode = episode;
         self.episode.clear();
         self.relabelled = relabelled;
     }
 
-    fn store<E: GoalEnv<State = S>>(&mut self, env: &E, t: &StateTransition<S>) {
+    fn store<E: GoalEnv<State = S>>(
+        &mut self,
+        env: &E,
+        t: &StateTransition<S>,
+        discount: Option<f32>,
+    ) {
         env.encode(&t.state, &mut self.obs);
         env.encode(&t.next, &mut self.next_obs);
         if self.keep_masks {
@@ -185,6 +260,7 @@ impl<S: Copy> Memory<S> {
             next_obs: &self.next_obs,
             terminated: t.terminated,
             next_valid: self.keep_masks.then_some(&self.next_valid[..]),
+            discount,
         });
     }
 }
@@ -376,6 +452,49 @@ mod tests {
         // The next episode starts empty.
         her.end_episode(&env);
         assert_eq!(her.replay.len(), 12);
+    }
+
+    /// n = 3, γ = ½ over the hand-built 4-step episode (rewards r₀…r₃), derived by hand:
+    /// cut by the step limit, the windows are (s₀, r₀ + ½r₁ + ¼r₂, s₃, ⅛) and (s₁, r₁ + ½r₂ +
+    /// ¼r₃, s₄, ⅛) as they fill, then at the cut (s₂, r₂ + ½r₃, s₄, ¼) and (s₃, r₃, s₄, ½); ended
+    /// by termination at step 4, the last three are stored at once, none bootstrapping.
+    #[test]
+    fn n_step_windows_sum_discounted_rewards_and_end_with_the_episode() {
+        let (env, ep) = episode();
+        let (d, a) = (env.obs_len(), env.num_actions());
+        let r: Vec<f64> = ep.iter().map(|t| t.reward).collect();
+        let states: Vec<State> = ep.iter().map(|t| t.state).chain([ep[3].next]).collect();
+        for terminal in [false, true] {
+            let mut ep = ep.clone();
+            ep[3].terminated = terminal;
+            let replay = ReplayBuffer::new(16, d, a, true);
+            let mut m = Memory::new(replay, None, seed::stream(0, seed::Stream::Replay), d, a, true)
+                .with_n_step(3, 0.5);
+            let mut lens = Vec::new();
+            for t in &ep {
+                m.record(&env, *t);
+                lens.push(m.replay.len());
+            }
+            m.end_episode(&env);
+            assert_eq!(lens, if terminal { [0, 0, 1, 4] } else { [0, 0, 1, 2] });
+            assert_eq!(m.replay.len(), 4);
+            let expected = [
+                (0, r[0] + 0.5 * r[1] + 0.25 * r[2], 3, 0.125),
+                (1, r[1] + 0.5 * r[2] + 0.25 * r[3], 4, 0.125),
+                (2, r[2] + 0.5 * r[3], 4, 0.25),
+                (3, r[3], 4, 0.5),
+            ];
+            let (mut obs, mut next) = (vec![0.0; d], vec![0.0; d]);
+            for (i, &(from, reward, to, discount)) in expected.iter().enumerate() {
+                assert_eq!(m.replay.rewards[i], reward as f32, "{i}");
+                assert_eq!(m.replay.discounts[i], discount, "{i}");
+                assert_eq!(m.replay.terminated[i], terminal && to == 4, "{i}");
+                env.encode(&states[from], &mut obs);
+                env.encode(&states[to], &mut next);
+                assert_eq!(&m.replay.obs[i * d..(i + 1) * d], &obs[..]);
+                assert_eq!(&m.replay.next_obs[i * d..(i + 1) * d], &next[..]);
+            }
+        }
     }
 
     #[test]

@@ -24,6 +24,9 @@ pub struct TransitionRef<'a> {
     pub terminated: bool,
     /// Valid actions in s', when the buffer keeps them (action masking).
     pub next_valid: Option<&'a [bool]>,
+    /// The discount of the bootstrapped term, γᵏ for a k-step transition, when the buffer
+    /// keeps discounts (n-step returns); `None` otherwise (the learner's γ applies).
+    pub discount: Option<f32>,
 }
 
 /// A sampled mini-batch, laid out for the learner: `x` holds the `size` observations of s
@@ -42,6 +45,9 @@ pub struct Batch {
     pub terminated: Vec<bool>,
     /// `size` rows of `num_actions` valid flags for s' (empty when masks are not kept).
     pub next_valid: Vec<bool>,
+    /// Discount of the bootstrapped term per transition (empty when discounts are not kept:
+    /// every transition is one step and the learner's γ applies).
+    pub discounts: Vec<f32>,
 }
 
 impl Batch {
@@ -71,6 +77,8 @@ pub struct ReplayBuffer {
     rewards: Vec<f32>,
     terminated: Vec<bool>,
     next_valid: Vec<bool>,
+    /// Per-transition discounts (n-step returns), empty unless [`ReplayBuffer::keep_discounts`].
+    discounts: Vec<f32>,
 }
 
 impl ReplayBuffer {
@@ -98,7 +106,20 @@ impl ReplayBuffer {
                     0
                 }
             ],
+            discounts: Vec::new(),
         }
+    }
+
+    /// Makes the buffer keep a discount per transition (for n-step returns, whose bootstrapped
+    /// term is discounted by γᵏ, k ≤ n). Call before the first push.
+    pub fn keep_discounts(&mut self) {
+        debug_assert!(self.is_empty());
+        self.discounts = vec![0.0; self.capacity];
+    }
+
+    /// Whether the buffer keeps per-transition discounts.
+    pub fn keeps_discounts(&self) -> bool {
+        !self.discounts.is_empty()
     }
 
     /// Transitions held.
@@ -131,6 +152,9 @@ impl ReplayBuffer {
             let mask = t.next_valid.expect("this buffer keeps valid-action masks");
             self.next_valid[i * self.num_actions..(i + 1) * self.num_actions].copy_from_slice(mask);
         }
+        if let Some(d) = self.discounts.get_mut(i) {
+            *d = t.discount.expect("this buffer keeps discounts");
+        }
         self.head = (self.head + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
@@ -146,6 +170,7 @@ impl ReplayBuffer {
         batch.rewards.clear();
         batch.terminated.clear();
         batch.next_valid.clear();
+        batch.discounts.clear();
         let (obs_rows, next_rows) = batch.x.split_at_mut(size * d);
         for k in 0..size {
             let i = rng.random_range(0..self.len);
@@ -159,6 +184,9 @@ impl ReplayBuffer {
                 batch
                     .next_valid
                     .extend_from_slice(&self.next_valid[i * a..(i + 1) * a]);
+            }
+            if let Some(&d) = self.discounts.get(i) {
+                batch.discounts.push(d);
             }
         }
     }
@@ -180,6 +208,7 @@ mod tests {
                 next_obs: &next,
                 terminated: k % 5 == 0,
                 next_valid: Some(&mask),
+                discount: buf.keeps_discounts().then_some(0.5 + k as f32),
             });
         }
     }
@@ -216,6 +245,23 @@ mod tests {
             }
         }
         assert_eq!(seen.into_iter().collect::<Vec<_>>(), [0, 1, 2, 3, 4]);
+    }
+
+    #[test]
+    fn kept_discounts_travel_with_their_transitions() {
+        let mut buf = ReplayBuffer::new(8, 2, 3, true);
+        buf.keep_discounts();
+        push_n(&mut buf, 0, 5);
+        let mut batch = Batch::default();
+        buf.sample(16, &mut seed::stream(3, seed::Stream::Replay), &mut batch);
+        assert_eq!(batch.discounts.len(), 16);
+        for (r, d) in batch.rewards.iter().zip(&batch.discounts) {
+            assert_eq!(*d, 0.5 + r);
+        }
+        let mut plain = ReplayBuffer::new(8, 2, 3, true);
+        push_n(&mut plain, 0, 5);
+        plain.sample(4, &mut seed::stream(3, seed::Stream::Replay), &mut batch);
+        assert!(batch.discounts.is_empty());
     }
 
     #[test]
