@@ -3,6 +3,7 @@
 //! their metadata). Every file is written atomically: a temporary file, then a rename, so a crash
 //! never leaves a half-written file in place of the last good one.
 
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::fs;
 use std::io::Write as _;
@@ -17,7 +18,7 @@ use crate::error::{CheckpointError, WriteError};
 use crate::learner::qnet::Mlp;
 use crate::records::RecordWriter;
 pub use crate::records::{EPISODES_HEADER, EVALUATIONS_HEADER};
-use crate::train::{EpisodeRecord, EvaluationRecord};
+use crate::train::{EpisodeRecord, EvaluationRecord, TrainSnapshot};
 
 /// Writes `bytes` to `path` through a temporary file in the same folder and a rename. The
 /// temporary file is created exclusively under an unpredictable name (`tempfile`, from OS
@@ -489,6 +490,58 @@ impl RunDir {
         Ok(dir)
     }
 
+    /// Opens the run folder `root` to continue it after `episodes` episodes: writes `config`
+    /// (the resumed run's, with its new episode count) and keeps the CSV rows of episodes 1 to
+    /// `episodes` and of the evaluations after them, dropping rows written after the training
+    /// state was. An error when the CSVs do not read or lack rows the state covers.
+    pub fn resume(
+        root: &Path,
+        config: &TrainConfig,
+        episodes: u64,
+    ) -> Result<RunDir, anyhow::Error> {
+        let read_rows = |name: &str| -> Result<Vec<u8>, anyhow::Error> {
+            let path = root.join(name);
+            fs::read(&path).map_err(|e| {
+                anyhow::Error::new(e).context(format!("cannot read {}", path.display()))
+            })
+        };
+        let episode_rows: Vec<EpisodeRecord> = crate::records::read_from(
+            &read_rows("episodes.csv")?[..],
+            &root.join("episodes.csv").display().to_string(),
+        )?;
+        let evaluation_rows: Vec<EvaluationRecord> = crate::records::read_from(
+            &read_rows("evaluations.csv")?[..],
+            &root.join("evaluations.csv").display().to_string(),
+        )?;
+        let kept: Vec<&EpisodeRecord> = episode_rows
+            .iter()
+            .take_while(|r| r.episode <= episodes)
+            .collect();
+        if kept.len() as u64 != episodes || kept.iter().zip(1..).any(|(r, k)| r.episode != k) {
+            anyhow::bail!(
+                "{} holds {} rows of episodes 1 to {episodes} (expected one per episode, in \
+                 order): it does not belong to the training state after episode {episodes}",
+                root.join("episodes.csv").display(),
+                kept.len()
+            );
+        }
+        write_atomic(&root.join("config.toml"), config.to_toml().as_bytes())?;
+        let mut dir = RunDir {
+            root: root.to_path_buf(),
+            episodes: RecordWriter::in_memory(),
+            evaluations: RecordWriter::in_memory(),
+            failed: None,
+        };
+        for r in kept {
+            dir.record_episode(r);
+        }
+        for r in evaluation_rows.iter().filter(|r| r.episode <= episodes) {
+            dir.record_evaluation(r);
+        }
+        dir.flush()?;
+        Ok(dir)
+    }
+
     /// Adds a row to `episodes.csv` (in memory until [`RunDir::flush`]).
     pub fn record_episode(&mut self, r: &EpisodeRecord) {
         if let Err(e) = self.episodes.append(r) {
@@ -521,6 +574,336 @@ impl RunDir {
         let json = serde_json::to_string_pretty(summary).expect("summary serialises");
         write_atomic(&self.root.join("summary.json"), json.as_bytes())
     }
+}
+
+/// Like [`write_atomic`], with the bytes written by `fill` straight into the temporary file
+/// (through a buffer), so a large file is never held whole in memory.
+pub fn write_atomic_with(
+    path: &Path,
+    fill: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
+) -> Result<(), WriteError> {
+    let err = |source| WriteError {
+        path: path.display().to_string(),
+        source,
+    };
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    fs::create_dir_all(dir).map_err(err)?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy())
+        .unwrap_or_default();
+    let mut tmp = tempfile::Builder::new()
+        .prefix(&format!(".{name}."))
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(err)?;
+    {
+        let mut out = std::io::BufWriter::with_capacity(1 << 20, tmp.as_file_mut());
+        fill(&mut out).map_err(err)?;
+        out.flush().map_err(err)?;
+    }
+    tmp.as_file().sync_all().map_err(err)?;
+    tmp.persist(path).map_err(|e| err(e.error))?;
+    Ok(())
+}
+
+/// The training-state checkpoint of a run folder, from which `pickplace train --resume`
+/// continues.
+pub const STATE_FILE: &str = "training-state.bin";
+/// The training-state format this build writes and reads.
+pub const STATE_FORMAT: u32 = 1;
+/// The first bytes of a training-state file.
+const STATE_MAGIC: &[u8; 16] = b"pickplace-state\n";
+/// Magic, format, then the payload, then the SHA-256 of everything before it.
+const STATE_OVERHEAD: usize = STATE_MAGIC.len() + 4 + 32;
+
+/// Why a training state could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum StateError {
+    #[error("cannot read the training state {path}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(
+        "{path} is not a valid training state ({detail}): the run cannot resume from it; \
+         train anew (--force clears the folder)"
+    )]
+    Corrupt { path: String, detail: String },
+    #[error(
+        "{path} is a training state of format {found}; this build reads format {STATE_FORMAT}: \
+         resume with the build that wrote it"
+    )]
+    Version { path: String, found: u32 },
+}
+
+/// The agent with the best evaluation so far, as the training state keeps it (the run folder's
+/// `agent/` is rewritten from it).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BestAgent<'a> {
+    /// Its success rate on the evaluator's starts.
+    pub success_rate: f64,
+    /// Its evaluator statistic.
+    pub statistic: f64,
+    /// The training episode after which it was evaluated.
+    pub episode: u64,
+    /// Its critic's parameters.
+    pub params: Cow<'a, [f32]>,
+}
+
+/// What `training-state.bin` holds: the training loop's state at an episode boundary, the run
+/// session's (the best agent) and the config it belongs to. Written as magic, format, the
+/// postcard encoding of this struct and a SHA-256 over all of it, verified on load.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunState<'a> {
+    /// The run's resolved config (TOML) when it was written.
+    pub config: Cow<'a, str>,
+    /// The training loop's state.
+    pub train: TrainSnapshot<'a>,
+    /// The best agent so far (runs with an evaluator).
+    pub best: Option<BestAgent<'a>>,
+    /// Why the run ended, as `summary.json` writes it (JSON), when this is its last state;
+    /// `None` for a state written along the way.
+    pub finished: Option<String>,
+}
+
+/// An upper bound on the size of a training state of `config` (a larger file is refused before
+/// it is read): its replay buffer, five copies of the critic's parameters (online, target, two
+/// Adam moments, the best agent) and the rest, with a margin.
+pub fn state_bound(config: &TrainConfig) -> u64 {
+    let obs = config.env.obs_len().unwrap_or(0) as u64;
+    let actions = match config.env.kind {
+        EnvKind::PickPlace => config.task().map_or(0, |t| t.num_actions()),
+        EnvKind::BitFlip => config.env.bits as usize,
+    } as u64;
+    let mut sizes = vec![obs];
+    sizes.extend(config.agent.hidden.iter().map(|&h| h as u64));
+    sizes.push(actions);
+    let params: u64 = sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum();
+    let capacity = config.agent.experience_buffer_length as u64;
+    let row = 2 * obs * 4 + 5 + 4 + 1 + actions;
+    let window = config.training.score_averaging_window_length as u64 * 16;
+    (1 << 20) + 2 * config.to_toml().len() as u64 + capacity * row + 5 * params * 4 + window
+}
+
+impl RunState<'_> {
+    /// Writes the state to `path` atomically (streamed, through a temporary file and a rename).
+    pub fn write(&self, path: &Path) -> Result<(), WriteError> {
+        use sha2::{Digest, Sha256};
+        struct Hashing<'w> {
+            out: &'w mut dyn std::io::Write,
+            hash: Sha256,
+        }
+        impl std::io::Write for Hashing<'_> {
+            fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+                let n = self.out.write(buf)?;
+                self.hash.update(&buf[..n]);
+                Ok(n)
+            }
+            fn flush(&mut self) -> std::io::Result<()> {
+                self.out.flush()
+            }
+        }
+        write_atomic_with(path, |out| {
+            let mut w = Hashing {
+                out,
+                hash: Sha256::new(),
+            };
+            w.write_all(STATE_MAGIC)?;
+            w.write_all(&STATE_FORMAT.to_le_bytes())?;
+            postcard::to_io(self, &mut w).map_err(std::io::Error::other)?;
+            let digest = w.hash.finalize();
+            w.out.write_all(&digest)
+        })
+    }
+
+    /// Reads and verifies the training state at `path`, written for a run of `config` (which
+    /// bounds its size). Anything wrong — not a regular file, larger than such a state can be,
+    /// truncated, another format, a checksum that does not match, bytes that do not decode — is
+    /// an error naming it.
+    pub fn read(path: &Path, config: &TrainConfig) -> Result<RunState<'static>, StateError> {
+        use sha2::{Digest, Sha256};
+        let shown = path.display().to_string();
+        let corrupt = |detail: String| StateError::Corrupt {
+            path: shown.clone(),
+            detail,
+        };
+        let io = |source| StateError::Io {
+            path: shown.clone(),
+            source,
+        };
+        let stat = fs::metadata(path).map_err(io)?;
+        if !stat.is_file() {
+            return Err(corrupt("not a regular file".into()));
+        }
+        let bound = state_bound(config);
+        if stat.len() > bound {
+            return Err(corrupt(format!(
+                "{} bytes, more than a training state of this run's config can be ({bound} at \
+                 most)",
+                stat.len()
+            )));
+        }
+        let bytes = fs::read(path).map_err(io)?;
+        if bytes.len() < STATE_OVERHEAD {
+            return Err(corrupt(format!(
+                "{} bytes, shorter than any training state ({STATE_OVERHEAD} at least)",
+                bytes.len()
+            )));
+        }
+        if &bytes[..STATE_MAGIC.len()] != STATE_MAGIC {
+            return Err(corrupt("it does not start as a training state does".into()));
+        }
+        let at = STATE_MAGIC.len();
+        let format = u32::from_le_bytes(bytes[at..at + 4].try_into().expect("4 bytes"));
+        let (body, digest) = bytes.split_at(bytes.len() - 32);
+        let expected = Sha256::digest(body);
+        if digest != expected.as_slice() {
+            return Err(corrupt(
+                "its checksum does not match its contents: the file was changed or cut after it \
+                 was written"
+                    .into(),
+            ));
+        }
+        if format != STATE_FORMAT {
+            return Err(StateError::Version {
+                path: shown,
+                found: format,
+            });
+        }
+        let (state, rest) = postcard::take_from_bytes::<RunState<'static>>(&body[at + 4..])
+            .map_err(|e| corrupt(format!("its contents do not decode: {e}")))?;
+        if !rest.is_empty() {
+            return Err(corrupt(format!("{} bytes after its contents", rest.len())));
+        }
+        Ok(state)
+    }
+}
+
+/// `RUN/.lock`: held by the one process writing a run folder (it holds that process's id),
+/// created exclusively and removed when dropped. A lock left by a process that is no longer
+/// running (killed) is taken over.
+#[derive(Debug)]
+pub struct RunLock {
+    path: PathBuf,
+}
+
+/// The lock file's name in a run folder.
+pub const LOCK_FILE: &str = ".lock";
+
+impl RunLock {
+    /// Takes the lock of the run folder `root` (creating the folder); returns it and, when it
+    /// took over a stale lock, a note saying so. An error when a running process holds it.
+    pub fn acquire(root: &Path) -> anyhow::Result<(RunLock, Option<String>)> {
+        use anyhow::Context as _;
+        fs::create_dir_all(root).with_context(|| format!("cannot create {}", root.display()))?;
+        let path = root.join(LOCK_FILE);
+        let mut note = None;
+        for _ in 0..3 {
+            match fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut file) => {
+                    writeln!(file, "{}", std::process::id())
+                        .and_then(|()| file.sync_all())
+                        .with_context(|| format!("cannot write {}", path.display()))?;
+                    return Ok((RunLock { path }, note));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let text = fs::read_to_string(&path).unwrap_or_default();
+                    let holder = text.trim().parse::<u32>().ok();
+                    match holder {
+                        Some(pid) if pid != std::process::id() && process_alive(pid) => {
+                            anyhow::bail!(
+                                "{} is being written by process {pid} (its lock {} says so): \
+                                 wait for it to end, or stop it first",
+                                root.display(),
+                                path.display()
+                            );
+                        }
+                        _ => {
+                            note = Some(format!(
+                                "took over the lock {} of a process that is no longer running \
+                                 ({})",
+                                path.display(),
+                                holder.map_or("no process id".to_string(), |p| format!("pid {p}"))
+                            ));
+                            match fs::remove_file(&path) {
+                                Ok(()) => {}
+                                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                                Err(e) => {
+                                    return Err(e).with_context(|| {
+                                        format!("cannot remove the stale lock {}", path.display())
+                                    });
+                                }
+                            }
+                        }
+                    }
+                }
+                Err(e) => {
+                    return Err(e).with_context(|| format!("cannot create {}", path.display()));
+                }
+            }
+        }
+        anyhow::bail!(
+            "cannot take the lock {}: another process keeps taking it",
+            path.display()
+        )
+    }
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        let _ = fs::remove_file(&self.path);
+    }
+}
+
+/// Whether a process with id `pid` is running (Linux: `/proc/<pid>` exists; elsewhere every
+/// process is taken to be running, so a lock is never taken from a live one).
+fn process_alive(pid: u32) -> bool {
+    let proc = Path::new("/proc");
+    !proc.join("self").exists() || proc.join(pid.to_string()).exists()
+}
+
+/// Removes what interrupted atomic writes leave in the run folder `root`: temporary files and
+/// folders (`.<name>.<random>.tmp`) beside their targets in the folder, `agent/`,
+/// `agent-final/` and `saved/`. Returns what it removed.
+pub fn clean_leftovers(root: &Path) -> Result<Vec<PathBuf>, WriteError> {
+    let mut removed = Vec::new();
+    for dir in [
+        root.to_path_buf(),
+        root.join("agent"),
+        root.join("agent-final"),
+        root.join("saved"),
+    ] {
+        let Ok(entries) = fs::read_dir(&dir) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if !(name.starts_with('.') && name.ends_with(".tmp")) {
+                continue;
+            }
+            let path = entry.path();
+            let err = |source| WriteError {
+                path: path.display().to_string(),
+                source,
+            };
+            match entry.file_type() {
+                Ok(t) if t.is_dir() => fs::remove_dir_all(&path).map_err(err)?,
+                _ => fs::remove_file(&path).map_err(err)?,
+            }
+            removed.push(path);
+        }
+    }
+    removed.sort();
+    Ok(removed)
 }
 
 #[cfg(test)]

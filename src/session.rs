@@ -11,7 +11,7 @@ use std::io::{IsTerminal as _, Write as _};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::Result;
+use anyhow::{Context as _, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
@@ -20,8 +20,10 @@ use crate::env::BitFlip;
 use crate::eval::{EvalSummary, HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
 use crate::optimum::{StopBound, stop_bound, unreachable_warning};
 use crate::policy::Greedy;
-use crate::run::{Agent, RunDir};
-use crate::train::{EvaluationRecord, Event, StopFlag, StopReason, TrainOutcome, train};
+use crate::run::{Agent, BestAgent, RunDir, RunLock, RunState, STATE_FILE, clean_leftovers};
+use crate::train::{
+    EvaluationRecord, Event, StopFlag, StopReason, TrainOutcome, TrainSnapshot, train,
+};
 
 /// How a run is carried out, besides its config.
 #[derive(Clone, Debug)]
@@ -33,18 +35,36 @@ pub struct RunOptions {
     /// Raised to stop at the next episode boundary; the run then ends as interrupted, with its
     /// checkpoint, CSVs and summary written.
     pub stop: StopFlag,
+    /// How often the training state (`training-state.bin`, what [`resume`] continues from) is
+    /// written: at the first episode boundary this long after the last write, but never sooner
+    /// than 10 × the time the last write took (a large replay memory takes a while to write);
+    /// and always at the end and on an interrupt.
+    pub state_every: Duration,
+    /// Keep the training state of a run that ends by its episode count or its stop criterion,
+    /// so that it can be trained on (`pickplace train` keeps it); without, it is deleted then
+    /// (the agents stay), so that many runs (`pickplace experiment`) do not fill the disk. An
+    /// interrupted run always keeps it.
+    pub keep_state: bool,
 }
 
 impl RunOptions {
-    /// A run into `root` with the CLI's default of 1,000 held-out starts and nobody to stop it.
+    /// A run into `root` with the CLI's default of 1,000 held-out starts, nobody to stop it, the
+    /// training state written every 2 s and deleted when the run is done.
     pub fn new(root: impl Into<PathBuf>) -> RunOptions {
         RunOptions {
             root: root.into(),
             holdout: 1000,
             stop: StopFlag::new(),
+            state_every: STATE_EVERY,
+            keep_state: false,
         }
     }
 }
+
+/// The default [`RunOptions::state_every`].
+pub const STATE_EVERY: Duration = Duration::from_secs(2);
+/// A training-state write waits at least this many times as long as the last one took.
+const STATE_THROTTLE: u32 = 10;
 
 /// Something that watches a run besides its folder: it sees every training event after the
 /// run folder has recorded it, and the finished run.
@@ -119,24 +139,212 @@ pub struct RunReport {
 }
 
 /// Trains `config` into the run folder `options.root` — CSVs, checkpoints, training-progress
-/// plots, `summary.json` — then evaluates the agent on held-out starts. Every event goes to
-/// `observers` too, after the folder has recorded it.
+/// plots, the training state, `summary.json` — then evaluates the agent on held-out starts.
+/// Every event goes to `observers` too, after the folder has recorded it.
 pub fn run(
     config: &TrainConfig,
     options: &RunOptions,
     observers: &mut [&mut dyn Observer],
 ) -> Result<RunReport> {
     config.validate()?;
+    let folder = Folder::create(&options.root, config, options)?;
+    carry_out(config, options, folder, None, observers)
+}
+
+/// A run folder's training state, verified and ready to continue (see [`Resume::open`]).
+pub struct Resume {
+    /// The resumed run's config: the run folder's, with its new episode count.
+    pub config: TrainConfig,
+    /// Episodes done before the break.
+    pub done: u64,
+    state: RunState<'static>,
+    lock: RunLock,
+}
+
+impl Resume {
+    /// Opens the run folder `root` to continue it up to `episodes` episodes in all (default:
+    /// its config's `max_episodes`). Takes the folder's lock (a stale one left by a killed
+    /// process is taken over, with a note), removes temporary files left by interrupted writes
+    /// (saying what), reads `config.toml` and verifies the training state against it. An error
+    /// when the folder holds no run or no training state, the state is corrupt or belongs to
+    /// another config, `episodes` is not above what is done, or the run is complete and no
+    /// `episodes` is given.
+    pub fn open(root: &Path, episodes: Option<u64>) -> Result<Resume> {
+        if !root.join("config.toml").is_file() {
+            bail!(
+                "--resume {}: no run there (no config.toml); give a run folder",
+                root.display()
+            );
+        }
+        crate::run::run_format(root).map_err(anyhow::Error::msg)?;
+        let lock = take_folder(root)?;
+        let path = root.join("config.toml");
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let mut config = TrainConfig::from_toml(&text)
+            .with_context(|| format!("in the run's config {}", path.display()))?;
+        let state_path = root.join(STATE_FILE);
+        if !state_path.exists() {
+            bail!(
+                "--resume {}: the run has no training state ({STATE_FILE}): it was deleted when \
+                 the run finished, or the run was written by an older build; train anew",
+                root.display()
+            );
+        }
+        let state = RunState::read(&state_path, &config)?;
+        let normalised = |c: &TrainConfig| {
+            let mut c = c.clone();
+            c.training.max_episodes = 1;
+            c.to_toml()
+        };
+        let saved = TrainConfig::from_toml(&state.config).map_err(|e| {
+            anyhow::anyhow!(
+                "{}: its stored config does not load: {e}",
+                state_path.display()
+            )
+        })?;
+        if normalised(&saved) != normalised(&config) {
+            bail!(
+                "{} differs from the config the training state {} was written with (other than \
+                 training.max_episodes): the run cannot resume under another config",
+                path.display(),
+                state_path.display()
+            );
+        }
+        let done = state.train.episodes;
+        let finished = state.finished.as_deref().map(|f| {
+            serde_json::from_str::<serde_json::Value>(f)
+                .ok()
+                .and_then(|v| v.get("kind").and_then(|k| k.as_str()).map(String::from))
+                .unwrap_or_else(|| f.to_string())
+        });
+        let total = match episodes {
+            Some(n) => n,
+            None if finished.as_deref().is_some_and(|k| k != "interrupted") => bail!(
+                "--resume {}: the run is complete ({done} episodes, stopped: {}); give \
+                 --episodes N above {done} to train on",
+                root.display(),
+                finished.unwrap_or_default()
+            ),
+            None => config.training.max_episodes,
+        };
+        if total <= done {
+            bail!(
+                "--episodes {total} is not above the {done} episodes the run has done: give the \
+                 new total, above {done}"
+            );
+        }
+        config.training.max_episodes = total;
+        config.validate()?;
+        Ok(Resume {
+            config,
+            done,
+            state,
+            lock,
+        })
+    }
+}
+
+/// Continues the run `from` opened into `options.root` (the folder it was opened from):
+/// truncates its CSVs to the episodes the training state covers, continues its wall clock,
+/// and trains on to the config's episode count, ending as [`run`] does. The run ends with the
+/// records and agents the same run would have ended with had it never stopped.
+pub fn resume(
+    from: Resume,
+    options: &RunOptions,
+    observers: &mut [&mut dyn Observer],
+) -> Result<RunReport> {
+    let Resume {
+        config,
+        done,
+        state,
+        lock,
+    } = from;
+    let dir = RunDir::resume(&options.root, &config, done)?;
+    let net = |params: &[f32]| {
+        let mut net = crate::learner::qnet::Mlp::zeros(&expected_sizes(&config)?);
+        if net.params.len() != params.len() {
+            bail!(
+                "the training state's best agent has {} parameters, expected {}",
+                params.len(),
+                net.params.len()
+            );
+        }
+        net.params.copy_from_slice(params);
+        Ok(net)
+    };
+    let best = match &state.best {
+        Some(b) => Some(Best {
+            success_rate: b.success_rate,
+            statistic: b.statistic,
+            episode: b.episode,
+            net: net(&b.params)?,
+            written: false,
+        }),
+        None => None,
+    };
+    let folder = Folder::new(dir, &config, options, lock, best);
+    carry_out(&config, options, folder, Some(state.train), observers)
+}
+
+/// The layer sizes of `config`'s critic.
+fn expected_sizes(config: &TrainConfig) -> Result<Vec<usize>> {
+    let obs = config.env.obs_len()?;
+    let actions = match config.env.kind {
+        EnvKind::PickPlace => config.task()?.num_actions(),
+        EnvKind::BitFlip => config.env.bits as usize,
+    };
+    Ok(std::iter::once(obs)
+        .chain(config.agent.hidden.iter().copied())
+        .chain(std::iter::once(actions))
+        .collect())
+}
+
+/// Takes the run folder's lock and removes what interrupted writes left there, saying so.
+fn take_folder(root: &Path) -> Result<RunLock> {
+    let (lock, note) = RunLock::acquire(root)?;
+    if let Some(note) = note {
+        eprintln!("note: {note}");
+    }
+    let removed = clean_leftovers(root)?;
+    if !removed.is_empty() {
+        let names: Vec<String> = removed.iter().map(|p| p.display().to_string()).collect();
+        eprintln!(
+            "note: removed {} temporary file(s) left by an interrupted write: {}",
+            removed.len(),
+            names.join(", ")
+        );
+    }
+    Ok(lock)
+}
+
+/// Trains (fresh, or on from `snapshot`) into `folder`, then the held-out evaluation and
+/// `summary.json`.
+fn carry_out(
+    config: &TrainConfig,
+    options: &RunOptions,
+    mut folder: Folder<'_>,
+    snapshot: Option<crate::train::TrainSnapshot<'static>>,
+    observers: &mut [&mut dyn Observer],
+) -> Result<RunReport> {
     let bound = stop_bound(config)?;
     let warning = bound.as_ref().and_then(|b| unreachable_warning(config, b));
     if let Some(w) = &warning {
         eprintln!("warning: {w}");
     }
-    let mut folder = Folder::create(&options.root, config)?;
-    let outcome = train::<anyhow::Error>(config, &options.stop, |event| {
+    let on = |event: Event<'_>| {
         folder.record(&event)?;
+        if matches!(event, Event::Boundary { .. }) {
+            return Ok(());
+        }
         observers.iter_mut().try_for_each(|o| o.on_event(&event))
-    })?;
+    };
+    let outcome = match snapshot {
+        None => train::<anyhow::Error>(config, &options.stop, on)?,
+        Some(snapshot) => {
+            crate::train::resume::<anyhow::Error>(config, snapshot, &options.stop, on)?
+        }
+    };
     let (agent, agent_choice) = folder.finish(&outcome)?;
 
     let holdout = (options.holdout > 0).then(|| HoldoutSummary {
@@ -215,6 +423,13 @@ struct Folder<'a> {
     last_refresh: Instant,
     refreshes: u64,
     best: Option<Best>,
+    /// When the training state was last written, and how long that took.
+    last_state: Instant,
+    state_cost: Duration,
+    state_every: Duration,
+    keep_state: bool,
+    /// Held while the folder is written.
+    _lock: RunLock,
 }
 
 /// The agent with the best evaluation so far: the highest success rate, then the highest
@@ -242,14 +457,58 @@ pub struct AgentChoice {
 }
 
 impl<'a> Folder<'a> {
-    fn create(root: &Path, config: &'a TrainConfig) -> Result<Folder<'a>> {
-        Ok(Folder {
+    /// A new run folder at `root` (locked, cleaned of leftovers) with `config`.
+    fn create(root: &Path, config: &'a TrainConfig, options: &RunOptions) -> Result<Folder<'a>> {
+        let lock = take_folder(root)?;
+        let dir = RunDir::create(root, config)?;
+        Ok(Folder::new(dir, config, options, lock, None))
+    }
+
+    fn new(
+        dir: RunDir,
+        config: &'a TrainConfig,
+        options: &RunOptions,
+        lock: RunLock,
+        best: Option<Best>,
+    ) -> Folder<'a> {
+        Folder {
             config,
-            dir: RunDir::create(root, config)?,
+            dir,
             last_refresh: Instant::now(),
             refreshes: 0,
-            best: None,
-        })
+            best,
+            last_state: Instant::now(),
+            state_cost: Duration::ZERO,
+            state_every: options.state_every,
+            keep_state: options.keep_state,
+            _lock: lock,
+        }
+    }
+
+    /// Writes the training state: the CSVs first (so they hold every row the state covers),
+    /// then `training-state.bin`, with the best agent and, at the end, why the run ended.
+    fn write_state(
+        &mut self,
+        train: &TrainSnapshot<'_>,
+        stopping: Option<&StopReason>,
+    ) -> Result<()> {
+        let started = Instant::now();
+        self.dir.flush()?;
+        let state = RunState {
+            config: self.config.to_toml().into(),
+            train: train.clone(),
+            best: self.best.as_ref().map(|b| BestAgent {
+                success_rate: b.success_rate,
+                statistic: b.statistic,
+                episode: b.episode,
+                params: (&b.net.params[..]).into(),
+            }),
+            finished: stopping.map(|r| serde_json::to_string(r).expect("a stop reason serialises")),
+        };
+        state.write(&self.dir.root.join(STATE_FILE))?;
+        self.last_state = Instant::now();
+        self.state_cost = started.elapsed();
+        Ok(())
     }
 
     fn record(&mut self, event: &Event<'_>) -> Result<()> {
@@ -289,6 +548,20 @@ impl<'a> Folder<'a> {
                         .join("saved")
                         .join(format!("episode-{episode:06}")),
                 )?;
+            }
+            Event::Boundary { state, stopping } => {
+                let due = match stopping {
+                    // The end: a run that is done and keeps no state needs none.
+                    Some(StopReason::Interrupted) => true,
+                    Some(_) => self.keep_state,
+                    None => {
+                        let wait = self.state_every.max(self.state_cost * STATE_THROTTLE);
+                        self.last_state.elapsed() >= wait
+                    }
+                };
+                if due {
+                    self.write_state(state, stopping)?;
+                }
             }
         }
         Ok(())
@@ -345,11 +618,31 @@ impl<'a> Folder<'a> {
         }
     }
 
-    /// Writes the final CSVs, plots and checkpoints; returns the agent of `agent/`.
+    /// Writes the final CSVs, plots and checkpoints; returns the agent of `agent/`. A run that
+    /// is done and keeps no training state deletes the one written along the way.
     fn finish(&mut self, outcome: &TrainOutcome) -> Result<(Agent, AgentChoice)> {
         self.dir.flush()?;
         plots(&self.dir.root);
-        self.save_agents(&outcome.agent, outcome.episodes)
+        let agents = self.save_agents(&outcome.agent, outcome.episodes)?;
+        let done = matches!(
+            outcome.stop,
+            StopReason::MaxEpisodes | StopReason::Criterion { .. }
+        );
+        if done && !self.keep_state {
+            let path = self.dir.root.join(STATE_FILE);
+            match std::fs::remove_file(&path) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(source) => {
+                    return Err(crate::error::WriteError {
+                        path: path.display().to_string(),
+                        source,
+                    }
+                    .into());
+                }
+            }
+        }
+        Ok(agents)
     }
 }
 
@@ -453,7 +746,7 @@ impl Observer for Progress {
                     }
                 }
             }
-            Event::SaveAgent { .. } => {}
+            Event::SaveAgent { .. } | Event::Boundary { .. } => {}
         }
         Ok(())
     }
@@ -549,6 +842,145 @@ mod tests {
         assert_eq!(summary["holdout"]["episodes"], 10);
         let rows = std::fs::read_to_string(root.join("episodes.csv")).unwrap();
         assert_eq!(rows.lines().count(), 1 + 3);
+        std::fs::remove_dir_all(root).unwrap();
+    }
+
+    /// A run folder's CSVs without the wall-time column, and its agents' weights.
+    fn results(root: &Path) -> (String, String, Vec<f32>, Vec<f32>) {
+        let episodes = std::fs::read_to_string(root.join("episodes.csv")).unwrap();
+        let timeless: Vec<&str> = episodes
+            .lines()
+            .map(|l| &l[..l.rfind(',').unwrap()])
+            .collect();
+        (
+            timeless.join("\n"),
+            std::fs::read_to_string(root.join("evaluations.csv")).unwrap(),
+            Agent::load(&root.join("agent")).unwrap().net.params,
+            Agent::load(&root.join("agent-final")).unwrap().net.params,
+        )
+    }
+
+    /// Training 40 episodes, then resuming the folder to 75 gives the CSVs (wall times aside)
+    /// and agents of training 75 straight; the resumed run's wall clock goes on from the first
+    /// part's; a complete run is not resumed without a new total, nor to fewer episodes.
+    #[test]
+    fn a_run_resumed_to_more_episodes_is_the_longer_run() {
+        let (straight, split) = (tmp("straight"), tmp("split"));
+        let mut config = TrainConfig::preset("fast-1obj").unwrap();
+        config.training.stop_training_criteria = crate::config::Criterion::None;
+        config.training.max_episodes = 75;
+        let options = |root: &Path| RunOptions {
+            holdout: 5,
+            keep_state: true,
+            ..RunOptions::new(root)
+        };
+        run(&config, &options(&straight), &mut []).unwrap();
+        let mut first = config.clone();
+        first.training.max_episodes = 40;
+        let head = run(&first, &options(&split), &mut []).unwrap();
+        assert!(split.join(STATE_FILE).is_file());
+        let e = Resume::open(&split, None).err().unwrap().to_string();
+        assert!(e.contains("the run is complete (40 episodes"), "{e}");
+        let e = Resume::open(&split, Some(40)).err().unwrap().to_string();
+        assert!(
+            e.contains("--episodes 40 is not above the 40 episodes"),
+            "{e}"
+        );
+        let from = Resume::open(&split, Some(75)).unwrap();
+        assert_eq!(from.done, 40);
+        let tail = resume(from, &options(&split), &mut []).unwrap();
+        assert_eq!(results(&split), results(&straight));
+        assert!(tail.outcome.wall > head.outcome.wall);
+        let rows = crate::records::read_episodes(&split.join("episodes.csv")).unwrap();
+        assert!(rows[40].wall_seconds >= rows[39].wall_seconds);
+        // The resumed config is the straight run's, new total included.
+        assert_eq!(
+            std::fs::read_to_string(split.join("config.toml")).unwrap(),
+            std::fs::read_to_string(straight.join("config.toml")).unwrap()
+        );
+        for root in [straight, split] {
+            std::fs::remove_dir_all(root).unwrap();
+        }
+    }
+
+    /// A resume truncates CSV rows written after the training state (here: the state of
+    /// episode 20 put back after the run went on to 30), and a state that was changed after it
+    /// was written is refused, naming the file.
+    #[test]
+    fn resuming_drops_later_rows_and_refuses_a_changed_state() {
+        let (straight, split) = (tmp("straight-rows"), tmp("split-rows"));
+        let mut config = TrainConfig::preset("fast-1obj").unwrap();
+        config.training.stop_training_criteria = crate::config::Criterion::None;
+        config.training.max_episodes = 30;
+        let options = |root: &Path| RunOptions {
+            holdout: 0,
+            keep_state: true,
+            ..RunOptions::new(root)
+        };
+        run(&config, &options(&straight), &mut []).unwrap();
+        let mut first = config.clone();
+        first.training.max_episodes = 20;
+        run(&first, &options(&split), &mut []).unwrap();
+        let state_20 = std::fs::read(split.join(STATE_FILE)).unwrap();
+        resume(
+            Resume::open(&split, Some(30)).unwrap(),
+            &options(&split),
+            &mut [],
+        )
+        .unwrap();
+        // As if killed after rows of episodes 21–30 reached the CSVs but not the state.
+        std::fs::write(split.join(STATE_FILE), &state_20).unwrap();
+        let mut flipped = state_20.clone();
+        flipped[state_20.len() / 2] ^= 0x10;
+        std::fs::write(split.join(STATE_FILE), &flipped).unwrap();
+        let e = Resume::open(&split, Some(30)).err().unwrap();
+        let e = format!("{e:#}");
+        assert!(
+            e.contains("training-state.bin is not a valid training state")
+                && e.contains("checksum does not match"),
+            "{e}"
+        );
+        std::fs::write(split.join(STATE_FILE), &state_20[..state_20.len() - 7]).unwrap();
+        let e = format!("{:#}", Resume::open(&split, Some(30)).err().unwrap());
+        assert!(e.contains("checksum does not match"), "{e}");
+        std::fs::write(split.join(STATE_FILE), &state_20).unwrap();
+        let from = Resume::open(&split, Some(30)).unwrap();
+        assert_eq!(from.done, 20);
+        resume(from, &options(&split), &mut []).unwrap();
+        assert_eq!(results(&split), results(&straight));
+        for root in [straight, split] {
+            std::fs::remove_dir_all(root).unwrap();
+        }
+    }
+
+    /// Without `keep_state` a finished run deletes its training state (the agents stay); an
+    /// interrupted one keeps it.
+    #[test]
+    fn a_finished_run_that_keeps_no_state_deletes_it() {
+        let root = tmp("nostate");
+        let mut config = TrainConfig::preset("fast-1obj").unwrap();
+        config.training.max_episodes = 5;
+        let options = RunOptions {
+            holdout: 0,
+            state_every: Duration::ZERO,
+            ..RunOptions::new(&root)
+        };
+        run(&config, &options, &mut []).unwrap();
+        assert!(!root.join(STATE_FILE).exists());
+        assert!(root.join("agent/agent.safetensors").is_file());
+        std::fs::remove_dir_all(&root).unwrap();
+        config.training.stop_training_criteria = crate::config::Criterion::None;
+        config.training.max_episodes = 50;
+        let mut stopper = Stopper {
+            stop: options.stop.clone(),
+            episodes: 0,
+            finished: false,
+        };
+        run(&config, &options, &mut [&mut stopper]).unwrap();
+        assert!(stopper.finished);
+        let from = Resume::open(&root, None).unwrap();
+        assert_eq!((from.done, from.config.training.max_episodes), (3, 50));
+        drop(from);
         std::fs::remove_dir_all(root).unwrap();
     }
 

@@ -2,6 +2,7 @@
 //! Evaluator=evaluator)`. It wires env, replay and learner together and reports every episode,
 //! evaluation and save to an observer; it writes no files itself (the run folder does).
 
+use std::borrow::Cow;
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -12,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Criterion, EnvKind, TrainConfig};
 use crate::env::{BitFlip, Env, GoalEnv, TimeLimit};
-use crate::error::ConfigError;
+use crate::error::{CheckpointError, ConfigError};
 use crate::eval::{EvalSummary, evaluate};
 use crate::learner::dqn::Dqn;
 use crate::learner::qnet::Mlp;
@@ -88,6 +89,15 @@ pub enum Event<'a> {
         /// The online critic.
         agent: &'a Mlp,
     },
+    /// An episode boundary, after the episode's other events: the whole training state as it
+    /// stands, from which [`resume`] continues exactly as this run does. Emitted after every
+    /// episode but one that diverged (borrowed, so it costs nothing unless written).
+    Boundary {
+        /// The state.
+        state: &'a TrainSnapshot<'a>,
+        /// Why training stops here, if it does (the last boundary of the run).
+        stopping: Option<&'a StopReason>,
+    },
 }
 
 /// A request to stop training at the next episode boundary, shared between the loop and
@@ -145,7 +155,7 @@ pub enum StopReason {
 pub struct TrainOutcome {
     /// The trained online critic.
     pub agent: Mlp,
-    /// Episodes run.
+    /// Episodes run (those of the run it resumed included).
     pub episodes: u64,
     /// Environment steps.
     pub total_steps: u64,
@@ -155,10 +165,253 @@ pub struct TrainOutcome {
     pub stop: StopReason,
     /// The last evaluation, if any.
     pub last_evaluation: Option<EvaluationRecord>,
-    /// Wall time of the whole run.
+    /// Wall time of the whole run (a resumed run's continues the one it resumed).
     pub wall: Duration,
     /// Time inside `Dqn::update`.
     pub update_time: Duration,
+}
+
+/// Everything the training loop carries from one episode to the next: the environment (whose
+/// generator draws the next starts), the learner (online and target critics, Adam), the
+/// memory, the exploration and sampling generators, ε, the counters and the averaging window.
+/// [`TrainState::new`] makes the state a run starts from; [`TrainState::restore`] rebuilds one
+/// from a [`TrainSnapshot`], and training on from it gives what the run it was taken from gave.
+pub struct TrainState<E: Env> {
+    /// The training environment, under the step limit.
+    pub env: TimeLimit<E>,
+    /// The learner.
+    pub dqn: Dqn,
+    /// The replay memory (plain or hindsight).
+    pub memory: Memory<E::State>,
+    /// ε-greedy exploration's generator.
+    pub explore: seed::Rng,
+    /// The replay sampler's generator.
+    pub sampler: seed::Rng,
+    /// ε.
+    pub epsilon: f64,
+    /// (reward, steps) of the last episodes, for the averages.
+    pub window: VecDeque<(f64, u32)>,
+    /// Episodes done.
+    pub episodes: u64,
+    /// Environment steps done.
+    pub total_steps: u64,
+    /// Time spent inside updates.
+    pub update_time: Duration,
+    /// Wall time of the run before this process took it over (0 for a fresh run).
+    pub wall_before: Duration,
+    /// The last evaluation, if any.
+    pub last_evaluation: Option<EvaluationRecord>,
+    /// The critic at the end of the last episode whose weights were all finite: what a run that
+    /// diverges keeps. A copy per episode, into a buffer allocated once.
+    pub last_finite: Mlp,
+}
+
+/// A [`TrainState`] at an episode boundary, as a training-state checkpoint stores it (serde;
+/// borrowed from the live state when written, owned when read). At a boundary the hindsight
+/// memory holds no pending episode and the last finite critic is the online one, so neither is
+/// stored.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainSnapshot<'a> {
+    /// Episodes done.
+    pub episodes: u64,
+    /// Environment steps done.
+    pub total_steps: u64,
+    /// Gradient updates done.
+    pub updates: u64,
+    /// Time spent inside updates.
+    pub update_time: Duration,
+    /// Wall time of the run so far.
+    pub wall: Duration,
+    /// ε.
+    pub epsilon: f64,
+    /// The averaging window.
+    pub window: Cow<'a, VecDeque<(f64, u32)>>,
+    /// The online critic's parameters.
+    pub online: Cow<'a, [f32]>,
+    /// The target critic's parameters.
+    pub target: Cow<'a, [f32]>,
+    /// Adam's step count.
+    pub adam_steps: u64,
+    /// Adam's first moments.
+    pub adam_m: Cow<'a, [f32]>,
+    /// Adam's second moments.
+    pub adam_v: Cow<'a, [f32]>,
+    /// The exploration generator.
+    pub explore: Cow<'a, seed::Rng>,
+    /// The replay sampler's generator.
+    pub sampler: Cow<'a, seed::Rng>,
+    /// The hindsight goal generator.
+    pub hindsight: Cow<'a, seed::Rng>,
+    /// The environment's own generator (the next starts), if it has one.
+    pub env: Option<seed::Rng>,
+    /// The replay buffer: contents and write position.
+    pub replay: Cow<'a, ReplayBuffer>,
+    /// The last evaluation, if any.
+    pub last_evaluation: Option<EvaluationRecord>,
+}
+
+impl<E: GoalEnv> TrainState<E> {
+    /// The state a run of `config` on `env` starts from: fresh critics from the run seed's
+    /// init stream, an empty memory, every generator at the start of its named stream.
+    pub fn new(config: &TrainConfig, env: E) -> TrainState<E> {
+        let agent = &config.agent;
+        let (obs_len, n) = (env.obs_len(), env.num_actions());
+        let dqn = Dqn::new(
+            config.dqn_settings(obs_len, n),
+            agent.mini_batch_size,
+            &mut seed::stream(config.seed, Stream::Init),
+        );
+        let replay = ReplayBuffer::new(
+            agent.experience_buffer_length,
+            obs_len,
+            n,
+            agent.mask_invalid_actions,
+        );
+        let memory = Memory::new(
+            replay,
+            agent.hindsight,
+            seed::stream(config.seed, Stream::Hindsight),
+            obs_len,
+            n,
+            agent.mask_invalid_actions,
+        );
+        TrainState {
+            env: TimeLimit::new(env, config.training.max_steps_per_episode),
+            last_finite: dqn.online.clone(),
+            dqn,
+            memory,
+            explore: seed::stream(config.seed, Stream::Explore),
+            sampler: seed::stream(config.seed, Stream::Replay),
+            epsilon: agent.epsilon_greedy.epsilon,
+            window: VecDeque::new(),
+            episodes: 0,
+            total_steps: 0,
+            update_time: Duration::ZERO,
+            wall_before: Duration::ZERO,
+            last_evaluation: None,
+        }
+    }
+
+    /// The state `snapshot` was taken of, for a run of `config` on `env`; an error naming the
+    /// first part that does not fit the config (array lengths, the replay buffer's shape and
+    /// contents, the averaging window, a generator the environment lacks or misses).
+    pub fn restore(
+        config: &TrainConfig,
+        env: E,
+        snapshot: TrainSnapshot<'_>,
+    ) -> Result<TrainState<E>, CheckpointError> {
+        let bad = |detail: String| CheckpointError::Mismatch {
+            path: "the training state".into(),
+            detail,
+        };
+        let mut state = TrainState::new(config, env);
+        let params = state.dqn.online.params.len();
+        for (name, got) in [
+            ("online critic", snapshot.online.len()),
+            ("target critic", snapshot.target.len()),
+            ("Adam first moments", snapshot.adam_m.len()),
+            ("Adam second moments", snapshot.adam_v.len()),
+        ] {
+            if got != params {
+                return Err(bad(format!(
+                    "the {name} has {got} parameters, expected {params} for layer sizes {:?}",
+                    state.dqn.online.sizes()
+                )));
+            }
+        }
+        if let Some(i) = snapshot.online.iter().position(|p| !p.is_finite()) {
+            return Err(bad(format!(
+                "online parameter {i} is {}, expected a finite weight",
+                snapshot.online[i]
+            )));
+        }
+        let agent = &config.agent;
+        let (obs_len, n) = (state.env.obs_len(), state.env.num_actions());
+        snapshot
+            .replay
+            .check(
+                agent.experience_buffer_length,
+                obs_len,
+                n,
+                agent.mask_invalid_actions,
+            )
+            .map_err(bad)?;
+        let window = config.training.score_averaging_window_length;
+        if snapshot.window.len() > window || snapshot.window.len() as u64 > snapshot.episodes {
+            return Err(bad(format!(
+                "the averaging window holds {} episodes, expected at most {} (the window \
+                 length {window}, and no more than the {} episodes done)",
+                snapshot.window.len(),
+                window.min(snapshot.episodes.min(usize::MAX as u64) as usize),
+                snapshot.episodes
+            )));
+        }
+        if snapshot.episodes > config.training.max_episodes {
+            return Err(bad(format!(
+                "it is after episode {}, beyond the config's max_episodes {}",
+                snapshot.episodes, config.training.max_episodes
+            )));
+        }
+        if !(0.0..=1.0).contains(&snapshot.epsilon) {
+            return Err(bad(format!("ε = {}, expected 0 to 1", snapshot.epsilon)));
+        }
+        match (state.env.generator(), snapshot.env) {
+            (Some(rng), Some(saved)) => *rng = saved,
+            (None, None) => {}
+            (has, _) => {
+                return Err(bad(format!(
+                    "it {} an environment generator, and the environment {}",
+                    if has.is_some() { "holds no" } else { "holds" },
+                    if has.is_some() { "has one" } else { "has none" }
+                )));
+            }
+        }
+        state.dqn.online.params.copy_from_slice(&snapshot.online);
+        state.dqn.target.params.copy_from_slice(&snapshot.target);
+        state.dqn.adam.t = snapshot.adam_steps;
+        state.dqn.adam.m.copy_from_slice(&snapshot.adam_m);
+        state.dqn.adam.v.copy_from_slice(&snapshot.adam_v);
+        state.dqn.updates = snapshot.updates;
+        state.last_finite.params.copy_from_slice(&snapshot.online);
+        state.memory.replay = snapshot.replay.into_owned();
+        state.memory.set_generator(snapshot.hindsight.into_owned());
+        state.explore = snapshot.explore.into_owned();
+        state.sampler = snapshot.sampler.into_owned();
+        state.epsilon = snapshot.epsilon;
+        state.window = snapshot.window.into_owned();
+        state.episodes = snapshot.episodes;
+        state.total_steps = snapshot.total_steps;
+        state.update_time = snapshot.update_time;
+        state.wall_before = snapshot.wall;
+        state.last_evaluation = snapshot.last_evaluation;
+        Ok(state)
+    }
+
+    /// The state at this episode boundary, borrowed, with `wall` the run's wall time so far.
+    pub fn snapshot(&mut self, wall: Duration) -> TrainSnapshot<'_> {
+        debug_assert!(self.memory.between_episodes());
+        let env = self.env.generator().cloned();
+        TrainSnapshot {
+            episodes: self.episodes,
+            total_steps: self.total_steps,
+            updates: self.dqn.updates,
+            update_time: self.update_time,
+            wall,
+            epsilon: self.epsilon,
+            window: Cow::Borrowed(&self.window),
+            online: Cow::Borrowed(&self.dqn.online.params),
+            target: Cow::Borrowed(&self.dqn.target.params),
+            adam_steps: self.dqn.adam.t,
+            adam_m: Cow::Borrowed(&self.dqn.adam.m),
+            adam_v: Cow::Borrowed(&self.dqn.adam.v),
+            explore: Cow::Borrowed(&self.explore),
+            sampler: Cow::Borrowed(&self.sampler),
+            hindsight: Cow::Borrowed(self.memory.generator()),
+            env,
+            replay: Cow::Borrowed(&self.memory.replay),
+            last_evaluation: self.last_evaluation.clone(),
+        }
+    }
 }
 
 /// Trains a DQN agent on the task `config` describes (PickPlace or bit-flip), telling `on` of
@@ -174,79 +427,79 @@ pub fn train<Err: From<ConfigError>>(
     match config.env.kind {
         EnvKind::PickPlace => {
             let env = config.env.pick_place()?;
-            train_env(config, env, stop, on)
+            train_env(config, TrainState::new(config, env), stop, on)
         }
         EnvKind::BitFlip => {
             let env = BitFlip::new(config.env.bits).expect("validated bit count");
-            train_env(config, env, stop, on)
+            train_env(config, TrainState::new(config, env), stop, on)
         }
     }
 }
 
-/// The training loop, for any goal environment.
+/// Continues the run of `config` whose state at an episode boundary is `snapshot` (see
+/// [`Event::Boundary`]), up to `config.training.max_episodes`: the episodes, evaluations, saves
+/// and agent are those the run would have gone on to without the break.
+pub fn resume<Err: From<ConfigError> + From<CheckpointError>>(
+    config: &TrainConfig,
+    snapshot: TrainSnapshot<'_>,
+    stop: &StopFlag,
+    on: impl FnMut(Event<'_>) -> Result<(), Err>,
+) -> Result<TrainOutcome, Err> {
+    config.validate()?;
+    match config.env.kind {
+        EnvKind::PickPlace => {
+            let env = config.env.pick_place()?;
+            let state = TrainState::restore(config, env, snapshot)?;
+            train_env(config, state, stop, on)
+        }
+        EnvKind::BitFlip => {
+            let env = BitFlip::new(config.env.bits).expect("validated bit count");
+            let state = TrainState::restore(config, env, snapshot)?;
+            train_env(config, state, stop, on)
+        }
+    }
+}
+
+/// The training loop, for any goal environment, from state `s` (fresh or restored) to the end.
 pub fn train_env<E: GoalEnv + Clone, Err>(
     config: &TrainConfig,
-    env: E,
+    mut s: TrainState<E>,
     stop_flag: &StopFlag,
     mut on: impl FnMut(Event<'_>) -> Result<(), Err>,
 ) -> Result<TrainOutcome, Err> {
     let (agent, opts) = (&config.agent, &config.training);
     let (mask, batch_size) = (agent.mask_invalid_actions, agent.mini_batch_size);
-    let (obs_len, n) = (env.obs_len(), env.num_actions());
-    // `evaluate` enforces the step limit itself.
-    let mut eval_env = env.clone();
-    let mut env = TimeLimit::new(env, opts.max_steps_per_episode);
-    let mut dqn = Dqn::new(
-        config.dqn_settings(obs_len, n),
-        batch_size,
-        &mut seed::stream(config.seed, Stream::Init),
-    );
-    let replay = ReplayBuffer::new(agent.experience_buffer_length, obs_len, n, mask);
-    let mut memory = Memory::new(
-        replay,
-        agent.hindsight,
-        seed::stream(config.seed, Stream::Hindsight),
-        obs_len,
-        n,
-        mask,
-    );
-    let (mut explore, mut sampler) = (
-        seed::stream(config.seed, Stream::Explore),
-        seed::stream(config.seed, Stream::Replay),
-    );
+    let (obs_len, n) = (s.env.obs_len(), s.env.num_actions());
+    // `evaluate` enforces the step limit itself, and reseeds every episode.
+    let mut eval_env = s.env.env.clone();
     let first_start = seed::stream(config.seed, Stream::Env).next_u64();
     let (mut obs, mut valid, mut q) = (vec![0.0f32; obs_len], vec![true; n], vec![0.0f32; n]);
     let mut batch = Batch::default();
-    let mut epsilon = agent.epsilon_greedy.epsilon;
-    let mut window: VecDeque<(f64, u32)> = VecDeque::new();
-    let (mut total_steps, mut update_time, started) = (0u64, Duration::ZERO, Instant::now());
-    let (mut last_evaluation, mut stop, mut episodes) = (None, StopReason::MaxEpisodes, 0);
+    let started = Instant::now();
+    let mut stop = StopReason::MaxEpisodes;
 
-    // The critic at the end of the last episode whose weights were all finite: what a run that
-    // diverges keeps. A copy per episode, into a buffer allocated once.
-    let mut last_finite = dqn.online.clone();
-    'episodes: for episode in 1..=opts.max_episodes {
-        let mut state = env.reset((episode == 1).then_some(first_start));
+    'episodes: for episode in s.episodes + 1..=opts.max_episodes {
+        let mut state = s.env.reset((episode == 1).then_some(first_start));
         let (mut reward, mut steps, mut loss_sum, mut losses) = (0.0f64, 0u32, 0.0f32, 0u32);
         let mut q0 = None;
         let success = loop {
             if mask {
-                env.valid_actions(&state, &mut valid);
+                s.env.valid_actions(&state, &mut valid);
             }
             let valid_only = mask.then_some(&valid[..]);
-            let exploring = explore.random::<f64>() < epsilon;
+            let exploring = s.explore.random::<f64>() < s.epsilon;
             // The critic runs only when its answer is used: the greedy action, or Q0.
             if !exploring || q0.is_none() {
-                env.encode(&state, &mut obs);
-                dqn.q_values(&obs, &mut q);
+                s.env.encode(&state, &mut obs);
+                s.dqn.q_values(&obs, &mut q);
                 q0.get_or_insert(q[greedy_index(&q, valid_only)]);
             }
             let action = if exploring {
-                random_index(&mut explore, n, valid_only)
+                random_index(&mut s.explore, n, valid_only)
             } else {
                 greedy_index(&q, valid_only)
             };
-            let step = env.step(action);
+            let step = s.env.step(action);
             let t = StateTransition {
                 state,
                 action,
@@ -254,12 +507,14 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
                 reward: step.reward,
                 terminated: step.terminated,
             };
-            memory.record(&env.env, t);
-            if memory.replay.len() >= batch_size {
-                memory.replay.sample(batch_size, &mut sampler, &mut batch);
+            s.memory.record(&s.env.env, t);
+            if s.memory.replay.len() >= batch_size {
+                s.memory
+                    .replay
+                    .sample(batch_size, &mut s.sampler, &mut batch);
                 let t = Instant::now();
-                let loss = dqn.update(&batch).loss;
-                update_time += t.elapsed();
+                let loss = s.dqn.update(&batch).loss;
+                s.update_time += t.elapsed();
                 if !loss.is_finite() {
                     stop = StopReason::Diverged {
                         episode,
@@ -271,51 +526,56 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
                 loss_sum += loss;
                 losses += 1;
             }
-            if epsilon > agent.epsilon_greedy.epsilon_min {
-                epsilon *= 1.0 - agent.epsilon_greedy.epsilon_decay;
+            if s.epsilon > agent.epsilon_greedy.epsilon_min {
+                s.epsilon *= 1.0 - agent.epsilon_greedy.epsilon_decay;
             }
-            (reward, steps, total_steps, state) =
-                (reward + step.reward, steps + 1, total_steps + 1, step.state);
+            (reward, steps, s.total_steps, state) = (
+                reward + step.reward,
+                steps + 1,
+                s.total_steps + 1,
+                step.state,
+            );
             if step.terminated || step.truncated {
                 break step.terminated;
             }
         };
-        memory.end_episode(&env.env);
-        if let Some(i) = dqn.online.params.iter().position(|p| !p.is_finite()) {
+        s.memory.end_episode(&s.env.env);
+        let params = &s.dqn.online.params;
+        if let Some(i) = params.iter().position(|p| !p.is_finite()) {
             stop = StopReason::Diverged {
                 episode,
                 step: 0,
-                detail: format!("weight {i} is {}", dqn.online.params[i]),
+                detail: format!("weight {i} is {}", params[i]),
             };
             break;
         }
-        last_finite.params.copy_from_slice(&dqn.online.params);
-        episodes = episode;
-        if window.len() == opts.score_averaging_window_length {
-            window.pop_front();
+        s.last_finite.params.copy_from_slice(params);
+        s.episodes = episode;
+        if s.window.len() == opts.score_averaging_window_length {
+            s.window.pop_front();
         }
-        window.push_back((reward, steps));
-        let w = window.len() as f64;
+        s.window.push_back((reward, steps));
+        let w = s.window.len() as f64;
         let record = EpisodeRecord {
             episode,
             reward,
             steps,
             success,
-            total_steps,
+            total_steps: s.total_steps,
             q0: q0.unwrap_or(f32::NAN),
-            epsilon,
-            average_reward: window.iter().map(|e| e.0).sum::<f64>() / w,
-            average_steps: window.iter().map(|e| e.1 as f64).sum::<f64>() / w,
+            epsilon: s.epsilon,
+            average_reward: s.window.iter().map(|e| e.0).sum::<f64>() / w,
+            average_steps: s.window.iter().map(|e| e.1 as f64).sum::<f64>() / w,
             mean_loss: if losses > 0 {
                 loss_sum / losses as f32
             } else {
                 f32::NAN
             },
-            wall_seconds: started.elapsed().as_secs_f64(),
+            wall_seconds: (s.wall_before + started.elapsed()).as_secs_f64(),
         };
         on(Event::Episode {
             record: &record,
-            agent: &dqn.online,
+            agent: &s.dqn.online,
         })?;
 
         let mut evaluated = None;
@@ -324,7 +584,7 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
             .as_ref()
             .filter(|ev| episode % ev.evaluation_frequency == 0)
         {
-            let mut greedy = Greedy::new(&dqn.online, mask);
+            let mut greedy = Greedy::new(&s.dqn.online, mask);
             let summary = evaluate(
                 &mut eval_env,
                 &mut greedy,
@@ -332,49 +592,55 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
                 opts.max_steps_per_episode,
             );
             let statistic = summary.statistic(ev.evaluation_statistic_type);
-            let rec = evaluation_record(episode, total_steps, &summary, statistic);
+            let rec = evaluation_record(episode, s.total_steps, &summary, statistic);
             on(Event::Evaluation {
                 record: &rec,
-                agent: &dqn.online,
+                agent: &s.dqn.online,
             })?;
             evaluated = Some(rec.clone());
-            last_evaluation = Some(rec);
+            s.last_evaluation = Some(rec);
         }
         if let Some(value) = criterion_value(opts.save_agent_criteria, &record, evaluated.as_ref())
             && value >= opts.save_agent_value
         {
             on(Event::SaveAgent {
                 episode,
-                agent: &dqn.online,
+                agent: &s.dqn.online,
             })?;
         }
-        if let Some(value) =
-            criterion_value(opts.stop_training_criteria, &record, evaluated.as_ref())
-            && value >= opts.stop_training_value
-        {
-            stop = StopReason::Criterion {
-                criterion: opts.stop_training_criteria,
-                value,
+        let stopping =
+            match criterion_value(opts.stop_training_criteria, &record, evaluated.as_ref()) {
+                Some(value) if value >= opts.stop_training_value => Some(StopReason::Criterion {
+                    criterion: opts.stop_training_criteria,
+                    value,
+                }),
+                _ if episode == opts.max_episodes => Some(StopReason::MaxEpisodes),
+                _ if stop_flag.is_requested() => Some(StopReason::Interrupted),
+                _ => None,
             };
-            break;
-        }
-        if stop_flag.is_requested() && episode < opts.max_episodes {
-            stop = StopReason::Interrupted;
+        let wall = s.wall_before + started.elapsed();
+        on(Event::Boundary {
+            state: &s.snapshot(wall),
+            stopping: stopping.as_ref(),
+        })?;
+        if let Some(reason) = stopping {
+            stop = reason;
             break;
         }
     }
+    let wall = s.wall_before + started.elapsed();
     let agent = match stop {
-        StopReason::Diverged { .. } => last_finite,
-        _ => dqn.online,
+        StopReason::Diverged { .. } => s.last_finite,
+        _ => s.dqn.online,
     };
     Ok(TrainOutcome {
-        episodes,
-        total_steps,
+        episodes: s.episodes,
+        total_steps: s.total_steps,
         stop,
-        last_evaluation,
-        update_time,
-        updates: dqn.updates,
-        wall: started.elapsed(),
+        last_evaluation: s.last_evaluation,
+        update_time: s.update_time,
+        updates: s.dqn.updates,
+        wall,
         agent,
     })
 }
@@ -462,17 +728,30 @@ mod tests {
             ..Default::default()
         });
         let (mut episodes, mut evals, mut saves) = (0, Vec::new(), Vec::new());
+        let mut boundaries = Vec::new();
         let out = train::<ConfigError>(&c, &StopFlag::new(), |e| {
             match e {
                 Event::Episode { .. } => episodes += 1,
                 Event::Evaluation { record, .. } => evals.push(record.episode),
                 Event::SaveAgent { episode, .. } => saves.push(episode),
+                Event::Boundary { state, stopping } => {
+                    boundaries.push((state.episodes, stopping.cloned()))
+                }
             }
             Ok(())
         })
         .unwrap();
         assert_eq!(out.episodes, 7);
         assert_eq!(episodes, 7);
+        // One boundary per episode, the last one saying why training stops there.
+        assert_eq!(boundaries.len(), 7);
+        assert!(
+            boundaries[..6]
+                .iter()
+                .zip(1..)
+                .all(|(b, k)| *b == (k, None))
+        );
+        assert_eq!(boundaries[6], (7, Some(out.stop.clone())));
         assert_eq!(evals, [3, 6]);
         assert_eq!(saves, [6, 7]);
         assert_eq!(
@@ -506,6 +785,126 @@ mod tests {
         assert_eq!(out.episodes, episode - 1);
         assert_eq!(rows.len() as u64, episode - 1);
         assert!(out.agent.params.iter().all(|p| p.is_finite()));
+    }
+
+    /// Everything a run tells its observer but wall times, as text, and the last boundary's
+    /// state, round-tripped through its file encoding (postcard).
+    fn records_and_last_state(
+        config: &TrainConfig,
+        from: Option<TrainSnapshot<'static>>,
+    ) -> (Vec<String>, TrainSnapshot<'static>, Vec<f32>) {
+        let (mut lines, mut last) = (Vec::new(), None);
+        let mut on = |e: Event<'_>| {
+            match e {
+                Event::Episode { record, agent } => lines.push(format!(
+                    "{:?} {:?}",
+                    EpisodeRecord {
+                        wall_seconds: 0.0,
+                        ..record.clone()
+                    },
+                    agent.params.iter().map(|p| p.to_bits()).sum::<u32>()
+                )),
+                Event::Evaluation { record, .. } => lines.push(format!("{record:?}")),
+                Event::SaveAgent { episode, .. } => lines.push(format!("save {episode}")),
+                Event::Boundary { state, stopping } => {
+                    let bytes = postcard::to_allocvec(state).unwrap();
+                    last = Some(postcard::from_bytes::<TrainSnapshot<'static>>(&bytes).unwrap());
+                    if let Some(reason) = stopping {
+                        lines.push(format!("stop {reason:?}"));
+                    }
+                }
+            }
+            Ok::<(), CheckpointError>(())
+        };
+        let out = match from {
+            None => train::<ConfigError>(config, &StopFlag::new(), |e| {
+                on(e).map_err(|e| ConfigError::Parse(e.to_string()))
+            })
+            .unwrap(),
+            Some(snapshot) => resume::<anyhow::Error>(config, snapshot, &StopFlag::new(), |e| {
+                on(e).map_err(anyhow::Error::from)
+            })
+            .unwrap(),
+        };
+        (lines, last.unwrap(), out.agent.params)
+    }
+
+    /// Training N episodes, taking the state at their end and training on from it to M gives
+    /// the records, the state and the agent of training M straight: for a plain memory with
+    /// masking (fast-1obj), hindsight replay (lesson-1obj-her: its goal generator, the window
+    /// still filling) and the bit-flip task (its own environment generator).
+    #[test]
+    fn resuming_from_a_boundary_state_gives_the_straight_run() {
+        let mut her = TrainConfig::preset("lesson-1obj-her").unwrap();
+        her.training.max_episodes = 24;
+        let mut bits = TrainConfig::preset("bit-flip-her").unwrap();
+        bits.env.bits = 5;
+        bits.training.max_steps_per_episode = 5;
+        bits.training.max_episodes = 30;
+        bits.evaluator.as_mut().unwrap().evaluation_frequency = 7;
+        let mut plain = small_config();
+        plain.training.stop_training_criteria = Criterion::None;
+        plain.training.save_agent_criteria = Criterion::EpisodeCount;
+        plain.training.save_agent_value = 9.0;
+        for (config, n) in [(plain, 11), (her, 9), (bits, 13)] {
+            let (straight, straight_state, straight_agent) = records_and_last_state(&config, None);
+            let mut first = config.clone();
+            first.training.max_episodes = n;
+            let (head, state, _) = records_and_last_state(&first, None);
+            assert_eq!(state.episodes, n);
+            let (tail, resumed_state, resumed_agent) = records_and_last_state(&config, Some(state));
+            // The first part's last line is its own stop (max-episodes); the straight run did not stop.
+            assert_eq!(head.last().unwrap(), "stop MaxEpisodes");
+            let joined: Vec<String> = head[..head.len() - 1]
+                .iter()
+                .chain(&tail)
+                .cloned()
+                .collect();
+            assert_eq!(joined, straight, "{}", config.name);
+            assert_eq!(resumed_agent, straight_agent);
+            let timeless = |s: TrainSnapshot<'static>| TrainSnapshot {
+                update_time: Duration::ZERO,
+                wall: Duration::ZERO,
+                ..s
+            };
+            assert!(timeless(resumed_state) == timeless(straight_state));
+        }
+    }
+
+    /// A state that does not fit the config is refused with the part named, before training.
+    #[test]
+    fn a_state_of_another_config_is_refused() {
+        let config = small_config();
+        let mut short = config.clone();
+        short.training.max_episodes = 3;
+        let (_, state, _) = records_and_last_state(&short, None);
+        let mut wider = config.clone();
+        wider.agent.hidden = vec![32, 64];
+        let e = resume::<anyhow::Error>(&wider, state.clone(), &StopFlag::new(), |_| Ok(()))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("the online critic has") && e.contains("expected"),
+            "{e}"
+        );
+        let mut bigger = config.clone();
+        bigger.agent.experience_buffer_length += 1;
+        let e = resume::<anyhow::Error>(&bigger, state.clone(), &StopFlag::new(), |_| Ok(()))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("replay buffer of (capacity"), "{e}");
+        let mut nan = state.clone();
+        nan.online.to_mut()[5] = f32::NAN;
+        let e = resume::<anyhow::Error>(&config, nan, &StopFlag::new(), |_| Ok(()))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("online parameter 5 is NaN"), "{e}");
+        let mut few = config.clone();
+        few.training.max_episodes = 2;
+        let e = resume::<anyhow::Error>(&few, state, &StopFlag::new(), |_| Ok(()))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("beyond the config's max_episodes 2"), "{e}");
     }
 
     #[test]

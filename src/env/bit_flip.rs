@@ -114,6 +114,10 @@ impl Env for BitFlip {
             out[n + i] = ((state.goal >> i) & 1) as f32;
         }
     }
+
+    fn generator(&mut self) -> Option<&mut seed::Rng> {
+        Some(&mut self.rng)
+    }
 }
 
 impl GoalEnv for BitFlip {

@@ -91,6 +91,13 @@ pub trait Env {
 
     /// Writes the network observation of `state` into `out` (length `obs_len()`).
     fn encode(&self, state: &Self::State, out: &mut [f32]);
+
+    /// The environment's own random generator, from which resets without a seed and noise
+    /// draw: what a training checkpoint saves and restores so that a resumed run sees the same
+    /// episodes. `None` (the default) for an environment without one.
+    fn generator(&mut self) -> Option<&mut crate::seed::Rng> {
+        None
+    }
 }
 
 /// The goal view hindsight replay needs (MATLAB's `GoalConditionInfo` plus the reward and
@@ -182,6 +189,9 @@ impl<E: Env> Env for TimeLimit<E> {
     }
     fn encode(&self, state: &Self::State, out: &mut [f32]) {
         self.env.encode(state, out)
+    }
+    fn generator(&mut self) -> Option<&mut crate::seed::Rng> {
+        self.env.generator()
     }
 }
 

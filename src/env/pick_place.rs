@@ -894,6 +894,10 @@ impl Env for PickPlace {
     fn encode(&self, state: &State, out: &mut [f32]) {
         self.encoding.encode(self.task, state, out)
     }
+
+    fn generator(&mut self) -> Option<&mut seed::Rng> {
+        Some(&mut self.rng)
+    }
 }
 
 /// The lesson's goal condition `{{1,[3..2+N],1,[3+N..2+2N]}}`: achieved goal = `objects_pos`,

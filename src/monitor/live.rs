@@ -74,7 +74,7 @@ impl Observer for LiveRun {
                 }
                 self.feed.on_evaluation(record, frames);
             }
-            Event::SaveAgent { .. } => {}
+            Event::SaveAgent { .. } | Event::Boundary { .. } => {}
         }
         Ok(())
     }

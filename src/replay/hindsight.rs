@@ -149,6 +149,23 @@ impl<S: Copy> Memory<S> {
         }
     }
 
+    /// The generator hindsight goals are drawn from (a training checkpoint saves it).
+    pub fn generator(&self) -> &seed::Rng {
+        &self.rng
+    }
+
+    /// Replaces the generator hindsight goals are drawn from (a resumed run restores it).
+    pub fn set_generator(&mut self, rng: seed::Rng) {
+        self.rng = rng;
+    }
+
+    /// Whether no transition of an episode is waiting for the episode's end: true between
+    /// episodes, where a checkpoint is taken (so the replay buffer and the generator are the
+    /// whole memory).
+    pub fn between_episodes(&self) -> bool {
+        self.episode.is_empty()
+    }
+
     /// Records one transition of the current episode.
     pub fn record<E: GoalEnv<State = S>>(&mut self, env: &E, t: StateTransition<S>) {
         match self.hindsight {

@@ -5,6 +5,7 @@
 pub mod hindsight;
 
 use rand::Rng as _;
+use serde::{Deserialize, Serialize};
 
 use crate::seed;
 
@@ -56,8 +57,10 @@ impl Batch {
     }
 }
 
-/// The ring buffer: once full, each push overwrites the oldest transition.
-#[derive(Clone, Debug)]
+/// The ring buffer: once full, each push overwrites the oldest transition. It serialises whole
+/// (contents and write position) for a training checkpoint; [`ReplayBuffer::check`] verifies a
+/// deserialised one.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ReplayBuffer {
     capacity: usize,
     obs_len: usize,
@@ -114,6 +117,68 @@ impl ReplayBuffer {
     /// Most transitions held at once.
     pub fn capacity(&self) -> usize {
         self.capacity
+    }
+
+    /// Checks that a buffer read from a checkpoint is one [`ReplayBuffer::new`] would make with
+    /// these arguments and pushes of actions below `num_actions` could fill: its fields, the
+    /// lengths of its arrays, its count and write position. An error names the first problem.
+    pub fn check(
+        &self,
+        capacity: usize,
+        obs_len: usize,
+        num_actions: usize,
+        keep_masks: bool,
+    ) -> Result<(), String> {
+        let shape = (
+            self.capacity,
+            self.obs_len,
+            self.num_actions,
+            self.keep_masks,
+        );
+        if shape != (capacity, obs_len, num_actions, keep_masks) {
+            return Err(format!(
+                "replay buffer of (capacity, observation length, actions, masks) {shape:?}, \
+                 expected {:?}",
+                (capacity, obs_len, num_actions, keep_masks)
+            ));
+        }
+        let masks = if keep_masks {
+            capacity * num_actions
+        } else {
+            0
+        };
+        for (name, got, expected) in [
+            ("observations", self.obs.len(), capacity * obs_len),
+            ("next observations", self.next_obs.len(), capacity * obs_len),
+            ("actions", self.actions.len(), capacity),
+            ("rewards", self.rewards.len(), capacity),
+            ("termination flags", self.terminated.len(), capacity),
+            ("valid-action flags", self.next_valid.len(), masks),
+        ] {
+            if got != expected {
+                return Err(format!(
+                    "replay buffer holds {got} {name}, expected {expected}"
+                ));
+            }
+        }
+        if self.len > capacity
+            || self.head >= capacity
+            || (self.len < capacity && self.head != self.len)
+        {
+            return Err(format!(
+                "replay buffer count {} and write position {} do not fit its capacity {capacity}",
+                self.len, self.head
+            ));
+        }
+        if let Some(a) = self.actions[..self.len]
+            .iter()
+            .find(|&&a| a as usize >= num_actions)
+        {
+            return Err(format!(
+                "replay buffer holds action index {a}, expected below {num_actions}"
+            ));
+        }
+        Ok(())
     }
 
     /// Stores `t`, overwriting the oldest transition when full.

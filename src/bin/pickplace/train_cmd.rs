@@ -15,7 +15,7 @@ use pickplace_rl::session::{self, Progress, ProgressMode, RunOptions, RunReport,
 use pickplace_rl::train::{StopFlag, StopReason};
 
 #[derive(Args)]
-#[command(group(clap::ArgGroup::new("source").required(true).args(["preset", "config"])))]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["preset", "config", "resume"])))]
 pub struct TrainArgs {
     /// A named preset (configs/presets/<name>.toml, built in).
     #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(preset_names()))]
@@ -27,12 +27,23 @@ pub struct TrainArgs {
     /// Print the resolved config (after --seed and --episodes) as TOML and exit without training.
     #[arg(long)]
     print_config: bool,
+    /// Continue the run in this folder from its training state (written every few seconds, at
+    /// the end and on an interrupt), to the same results as had it never stopped. With
+    /// --episodes N, train on to N episodes in all (N above those done). Its config is the
+    /// folder's: --seed, --preset and --config are refused.
+    #[arg(long, value_name = "RUN", conflicts_with_all = ["seed", "out", "force"])]
+    resume: Option<PathBuf>,
     /// Override the run seed (0..=9223372036854775807: it is written to config.toml).
     #[arg(long, value_parser = clap::value_parser!(u64).range(0..=i64::MAX as u64))]
     seed: Option<u64>,
-    /// Override training.max_episodes.
+    /// Override training.max_episodes (with --resume: the new total).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=i64::MAX as u64))]
     episodes: Option<u64>,
+    /// Seconds between writes of the training state (`training-state.bin`, for --resume): it
+    /// is written at the first episode end this long after the last write, never sooner than
+    /// 10 × the time the last write took, and at the end and on an interrupt.
+    #[arg(long, default_value_t = 2.0, value_name = "SECONDS", value_parser = parse_seconds)]
+    state_every: f64,
     /// Run folder [default: runs/<name>, or runs/<name>-2, -3, … when that exists]. A folder
     /// that already holds a run is refused unless --force.
     #[arg(long)]
@@ -80,7 +91,31 @@ pub fn load_config(preset: Option<&str>, file: Option<&PathBuf>) -> Result<Train
     })
 }
 
+/// A number of seconds: finite, 0 to one day.
+fn parse_seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(s) if (0.0..=86_400.0).contains(&s) => Ok(s),
+        _ => Err(format!(
+            "{text:?} is not a number of seconds from 0 to 86400"
+        )),
+    }
+}
+
+/// The progress display the flags ask for.
+fn progress_mode(args: &TrainArgs, config: &TrainConfig) -> ProgressMode {
+    if args.quiet {
+        ProgressMode::Quiet
+    } else if config.training.verbose || args.verbose {
+        ProgressMode::Verbose
+    } else {
+        ProgressMode::Bar
+    }
+}
+
 pub fn run(args: TrainArgs) -> Result<()> {
+    if let Some(root) = &args.resume {
+        return resume(root, &args);
+    }
     let mut config = load_config(args.preset.as_deref(), args.config.as_ref())?;
     if let Some(seed) = args.seed {
         config.seed = seed;
@@ -98,17 +133,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
         Some(out) => prepare_out(out, args.force, args.config.as_deref())?,
         None => fresh_sibling(&PathBuf::from("runs").join(&config.name)),
     };
-    let options = RunOptions {
-        holdout: args.holdout as usize,
-        ..RunOptions::new(root)
-    };
-    let mode = if args.quiet {
-        ProgressMode::Quiet
-    } else if config.training.verbose {
-        ProgressMode::Verbose
-    } else {
-        ProgressMode::Bar
-    };
+    let options = run_options(&args, root);
+    let mode = progress_mode(&args, &config);
     stop_on_signals(&options.stop)?;
     let mut progress = Progress::new(&config, mode);
     let report = if args.monitor {
@@ -125,7 +151,57 @@ pub fn run(args: TrainArgs) -> Result<()> {
     } else {
         session::run(&config, &options, &mut [&mut progress])?
     };
-    print_summary(&report)?;
+    finish(&report)
+}
+
+/// The run options the flags ask for, into `root`.
+fn run_options(args: &TrainArgs, root: PathBuf) -> RunOptions {
+    RunOptions {
+        holdout: args.holdout as usize,
+        state_every: Duration::from_secs_f64(args.state_every),
+        keep_state: true,
+        ..RunOptions::new(root)
+    }
+}
+
+/// `train --resume RUN [--episodes N]`.
+fn resume(root: &Path, args: &TrainArgs) -> Result<()> {
+    if args.print_config {
+        bail!(
+            "--print-config does not apply with --resume: the run's config is {}/config.toml",
+            root.display()
+        );
+    }
+    let from = session::Resume::open(root, args.episodes)?;
+    let config = from.config.clone();
+    eprintln!(
+        "resumed {} from episode {} (training on to episode {})",
+        root.display(),
+        from.done,
+        config.training.max_episodes
+    );
+    let options = run_options(args, root.to_path_buf());
+    stop_on_signals(&options.stop)?;
+    let mut progress = Progress::new(&config, progress_mode(args, &config));
+    let report = if args.monitor {
+        let monitor = Monitor::start(MonitorOptions {
+            port: args.port,
+            stop: options.stop.clone(),
+        })?;
+        eprintln!("monitor: {}", monitor.url());
+        let mut live = LiveRun::new(&monitor, &config, &options.root);
+        let report = session::resume(from, &options, &mut [&mut progress, &mut live]);
+        monitor.close(Duration::from_secs(2));
+        report?
+    } else {
+        session::resume(from, &options, &mut [&mut progress])?
+    };
+    finish(&report)
+}
+
+/// Prints the summary; a run that diverged or was interrupted is an error of its kind.
+fn finish(report: &RunReport) -> Result<()> {
+    print_summary(report)?;
     if let StopReason::Diverged {
         episode,
         step,
@@ -148,8 +224,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if report.outcome.stop == StopReason::Interrupted {
         return Err(crate::Interrupted {
             saved: format!(
-                "the agent after episode {} and the run's CSVs and summary are in {}",
+                "the agent after episode {} and the run's CSVs, summary and training state are \
+                 in {}; continue with `pickplace train --resume {}`",
                 report.outcome.episodes,
+                report.root.display(),
                 report.root.display()
             ),
         }
