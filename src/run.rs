@@ -819,7 +819,7 @@ impl RunLock {
                     let text = fs::read_to_string(&path).unwrap_or_default();
                     let holder = text.trim().parse::<u32>().ok();
                     match holder {
-                        Some(pid) if pid != std::process::id() && process_alive(pid) => {
+                        Some(pid) if pid == std::process::id() || process_alive(pid) => {
                             anyhow::bail!(
                                 "{} is being written by process {pid} (its lock {} says so): \
                                  wait for it to end, or stop it first",
@@ -1118,6 +1118,79 @@ mod tests {
             e.contains("format 9") && e.contains("use a newer build"),
             "{e}"
         );
+        fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// Temporary files and folders of interrupted writes are removed from the run folder and
+    /// its agent folders; nothing else is.
+    #[test]
+    fn leftovers_of_interrupted_writes_are_cleaned() {
+        let dir = tmp("leftovers");
+        for d in [
+            "agent",
+            "saved/.episode-000004.Xy12ab.tmp",
+            "saved/episode-000002",
+        ] {
+            fs::create_dir_all(dir.join(d)).unwrap();
+        }
+        let leftovers = [
+            ".episodes.csv.a1B2c3.tmp",
+            "agent/.agent.safetensors.Qw3rty.tmp",
+            "saved/.episode-000004.Xy12ab.tmp/agent.json",
+        ];
+        let kept = [
+            "episodes.csv",
+            ".hidden",
+            "notes.tmp",
+            "agent/agent.safetensors",
+            "saved/episode-000002/agent.json",
+        ];
+        for f in leftovers.iter().chain(&kept) {
+            fs::write(dir.join(f), b"x").unwrap();
+        }
+        let removed = clean_leftovers(&dir).unwrap();
+        assert_eq!(
+            removed,
+            [
+                dir.join(".episodes.csv.a1B2c3.tmp"),
+                dir.join("agent/.agent.safetensors.Qw3rty.tmp"),
+                dir.join("saved/.episode-000004.Xy12ab.tmp"),
+            ]
+        );
+        for f in kept {
+            assert!(dir.join(f).is_file(), "{f} was removed");
+        }
+        assert!(!dir.join("saved/.episode-000004.Xy12ab.tmp").exists());
+        assert!(clean_leftovers(&dir).unwrap().is_empty());
+        fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// One writer per run folder: a live holder (this process) is refused with its id named; a
+    /// lock left by a process that has ended is taken over with a note; dropping releases it.
+    #[test]
+    fn a_run_folder_has_one_writer() {
+        let dir = tmp("lock");
+        let (lock, note) = RunLock::acquire(&dir).unwrap();
+        assert!(note.is_none());
+        let e = RunLock::acquire(&dir).unwrap_err().to_string();
+        assert!(
+            e.contains(&format!("being written by process {}", std::process::id())),
+            "{e}"
+        );
+        drop(lock);
+        assert!(!dir.join(LOCK_FILE).exists());
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let dead = child.id();
+        child.wait().unwrap();
+        fs::write(dir.join(LOCK_FILE), format!("{dead}\n")).unwrap();
+        let (_lock, note) = RunLock::acquire(&dir).unwrap();
+        let note = note.expect("a note on the stale lock");
+        assert!(note.contains(&format!("pid {dead}")), "{note}");
+        assert_eq!(
+            fs::read_to_string(dir.join(LOCK_FILE)).unwrap().trim(),
+            std::process::id().to_string()
+        );
+        drop(_lock);
         fs::remove_dir_all(dir).unwrap();
     }
 

@@ -166,7 +166,10 @@ fn bad_configs_and_checkpoints_exit_2_naming_the_problem() {
             vec!["train", "--preset", "nope"],
             "invalid value 'nope' for '--preset <PRESET>'\n  [possible values: lesson-1obj-dqn, lesson-1obj-her",
         ),
-        (vec!["train"], "<--preset <PRESET>|--config <CONFIG>>"),
+        (
+            vec!["train"],
+            "<--preset <PRESET>|--config <CONFIG>|--resume <RUN>>",
+        ),
         (
             vec!["eval", "--agent", garbage.to_str().unwrap()],
             "not a valid agent checkpoint",

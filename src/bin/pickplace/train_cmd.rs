@@ -285,6 +285,8 @@ fn prepare_out(out: &Path, force: bool, config: Option<&Path>) -> Result<PathBuf
             );
         }
     }
+    // Never clear a folder another process is writing.
+    let _lock = pickplace_rl::run::RunLock::acquire(out)?;
     fs::remove_dir_all(out).with_context(|| format!("clearing {}", out.display()))?;
     Ok(out.to_path_buf())
 }
