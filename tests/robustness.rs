@@ -708,11 +708,17 @@ enum LoadOutcome {
     SilentAcceptance,
 }
 
-/// `bytes` corrupted by corruption number `k` (bit flips, overwrites, truncation, appended
-/// bytes, a digit or a letter of the text changed).
-fn corrupt(bytes: &[u8], rng: &mut seed::Rng) -> (Vec<u8>, String) {
+/// `bytes` corrupted by one of: bit flips, overwrites, truncation, appended bytes, a digit or a
+/// letter changed — of the metadata (`text`: its byte range, an agent's safetensors header) or
+/// anywhere.
+fn corrupt(bytes: &[u8], text: std::ops::Range<usize>, rng: &mut seed::Rng) -> (Vec<u8>, String) {
     let mut b = bytes.to_vec();
     let at = rng.random_range(0..b.len());
+    let text = if rng.random_bool(0.7) {
+        text
+    } else {
+        0..b.len()
+    };
     match rng.random_range(0..7) {
         0 => {
             b[at] ^= 1 << rng.random_range(0..8);
@@ -741,7 +747,7 @@ fn corrupt(bytes: &[u8], rng: &mut seed::Rng) -> (Vec<u8>, String) {
         }
         5 => {
             // A digit of the text (the metadata of an agent) changed.
-            let digits: Vec<usize> = (0..b.len()).filter(|&i| b[i].is_ascii_digit()).collect();
+            let digits: Vec<usize> = text.clone().filter(|&i| b[i].is_ascii_digit()).collect();
             if digits.is_empty() {
                 b[at] ^= 0x20;
                 return (b, format!("byte {at} case"));
@@ -752,7 +758,8 @@ fn corrupt(bytes: &[u8], rng: &mut seed::Rng) -> (Vec<u8>, String) {
         }
         _ => {
             // A letter of the text changed (a field name, a config value).
-            let letters: Vec<usize> = (0..b.len())
+            let letters: Vec<usize> = text
+                .clone()
                 .filter(|&i| b[i].is_ascii_lowercase())
                 .collect();
             if letters.is_empty() {
@@ -776,7 +783,13 @@ fn try_checkpoint(goods: &[Good], seed: u64, k: u64, dir: &Path) -> (LoadOutcome
     } else {
         &good.state_bytes
     };
-    let (bytes, what) = corrupt(original, &mut rng);
+    // An agent's metadata is its safetensors header (an 8-byte length, then JSON).
+    let header = if agent {
+        8..8 + u64::from_le_bytes(original[..8].try_into().unwrap()) as usize
+    } else {
+        0..original.len()
+    };
+    let (bytes, what) = corrupt(original, header, &mut rng);
     let what = format!("{} {what}", if agent { "agent" } else { "state" });
     let path = dir.join(if agent {
         "agent.safetensors"
