@@ -455,7 +455,10 @@ mod tests {
         let own = masking_learner(false, 1).update(&batch(vec![0.25])).loss;
         assert!((own - 0.5 * (0.25f32 * 5.0).powi(2)).abs() < 1e-6, "{own}");
         let plain = masking_learner(false, 1).update(&batch(vec![])).loss;
-        assert!((plain - 0.5 * (0.99f32 * 5.0).powi(2)).abs() < 1e-4, "{plain}");
+        assert!(
+            (plain - 0.5 * (0.99f32 * 5.0).powi(2)).abs() < 1e-4,
+            "{plain}"
+        );
     }
 
     /// The linear critic of the masking tests: Q(x) = W x + b with W = [1, 5]ᵀ, b = 0, so
