@@ -8,7 +8,14 @@ cli, python).
 - :class:`PickPlaceVectorEnv`: a native batched vector env (also
   ``gymnasium.make_vec("pickplace_rl/PickPlace-v0", num_envs=n,
   vectorization_mode="vector_entry_point")``);
-- :func:`plan`: the exact optimal planner.
+- :func:`plan`: the exact optimal planner;
+- :func:`train`: the Rust trainer in-process, into the same run folder as ``pickplace train``
+  (:func:`resolve_config`, :func:`presets` for its configs);
+- :func:`load_agent`: a trained agent's greedy ``act`` and ``q_values``;
+- :mod:`pickplace_rl.sweep`: Ray Tune sweeps over seeds and a grid (``pip install "./python[ray]"``).
+
+Actions are Gymnasium indices everywhere in Python but :attr:`Plan.actions`: index a is the
+lesson's action a + 1.
 """
 
 from __future__ import annotations
@@ -16,20 +23,29 @@ from __future__ import annotations
 import gymnasium
 
 from ._pickplace import MAX_LOCATIONS, MAX_OBJECTS, __version__
+from .agent import Agent, load_agent
 from .env import PickPlaceEnv
 from .goal_env import PickPlaceGoalEnv
 from .planning import Plan, plan
+from .training import RunSummary, config_toml, presets, resolve_config, train
 from .vector import PickPlaceVectorEnv
 
 __all__ = [
+    "Agent",
     "MAX_LOCATIONS",
     "MAX_OBJECTS",
     "Plan",
     "PickPlaceEnv",
     "PickPlaceGoalEnv",
     "PickPlaceVectorEnv",
+    "RunSummary",
     "__version__",
+    "config_toml",
+    "load_agent",
     "plan",
+    "presets",
+    "resolve_config",
+    "train",
 ]
 
 if "pickplace_rl/PickPlace-v0" not in gymnasium.registry:

@@ -2,14 +2,15 @@
 //! report → cli, python) — the PyO3 binding `pickplace_rl._pickplace` the Python package wraps:
 //! one environment (plain or goal-conditioned), a batch of environments stepped in one call into
 //! caller-owned numpy buffers with the GIL released, the batched pure reward hindsight
-//! relabelling needs, and the optimal planner.
+//! relabelling needs, the optimal planner, the trainer in-process (`training`) and trained
+//! agents (`agent`).
 //!
 //! Every argument from Python is validated before the library sees it, so a bad value is a
 //! `ValueError` naming it and never a panic. Actions are Gymnasium indices here (`index =
 //! lesson action − 1`, as inside the crate); positions stay the lesson's (1-based, 0 = carried).
 
 use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, ndarray};
-use pyo3::exceptions::{PyOverflowError, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyOverflowError, PyRuntimeError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -20,9 +21,11 @@ use pickplace_rl::env::{Encoding, Env, PickPlace, RewardKind, TimeLimit};
 use pickplace_rl::plan::{Objective, Planner};
 use pickplace_rl::report::frame::render_frame;
 
-fn value_error(e: impl std::fmt::Display) -> PyErr {
-    PyValueError::new_err(e.to_string())
-}
+mod agent;
+mod convert;
+mod training;
+
+use convert::value_error;
 
 /// The checked settings shared by every environment of this module.
 #[derive(Clone, Copy, Debug)]
@@ -718,6 +721,11 @@ fn _pickplace(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<VecCore>()?;
     m.add_function(wrap_pyfunction!(compute_rewards, m)?)?;
     m.add_function(wrap_pyfunction!(plan, m)?)?;
+    m.add_class::<agent::AgentCore>()?;
+    m.add_function(wrap_pyfunction!(training::train, m)?)?;
+    m.add_function(wrap_pyfunction!(training::resolve_config, m)?)?;
+    m.add_function(wrap_pyfunction!(training::config_toml, m)?)?;
+    m.add_function(wrap_pyfunction!(training::presets, m)?)?;
     m.add("MAX_OBJECTS", MAX_OBJECTS)?;
     m.add("MAX_LOCATIONS", MAX_LOCATIONS)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

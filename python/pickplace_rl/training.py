@@ -1,0 +1,170 @@
+"""python › training: the Rust trainer in-process — :func:`train` writes the same run folder as
+``pickplace train`` (``config.toml``, ``episodes.csv``, ``evaluations.csv``, ``agent/``,
+``agent-final/``, plots, ``summary.json``) with the GIL released while it trains, and returns
+``summary.json`` as a dict; :func:`resolve_config` gives a preset's (or a dict's) resolved config
+as the nested dict of its TOML file."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any, Callable, Mapping, Optional, Union
+
+from ._args import int_arg
+from ._pickplace import config_toml as _config_toml
+from ._pickplace import presets as _presets
+from ._pickplace import resolve_config as _resolve_config
+from ._pickplace import train as _train
+
+PathLike = Union[str, "Path"]
+#: What :func:`train` calls after every evaluation: one ``evaluations.csv`` row as a dict
+#: (``episode``, ``total_steps``, ``statistic``, ``mean_reward``, ``success_rate``,
+#: ``mean_steps``). Returning ``False`` stops training at the end of the episode under way.
+Callback = Callable[[dict], Any]
+
+
+class RunSummary(dict):
+    """``summary.json`` of a finished run, as a dict equal to ``json.load`` of the file, with
+    the run folder as :attr:`run_dir`."""
+
+    run_dir: Path
+
+    def __init__(self, summary: Mapping[str, Any], run_dir: Path):
+        super().__init__(summary)
+        self.run_dir = run_dir
+
+    def __repr__(self) -> str:
+        return f"RunSummary(run_dir={str(self.run_dir)!r}, {dict.__repr__(self)})"
+
+
+def presets() -> list[str]:
+    """The names of the built-in presets (``configs/presets/<name>.toml``)."""
+    return list(_presets())
+
+
+def _config_dict(config: Optional[Mapping[str, Any]]) -> Optional[dict]:
+    if config is None:
+        return None
+    if not isinstance(config, Mapping):
+        raise TypeError(f"config must be a dict of the TOML file's structure, got {config!r}")
+    return dict(config)
+
+
+def _optional_int(name: str, value: Any) -> Optional[int]:
+    return None if value is None else int_arg(name, value)
+
+
+def resolve_config(
+    preset: Optional[str] = None,
+    config: Optional[Mapping[str, Any]] = None,
+    *,
+    seed: Optional[int] = None,
+    episodes: Optional[int] = None,
+) -> dict:
+    """The resolved config of ``preset`` or of the nested dict ``config`` (the TOML file's
+    structure: ``{"env": {"objects": 1, ...}, "agent": {"optimizer": {...}}, ...}``; a key
+    whose value is ``None`` is left out), with ``seed`` and ``episodes``
+    (``training.max_episodes``) overridden when given — every field, defaults included, as
+    ``pickplace train --print-config`` shows it. A bad name or value raises ``ValueError``
+    naming it."""
+    return _resolve_config(
+        preset,
+        _config_dict(config),
+        _optional_int("seed", seed),
+        _optional_int("episodes", episodes),
+    )
+
+
+def config_toml(
+    preset: Optional[str] = None,
+    config: Optional[Mapping[str, Any]] = None,
+    *,
+    seed: Optional[int] = None,
+    episodes: Optional[int] = None,
+) -> str:
+    """:func:`resolve_config` as the TOML text a run folder's ``config.toml`` holds."""
+    return _config_toml(
+        preset,
+        _config_dict(config),
+        _optional_int("seed", seed),
+        _optional_int("episodes", episodes),
+    )
+
+
+def _holds_run(folder: Path) -> bool:
+    return (folder / "config.toml").is_file() and (folder / "episodes.csv").is_file()
+
+
+def _fresh_sibling(base: Path) -> Path:
+    """``base``, or the first of ``base-2``, ``base-3``, … that does not exist (as the CLI)."""
+    if not base.exists():
+        return base
+    k = 2
+    while base.with_name(f"{base.name}-{k}").exists():
+        k += 1
+    return base.with_name(f"{base.name}-{k}")
+
+
+def _prepare_out(out: Optional[PathLike], name: str, force: bool) -> Path:
+    """The run folder, as ``pickplace train --out`` takes it: a new or empty folder as it is;
+    one holding a run refused unless ``force`` (which clears it); anything else refused. No
+    ``out``: ``runs/<name>`` (or ``-2``, ``-3``, …) under the working directory."""
+    if out is None:
+        return _fresh_sibling(Path("runs") / name)
+    folder = Path(out)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"out = {str(folder)!r} is a file: expected a new or empty folder")
+    if not folder.exists() or not any(folder.iterdir()):
+        return folder
+    if not _holds_run(folder):
+        raise ValueError(
+            f"out = {str(folder)!r}: the folder is not empty and holds no run; give a new or "
+            "empty folder"
+        )
+    if not force:
+        raise ValueError(
+            f"out = {str(folder)!r} already holds a run; give another folder, or force=True "
+            "to clear it and train anew"
+        )
+    shutil.rmtree(folder)
+    return folder
+
+
+def train(
+    preset: Optional[str] = None,
+    config: Optional[Mapping[str, Any]] = None,
+    *,
+    seed: Optional[int] = None,
+    episodes: Optional[int] = None,
+    out: Optional[PathLike] = None,
+    force: bool = False,
+    holdout: int = 1000,
+    callback: Optional[Callback] = None,
+) -> RunSummary:
+    """Trains the Rust DQN / HER agent of ``preset`` or of the nested dict ``config`` (see
+    :func:`resolve_config`; ``seed`` and ``episodes`` override the run seed and
+    ``training.max_episodes``) in this process, exactly as ``pickplace train`` does: the same
+    records for the same config, into the same run folder — ``out`` (a new or empty folder; one
+    holding a run only with ``force=True``, which clears it), by default ``runs/<name>``. Then
+    ``holdout`` greedy episodes on held-out starts (0: none).
+
+    The GIL is released while training, so other Python threads run. ``callback(record)``, if
+    given, is called after every evaluation with its ``evaluations.csv`` row as a dict;
+    returning ``False`` stops training at the end of the episode under way (the run ends as
+    ``interrupted``). If it raises, or Ctrl-C raises ``KeyboardInterrupt``, training stops the
+    same way, the run folder is completed, and the exception is raised again.
+
+    Returns ``summary.json`` as a dict (:class:`RunSummary`, with the folder as ``run_dir``).
+    A bad preset, field or value raises ``ValueError`` naming it; a run that diverged returns
+    normally, its ``summary["stop"]["kind"]`` is ``"diverged"``.
+    """
+    seed = _optional_int("seed", seed)
+    episodes = _optional_int("episodes", episodes)
+    holdout = int_arg("holdout", holdout)
+    config = _config_dict(config)
+    if callback is not None and not callable(callback):
+        raise TypeError(f"callback must be callable, got {callback!r}")
+    name = _resolve_config(preset, config, seed, episodes)["name"]
+    root = _prepare_out(out, name, bool(force))
+    summary = _train(str(root), preset, config, seed, episodes, holdout, callback)
+    return RunSummary(summary, root)

@@ -1,0 +1,286 @@
+//! python › agent: a trained agent from its checkpoint (`agent/`, `agent-final/`, a run folder
+//! or an `agent.safetensors`), acting greedily as `pickplace eval` does: Q-values of the
+//! crate's own network, the valid-action mask when the agent's config masks, the first best
+//! action on ties. Observations are what the Python environments give; actions are Gymnasium
+//! indices (index a is the lesson's action a + 1).
+
+use std::path::PathBuf;
+
+use numpy::{PyArray1, PyArray2, PyReadonlyArray2};
+use pyo3::prelude::*;
+
+use pickplace_rl::config::EnvKind;
+use pickplace_rl::env::bit_flip::Bits;
+use pickplace_rl::env::{BitFlip, Encoding, Env, PickPlace, State, Task};
+use pickplace_rl::policy::greedy_index;
+use pickplace_rl::run::Agent;
+
+use crate::convert::{checkpoint_error, value_error};
+use crate::training::to_dict;
+
+/// The environment an agent acts in, for encoding observations and masking actions.
+#[derive(Clone)]
+enum World {
+    PickPlace(PickPlace),
+    BitFlip(BitFlip),
+}
+
+/// A loaded agent (the Python class `pickplace_rl.Agent` wraps it).
+#[pyclass(module = "pickplace_rl._pickplace", frozen)]
+pub struct AgentCore {
+    agent: Agent,
+    world: World,
+    path: PathBuf,
+}
+
+/// One observation row turned into the network's input and the valid actions.
+struct Row {
+    input: Vec<f32>,
+    valid: Vec<bool>,
+}
+
+impl AgentCore {
+    fn task(&self) -> Option<Task> {
+        match &self.world {
+            World::PickPlace(_) => self.agent.task().ok(),
+            World::BitFlip(_) => None,
+        }
+    }
+
+    /// Row `r` of the batch: for PickPlace agents the lesson's state vector (length 2 + 2N,
+    /// integers; the `"state"` observation) or, for one-hot agents, the one-hot encoding (the
+    /// `"one-hot"` observation); for bit-flip agents the bits then the goal, as 0/1.
+    fn row(&self, r: usize, values: &[f64]) -> PyResult<Row> {
+        let k = self.agent.net.outputs();
+        let mut input = vec![0.0f32; self.agent.net.inputs()];
+        let mut valid = vec![true; k];
+        match &self.world {
+            World::PickPlace(env) => {
+                let task = self.task().expect("a PickPlace agent has a task");
+                let state = self.state_of(task, r, values)?;
+                env.encode(&state, &mut input);
+                env.valid_actions(&state, &mut valid);
+            }
+            World::BitFlip(env) => {
+                let n = env.bits() as usize;
+                if values.len() != 2 * n {
+                    return Err(value_error(format!(
+                        "observation {r} has {} values, expected {} (the {n} bits, then the \
+                         goal)",
+                        values.len(),
+                        2 * n
+                    )));
+                }
+                let (mut bits, mut goal) = (0u64, 0u64);
+                for (i, &v) in values.iter().enumerate() {
+                    if v != 0.0 && v != 1.0 {
+                        return Err(value_error(format!(
+                            "observation {r}[{i}] = {v} is not a bit: expected 0 or 1"
+                        )));
+                    }
+                    let bit = (v as u64) << (i % n);
+                    if i < n { bits |= bit } else { goal |= bit }
+                }
+                let state = Bits { bits, goal };
+                env.encode(&state, &mut input);
+                env.valid_actions(&state, &mut valid);
+            }
+        }
+        Ok(Row { input, valid })
+    }
+
+    /// The state an observation row shows: a state vector, or a one-hot encoding decoded (and
+    /// checked by encoding it again).
+    fn state_of(&self, task: Task, r: usize, values: &[f64]) -> PyResult<State> {
+        let one_hot = self.agent.config.env.encoding == Encoding::OneHot;
+        let one_hot_len = Encoding::OneHot.len(task);
+        if values.len() == task.state_len() {
+            let mut v = Vec::with_capacity(values.len());
+            for (i, &x) in values.iter().enumerate() {
+                if x.fract() != 0.0 || !x.is_finite() {
+                    return Err(value_error(format!(
+                        "observation {r}[{i}] = {x} is not an integer: a state vector holds \
+                         positions"
+                    )));
+                }
+                v.push(x as i64);
+            }
+            return task
+                .state_from_slice(&v)
+                .map_err(|e| value_error(format!("observation {r}: {e}")));
+        }
+        if one_hot && values.len() == one_hot_len {
+            return decode_one_hot(task, values)
+                .ok_or_else(|| {
+                    value_error(format!(
+                        "observation {r} is not a one-hot encoding of a state of {} objects on \
+                         {} locations",
+                        task.objects(),
+                        task.locations()
+                    ))
+                })
+                .and_then(|v| {
+                    task.state_from_slice(&v)
+                        .map_err(|e| value_error(format!("observation {r}: {e}")))
+                });
+        }
+        let expected = if one_hot {
+            format!(
+                "{} (the state vector) or {one_hot_len} (its one-hot encoding)",
+                task.state_len()
+            )
+        } else {
+            format!("{} (the state vector)", task.state_len())
+        };
+        Err(value_error(format!(
+            "observation {r} has {} values, expected {expected}",
+            values.len()
+        )))
+    }
+
+    /// Q-values and valid actions of every row of `obs` (a 2-d float64 array).
+    fn batch(&self, obs: &PyReadonlyArray2<'_, f64>) -> PyResult<(Vec<f32>, Vec<Vec<bool>>)> {
+        let obs = obs.as_array();
+        let k = self.agent.net.outputs();
+        let mut q = vec![0.0f32; obs.nrows() * k];
+        let mut valid = Vec::with_capacity(obs.nrows());
+        let mut scratch = [Vec::new(), Vec::new()];
+        for (r, values) in obs.rows().into_iter().enumerate() {
+            let values: Vec<f64> = values.iter().copied().collect();
+            let row = self.row(r, &values)?;
+            self.agent
+                .net
+                .forward_one(&row.input, &mut scratch, &mut q[r * k..(r + 1) * k]);
+            valid.push(row.valid);
+        }
+        Ok((q, valid))
+    }
+}
+
+/// The lesson's state vector from its one-hot encoding (`Encoding::OneHot`), or `None` unless
+/// every field has exactly one slot set to 1 and the rest 0.
+fn decode_one_hot(task: Task, values: &[f64]) -> Option<Vec<i64>> {
+    let (n, m) = (task.objects(), task.locations());
+    let one = |slots: &[f64]| -> Option<i64> {
+        let mut found = None;
+        for (i, &v) in slots.iter().enumerate() {
+            match v {
+                1.0 if found.is_none() => found = Some(i as i64),
+                0.0 => {}
+                _ => return None,
+            }
+        }
+        found
+    };
+    let mut v = vec![0i64; task.state_len()];
+    v[0] = one(&values[..m])? + 1;
+    let mut base = m;
+    v[1] = one(&values[base..base + n + 1])?;
+    base += n + 1;
+    for i in 0..n {
+        v[2 + i] = one(&values[base..base + m + 1])?;
+        base += m + 1;
+    }
+    for i in 0..n {
+        v[2 + n + i] = one(&values[base..base + m])? + 1;
+        base += m;
+    }
+    Some(v)
+}
+
+#[pymethods]
+impl AgentCore {
+    /// Loads the agent of `path`: an `agent.safetensors`, a folder holding one (`agent/`,
+    /// `agent-final/`, `saved/episode-<k>/`) or a run folder (its `agent/`).
+    #[new]
+    fn new(path: PathBuf) -> PyResult<AgentCore> {
+        let agent = Agent::load(&path).map_err(checkpoint_error)?;
+        let world = match agent.config.env.kind {
+            EnvKind::PickPlace => World::PickPlace(agent.pick_place().map_err(checkpoint_error)?),
+            EnvKind::BitFlip => World::BitFlip(
+                BitFlip::new(agent.config.env.bits)
+                    .ok_or_else(|| value_error("the agent's bit count is out of range"))?,
+            ),
+        };
+        Ok(AgentCore { agent, world, path })
+    }
+
+    /// Q(obs, ·) for every row of `obs`, as a (rows, actions) float32 array.
+    fn q_values<'py>(
+        &self,
+        py: Python<'py>,
+        obs: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let rows = obs.as_array().nrows();
+        let (q, _) = self.batch(&obs)?;
+        let k = self.agent.net.outputs();
+        let array =
+            numpy::ndarray::Array2::from_shape_vec((rows, k), q).expect("rows × actions values");
+        Ok(PyArray2::from_owned_array(py, array))
+    }
+
+    /// The greedy action (a Gymnasium index) of every row of `obs`: among the valid actions
+    /// when `mask` is true, among all when false.
+    fn act<'py>(
+        &self,
+        py: Python<'py>,
+        obs: PyReadonlyArray2<'py, f64>,
+        mask: bool,
+    ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        let (q, valid) = self.batch(&obs)?;
+        let k = self.agent.net.outputs();
+        let actions: Vec<i64> = valid
+            .iter()
+            .enumerate()
+            .map(|(r, v)| greedy_index(&q[r * k..(r + 1) * k], mask.then_some(&v[..])) as i64)
+            .collect();
+        Ok(PyArray1::from_vec(py, actions))
+    }
+
+    /// The valid-action mask of every row of `obs` (rows, actions).
+    fn action_masks<'py>(
+        &self,
+        py: Python<'py>,
+        obs: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<bool>>> {
+        let rows = obs.as_array().nrows();
+        let (_, valid) = self.batch(&obs)?;
+        let k = self.agent.net.outputs();
+        let array = numpy::ndarray::Array2::from_shape_vec(
+            (rows, k),
+            valid.into_iter().flatten().collect(),
+        )
+        .expect("rows × actions values");
+        Ok(PyArray2::from_owned_array(py, array))
+    }
+
+    /// Whether the agent's config masks invalid actions (`agent.mask_invalid_actions`).
+    #[getter]
+    fn mask_invalid_actions(&self) -> bool {
+        self.agent.mask_invalid_actions()
+    }
+
+    /// Layer widths: observation length, hidden…, actions.
+    #[getter]
+    fn sizes(&self) -> Vec<usize> {
+        self.agent.net.sizes().to_vec()
+    }
+
+    /// The training episode after which it was saved.
+    #[getter]
+    fn episode(&self) -> u64 {
+        self.agent.meta.episode
+    }
+
+    /// The run's resolved config, as a nested dict.
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        to_dict(py, &self.agent.config)
+    }
+
+    /// The path it was loaded from, as given.
+    #[getter]
+    fn path(&self) -> PathBuf {
+        self.path.clone()
+    }
+}

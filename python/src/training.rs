@@ -1,0 +1,211 @@
+//! python › training: the Rust trainer in-process — a config from a preset or a nested dict
+//! (checked by the crate's own validation), one run through `session::run` into the same run
+//! folder as `pickplace train`, with the GIL released while it trains. A Python callback sees
+//! every evaluation; it, or Ctrl-C, stops the run at the next episode boundary through the
+//! run's `StopFlag`, so the folder is always complete.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use pyo3::prelude::*;
+use pyo3::types::{PyBool, PyDict};
+use serde::Deserialize as _;
+
+use pickplace_rl::config::{TrainConfig, preset_names};
+use pickplace_rl::session::{self, Observer, RunOptions};
+use pickplace_rl::train::{Event, StopFlag};
+
+use crate::convert::{from_json, from_toml, run_error, table, value_error};
+
+/// How often Python's signal handlers run while training (Ctrl-C raises `KeyboardInterrupt`
+/// in them): at the first episode end this long after the last check.
+const SIGNAL_CHECK: Duration = Duration::from_millis(100);
+
+/// The largest held-out evaluation, as the CLI's `--holdout`.
+const MAX_HOLDOUT: i64 = 10_000_000;
+
+/// The config of a preset or of a nested dict (`config`, the TOML file's structure), with the
+/// seed and episode count overridden when given, validated.
+pub fn resolve(
+    preset: Option<&str>,
+    config: Option<&Bound<'_, PyDict>>,
+    seed: Option<i64>,
+    episodes: Option<i64>,
+) -> PyResult<TrainConfig> {
+    let mut resolved = match (preset, config) {
+        (Some(_), Some(_)) => {
+            return Err(value_error(
+                "give preset or config, not both (a preset's resolved config is \
+                 pickplace_rl.resolve_config(preset=...), a dict to edit and pass as config)",
+            ));
+        }
+        (None, None) => {
+            return Err(value_error(format!(
+                "give preset (one of {}) or config (a dict of the TOML file's structure)",
+                preset_names().join(", ")
+            )));
+        }
+        (Some(name), None) => TrainConfig::preset(name).map_err(value_error)?,
+        (None, Some(dict)) => {
+            let table = table(dict, "")?;
+            TrainConfig::deserialize(toml::Value::Table(table)).map_err(|e| {
+                let e = e.to_string().trim().replace('\n', " ");
+                value_error(format!("cannot parse the config: {e}"))
+            })?
+        }
+    };
+    if let Some(seed) = seed {
+        if seed < 0 {
+            return Err(value_error(format!(
+                "seed = {seed} is invalid: expected 0..={}",
+                i64::MAX
+            )));
+        }
+        resolved.seed = seed as u64;
+    }
+    if let Some(episodes) = episodes {
+        if episodes < 1 {
+            return Err(value_error(format!(
+                "episodes = {episodes} is invalid: expected a positive count"
+            )));
+        }
+        resolved.training.max_episodes = episodes as u64;
+    }
+    resolved.validate().map_err(value_error)?;
+    Ok(resolved)
+}
+
+/// The resolved config as the nested dict of its TOML file.
+pub fn to_dict<'py>(py: Python<'py>, config: &TrainConfig) -> PyResult<Bound<'py, PyAny>> {
+    let value = toml::Value::try_from(config).map_err(value_error)?;
+    from_toml(py, &value)
+}
+
+/// The resolved config of a preset or a dict, as a nested dict (every field, defaults
+/// included).
+#[pyfunction]
+#[pyo3(signature = (preset=None, config=None, seed=None, episodes=None))]
+pub fn resolve_config<'py>(
+    py: Python<'py>,
+    preset: Option<&str>,
+    config: Option<&Bound<'py, PyDict>>,
+    seed: Option<i64>,
+    episodes: Option<i64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    to_dict(py, &resolve(preset, config, seed, episodes)?)
+}
+
+/// The resolved config as the TOML text of a run folder's `config.toml`.
+#[pyfunction]
+#[pyo3(signature = (preset=None, config=None, seed=None, episodes=None))]
+pub fn config_toml(
+    preset: Option<&str>,
+    config: Option<&Bound<'_, PyDict>>,
+    seed: Option<i64>,
+    episodes: Option<i64>,
+) -> PyResult<String> {
+    Ok(resolve(preset, config, seed, episodes)?.to_toml())
+}
+
+/// The names of the built-in presets.
+#[pyfunction]
+pub fn presets() -> Vec<&'static str> {
+    preset_names()
+}
+
+/// Watches a run for Python: the callback at every evaluation, Python's signal handlers every
+/// [`SIGNAL_CHECK`]; each under a re-acquired GIL. The first exception raised (by the callback
+/// or a handler) raises the stop flag and is kept to be raised again once the run has ended.
+struct PythonWatch {
+    callback: Option<Py<PyAny>>,
+    stop: StopFlag,
+    error: Option<PyErr>,
+    last_check: Instant,
+}
+
+impl PythonWatch {
+    fn fail(&mut self, e: PyErr) {
+        self.error.get_or_insert(e);
+        self.stop.request();
+    }
+}
+
+impl Observer for PythonWatch {
+    fn on_event(&mut self, event: &Event<'_>) -> anyhow::Result<()> {
+        if self.error.is_some() {
+            return Ok(());
+        }
+        let evaluation = match event {
+            Event::Evaluation { record, .. } if self.callback.is_some() => Some(*record),
+            _ if self.last_check.elapsed() >= SIGNAL_CHECK => None,
+            _ => return Ok(()),
+        };
+        self.last_check = Instant::now();
+        let outcome = Python::attach(|py| -> PyResult<bool> {
+            py.check_signals()?;
+            let (Some(record), Some(callback)) = (evaluation, &self.callback) else {
+                return Ok(true);
+            };
+            let value = serde_json::to_value(record).map_err(value_error)?;
+            let answer = callback.call1(py, (from_json(py, &value)?,))?;
+            // `False` (exactly) asks to stop, as a Stable-Baselines3 callback does.
+            Ok(!answer.bind(py).cast::<PyBool>().is_ok_and(|b| !b.is_true()))
+        });
+        match outcome {
+            Ok(true) => {}
+            Ok(false) => self.stop.request(),
+            Err(e) => self.fail(e),
+        }
+        Ok(())
+    }
+}
+
+/// Trains the resolved config into the run folder `out` (prepared by the caller: new or
+/// empty) with `holdout` held-out starts after training, calling `callback(record)` after every
+/// evaluation. Returns `summary.json` as a dict. An exception of the callback (or a
+/// `KeyboardInterrupt`) stops the run at the next episode boundary and is raised again once the
+/// run folder is complete.
+#[pyfunction]
+#[pyo3(signature = (out, preset=None, config=None, seed=None, episodes=None, holdout=1000, callback=None))]
+#[allow(clippy::too_many_arguments)]
+pub fn train<'py>(
+    py: Python<'py>,
+    out: PathBuf,
+    preset: Option<&str>,
+    config: Option<&Bound<'py, PyDict>>,
+    seed: Option<i64>,
+    episodes: Option<i64>,
+    holdout: i64,
+    callback: Option<Py<PyAny>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let config = resolve(preset, config, seed, episodes)?;
+    if !(0..=MAX_HOLDOUT).contains(&holdout) {
+        return Err(value_error(format!(
+            "holdout = {holdout} is invalid: expected 0..={MAX_HOLDOUT} held-out episodes"
+        )));
+    }
+    if let Some(cb) = &callback
+        && !cb.bind(py).is_callable()
+    {
+        return Err(pyo3::exceptions::PyTypeError::new_err(format!(
+            "callback must be callable (a function of one evaluation record), got {}",
+            cb.bind(py).repr()?
+        )));
+    }
+    let options = RunOptions {
+        holdout: holdout as usize,
+        ..RunOptions::new(out)
+    };
+    let mut watch = PythonWatch {
+        callback,
+        stop: options.stop.clone(),
+        error: None,
+        last_check: Instant::now(),
+    };
+    let report = py.detach(|| session::run(&config, &options, &mut [&mut watch]));
+    if let Some(e) = watch.error {
+        return Err(e);
+    }
+    let summary = serde_json::to_value(&report.map_err(run_error)?.summary).map_err(value_error)?;
+    from_json(py, &summary)
+}
