@@ -9,7 +9,9 @@
 # Creates the virtualenv .venv/ at the repository root with the machine's python3 if it is
 # missing (or $VENV, with $PYTHON), installs maturin, numpy, gymnasium and pytest into it,
 # builds the `pickplace` binary and the Python extension (sharing target/, so the library and
-# its dependencies compile once), installs the package, then runs both test suites.
+# its dependencies compile once), installs the package with its test and Ray extras
+# (safetensors; Ray Tune and Ray Client, whose wheels take about half a minute from a warm pip
+# cache), then runs both test suites.
 set -euo pipefail
 
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -32,19 +34,20 @@ PY=$VENV/bin/python
 step "cargo build --release"
 cargo build --release
 
-step "pip install ./python (maturin build of the extension)"
+step "pip install ./python[test,ray] (maturin build of the extension; Ray Tune)"
 # The extension's crate is not in the root's build (python/Cargo.toml has its own empty
 # [workspace]); CARGO_TARGET_DIR=target lets it reuse the library already compiled above.
 # The build backend (maturin, installed above) runs from the virtualenv's bin/. pip rebuilds
 # and reinstalls a local directory every time, so the installed package is always this tree's.
 PATH=$VENV/bin:$PATH CARGO_TARGET_DIR=$ROOT/target \
-    "$PY" -m pip install "${PIP_FLAGS[@]}" --no-build-isolation "./python[test]"
+    "$PY" -m pip install "${PIP_FLAGS[@]}" --no-build-isolation "./python[test,ray]"
 
 step "cargo test --release"
 cargo test --release
 
 step "pytest python/tests"
-"$PY" -m pytest -q python/tests
+# PICKPLACE_REQUIRE_RAY: the sweep tests run (Ray was installed above), never skip.
+PICKPLACE_REQUIRE_RAY=1 "$PY" -m pytest -q python/tests
 
 step "browser test of the training monitor (scripts/browser-test.sh)"
 bash scripts/browser-test.sh

@@ -27,7 +27,7 @@ from .agent import Agent, load_agent
 from .env import PickPlaceEnv
 from .goal_env import PickPlaceGoalEnv
 from .planning import Plan, plan
-from .training import RunSummary, config_toml, presets, resolve_config, train
+from .training import RunSummary, SeedTable, config_toml, presets, resolve_config, seed_table, train
 from .vector import PickPlaceVectorEnv
 
 __all__ = [
@@ -39,12 +39,14 @@ __all__ = [
     "PickPlaceGoalEnv",
     "PickPlaceVectorEnv",
     "RunSummary",
+    "SeedTable",
     "__version__",
     "config_toml",
     "load_agent",
     "plan",
     "presets",
     "resolve_config",
+    "seed_table",
     "train",
 ]
 

@@ -6,14 +6,17 @@ as the nested dict of its TOML file."""
 
 from __future__ import annotations
 
+import json
+import math
 import shutil
 from pathlib import Path
-from typing import Any, Callable, Mapping, Optional, Union
+from typing import Any, Callable, Iterable, Mapping, Optional, Union
 
 from ._args import int_arg
 from ._pickplace import config_toml as _config_toml
 from ._pickplace import presets as _presets
 from ._pickplace import resolve_config as _resolve_config
+from ._pickplace import seed_table as _seed_table
 from ._pickplace import train as _train
 
 PathLike = Union[str, "Path"]
@@ -54,22 +57,73 @@ def _optional_int(name: str, value: Any) -> Optional[int]:
     return None if value is None else int_arg(name, value)
 
 
+#: Dotted-key overrides: ``{"agent.optimizer.learn_rate": 5e-4}``, or ``"key=value"`` strings
+#: or ``(key, value)`` pairs.
+Overrides = Union[Mapping[str, Any], Iterable[Union[str, tuple]]]
+
+
+def toml_literal(value: Any) -> str:
+    """``value`` as the TOML text of an override: a string as it is (read as TOML as
+    ``pickplace experiment seeds --set`` reads it, a bare word that is no TOML value being a
+    string: ``"1e-3"`` is a float, ``"sparse"`` a string), bools, numbers and lists as TOML."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_literal(v) if not isinstance(v, str) else json.dumps(v) for v in value) + "]"
+    raise TypeError(f"override value {value!r} is a {type(value).__name__}: expected a str, bool, int, float or list")
+
+
+def override_pairs(overrides: Optional[Overrides]) -> list[tuple[str, str]]:
+    """``overrides`` as (dotted key, TOML text) pairs, in order."""
+    if overrides is None:
+        return []
+    if isinstance(overrides, str):
+        overrides = [overrides]
+    items = overrides.items() if isinstance(overrides, Mapping) else overrides
+    pairs = []
+    for item in items:
+        if isinstance(item, str):
+            key, sep, text = item.partition("=")
+            if not sep or not key.strip():
+                raise ValueError(f"override {item!r}: expected key=value, e.g. agent.optimizer.learn_rate=5e-4")
+            pairs.append((key.strip(), text.strip()))
+        else:
+            key, value = item
+            if not isinstance(key, str) or not key:
+                raise ValueError(f"override key {key!r}: expected a dotted key such as agent.optimizer.learn_rate")
+            pairs.append((key, toml_literal(value)))
+    return pairs
+
+
 def resolve_config(
     preset: Optional[str] = None,
     config: Optional[Mapping[str, Any]] = None,
     *,
+    overrides: Optional[Overrides] = None,
     seed: Optional[int] = None,
     episodes: Optional[int] = None,
 ) -> dict:
     """The resolved config of ``preset`` or of the nested dict ``config`` (the TOML file's
     structure: ``{"env": {"objects": 1, ...}, "agent": {"optimizer": {...}}, ...}``; a key
-    whose value is ``None`` is left out), with ``seed`` and ``episodes``
-    (``training.max_episodes``) overridden when given — every field, defaults included, as
+    whose value is ``None`` is left out), then the dotted-key ``overrides`` (as
+    ``pickplace experiment seeds --set``), then ``seed`` and ``episodes``
+    (``training.max_episodes``) when given — every field, defaults included, as
     ``pickplace train --print-config`` shows it. A bad name or value raises ``ValueError``
     naming it."""
     return _resolve_config(
         preset,
         _config_dict(config),
+        override_pairs(overrides),
         _optional_int("seed", seed),
         _optional_int("episodes", episodes),
     )
@@ -79,6 +133,7 @@ def config_toml(
     preset: Optional[str] = None,
     config: Optional[Mapping[str, Any]] = None,
     *,
+    overrides: Optional[Overrides] = None,
     seed: Optional[int] = None,
     episodes: Optional[int] = None,
 ) -> str:
@@ -86,6 +141,7 @@ def config_toml(
     return _config_toml(
         preset,
         _config_dict(config),
+        override_pairs(overrides),
         _optional_int("seed", seed),
         _optional_int("episodes", episodes),
     )
@@ -134,6 +190,7 @@ def train(
     preset: Optional[str] = None,
     config: Optional[Mapping[str, Any]] = None,
     *,
+    overrides: Optional[Overrides] = None,
     seed: Optional[int] = None,
     episodes: Optional[int] = None,
     out: Optional[PathLike] = None,
@@ -142,8 +199,8 @@ def train(
     callback: Optional[Callback] = None,
 ) -> RunSummary:
     """Trains the Rust DQN / HER agent of ``preset`` or of the nested dict ``config`` (see
-    :func:`resolve_config`; ``seed`` and ``episodes`` override the run seed and
-    ``training.max_episodes``) in this process, exactly as ``pickplace train`` does: the same
+    :func:`resolve_config`; ``overrides`` sets dotted keys, ``seed`` and ``episodes`` the run
+    seed and ``training.max_episodes``) in this process, exactly as ``pickplace train`` does: the same
     records for the same config, into the same run folder — ``out`` (a new or empty folder; one
     holding a run only with ``force=True``, which clears it), by default ``runs/<name>``. Then
     ``holdout`` greedy episodes on held-out starts (0: none).
@@ -162,9 +219,47 @@ def train(
     episodes = _optional_int("episodes", episodes)
     holdout = int_arg("holdout", holdout)
     config = _config_dict(config)
+    pairs = override_pairs(overrides)
     if callback is not None and not callable(callback):
         raise TypeError(f"callback must be callable, got {callback!r}")
-    name = _resolve_config(preset, config, seed, episodes)["name"]
+    name = _resolve_config(preset, config, pairs, seed, episodes)["name"]
     root = _prepare_out(out, name, bool(force))
-    summary = _train(str(root), preset, config, seed, episodes, holdout, callback)
+    summary = _train(str(root), preset, config, pairs, seed, episodes, holdout, callback)
     return RunSummary(summary, root)
+
+
+class SeedTable:
+    """The table ``pickplace experiment seeds`` ends with, built by the same Rust code
+    (``aggregate::SeedTable``) from run summaries: one row per run (sorted by seed), then the
+    mean, the IQM with its 95 % bootstrap interval, the min and the max over the runs."""
+
+    def __init__(self, markdown: str, table: dict):
+        #: The markdown table, as in ``results.md``.
+        self.markdown = markdown
+        #: Rows (``name``, ``seed``, ``success_rate``, ``mean_steps``, ``optimality_gap``,
+        #: ``env_steps``, ``episodes``, ``wall_seconds``, ``stop``), as in ``results.json``.
+        self.rows: list[dict] = table["rows"]
+        #: Per figure: ``metric``, ``n``, ``mean``, ``iqm``, ``iqm_interval``, ``min``, ``max``.
+        self.aggregates: list[dict] = table["aggregates"]
+        self._table = table
+
+    def to_dict(self) -> dict:
+        """The table as ``results.json`` holds it."""
+        return self._table
+
+    def __str__(self) -> str:
+        return self.markdown
+
+
+def seed_table(summaries: Iterable[Union[Mapping[str, Any], PathLike]]) -> SeedTable:
+    """The multi-seed table of ``summaries``: ``summary.json`` dicts (as :func:`train` returns
+    them), or run folders / ``summary.json`` paths to read them from."""
+    texts = []
+    for s in summaries:
+        if isinstance(s, Mapping):
+            texts.append(json.dumps(dict(s)))
+        else:
+            path = Path(s)
+            texts.append((path / "summary.json" if path.is_dir() else path).read_text())
+    markdown, table = _seed_table(texts)
+    return SeedTable(markdown, json.loads(table))

@@ -726,6 +726,7 @@ fn _pickplace(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(training::resolve_config, m)?)?;
     m.add_function(wrap_pyfunction!(training::config_toml, m)?)?;
     m.add_function(wrap_pyfunction!(training::presets, m)?)?;
+    m.add_function(wrap_pyfunction!(training::seed_table, m)?)?;
     m.add("MAX_OBJECTS", MAX_OBJECTS)?;
     m.add("MAX_LOCATIONS", MAX_LOCATIONS)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

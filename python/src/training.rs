@@ -11,6 +11,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict};
 use serde::Deserialize as _;
 
+use pickplace_rl::aggregate::SeedTable;
 use pickplace_rl::config::{TrainConfig, preset_names};
 use pickplace_rl::session::{self, Observer, RunOptions};
 use pickplace_rl::train::{Event, StopFlag};
@@ -24,11 +25,13 @@ const SIGNAL_CHECK: Duration = Duration::from_millis(100);
 /// The largest held-out evaluation, as the CLI's `--holdout`.
 const MAX_HOLDOUT: i64 = 10_000_000;
 
-/// The config of a preset or of a nested dict (`config`, the TOML file's structure), with the
-/// seed and episode count overridden when given, validated.
+/// The config of a preset or of a nested dict (`config`, the TOML file's structure), then its
+/// dotted-key `overrides` (`TrainConfig::with_overrides`, values read as TOML as `--set` reads
+/// them), then the seed and episode count when given; validated.
 pub fn resolve(
     preset: Option<&str>,
     config: Option<&Bound<'_, PyDict>>,
+    overrides: &[(String, String)],
     seed: Option<i64>,
     episodes: Option<i64>,
 ) -> PyResult<TrainConfig> {
@@ -54,6 +57,9 @@ pub fn resolve(
             })?
         }
     };
+    if !overrides.is_empty() {
+        resolved = resolved.with_overrides(overrides).map_err(value_error)?;
+    }
     if let Some(seed) = seed {
         if seed < 0 {
             return Err(value_error(format!(
@@ -84,27 +90,29 @@ pub fn to_dict<'py>(py: Python<'py>, config: &TrainConfig) -> PyResult<Bound<'py
 /// The resolved config of a preset or a dict, as a nested dict (every field, defaults
 /// included).
 #[pyfunction]
-#[pyo3(signature = (preset=None, config=None, seed=None, episodes=None))]
+#[pyo3(signature = (preset=None, config=None, overrides=Vec::new(), seed=None, episodes=None))]
 pub fn resolve_config<'py>(
     py: Python<'py>,
     preset: Option<&str>,
     config: Option<&Bound<'py, PyDict>>,
+    overrides: Vec<(String, String)>,
     seed: Option<i64>,
     episodes: Option<i64>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    to_dict(py, &resolve(preset, config, seed, episodes)?)
+    to_dict(py, &resolve(preset, config, &overrides, seed, episodes)?)
 }
 
 /// The resolved config as the TOML text of a run folder's `config.toml`.
 #[pyfunction]
-#[pyo3(signature = (preset=None, config=None, seed=None, episodes=None))]
+#[pyo3(signature = (preset=None, config=None, overrides=Vec::new(), seed=None, episodes=None))]
 pub fn config_toml(
     preset: Option<&str>,
     config: Option<&Bound<'_, PyDict>>,
+    overrides: Vec<(String, String)>,
     seed: Option<i64>,
     episodes: Option<i64>,
 ) -> PyResult<String> {
-    Ok(resolve(preset, config, seed, episodes)?.to_toml())
+    Ok(resolve(preset, config, &overrides, seed, episodes)?.to_toml())
 }
 
 /// The names of the built-in presets.
@@ -166,19 +174,20 @@ impl Observer for PythonWatch {
 /// `KeyboardInterrupt`) stops the run at the next episode boundary and is raised again once the
 /// run folder is complete.
 #[pyfunction]
-#[pyo3(signature = (out, preset=None, config=None, seed=None, episodes=None, holdout=1000, callback=None))]
+#[pyo3(signature = (out, preset=None, config=None, overrides=Vec::new(), seed=None, episodes=None, holdout=1000, callback=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn train<'py>(
     py: Python<'py>,
     out: PathBuf,
     preset: Option<&str>,
     config: Option<&Bound<'py, PyDict>>,
+    overrides: Vec<(String, String)>,
     seed: Option<i64>,
     episodes: Option<i64>,
     holdout: i64,
     callback: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let config = resolve(preset, config, seed, episodes)?;
+    let config = resolve(preset, config, &overrides, seed, episodes)?;
     if !(0..=MAX_HOLDOUT).contains(&holdout) {
         return Err(value_error(format!(
             "holdout = {holdout} is invalid: expected 0..={MAX_HOLDOUT} held-out episodes"
@@ -208,4 +217,21 @@ pub fn train<'py>(
     }
     let summary = serde_json::to_value(&report.map_err(run_error)?.summary).map_err(value_error)?;
     from_json(py, &summary)
+}
+
+/// The table `pickplace experiment seeds` ends with, from the runs' `summary.json` texts: its
+/// markdown (`SeedTable::markdown`) and the table as JSON (`results.json`: rows and aggregates).
+#[pyfunction]
+pub fn seed_table(summaries: Vec<String>) -> PyResult<(String, String)> {
+    let values = summaries
+        .iter()
+        .enumerate()
+        .map(|(i, text)| {
+            serde_json::from_str(text)
+                .map_err(|e| value_error(format!("summary {i} is not JSON: {e}")))
+        })
+        .collect::<PyResult<Vec<serde_json::Value>>>()?;
+    let table = SeedTable::from_summaries(&values).map_err(value_error)?;
+    let json = serde_json::to_string_pretty(&table).map_err(value_error)?;
+    Ok((table.markdown(), json))
 }
