@@ -58,6 +58,18 @@ def test_a_bad_sweep_is_refused_before_ray_starts(tmp_path, kwargs, message):
     assert not (tmp_path / "sweep").exists()
 
 
+def test_a_trial_reads_back_only_a_run_of_its_config_that_ran_to_its_end(tmp_path):
+    """What a restarted trial keeps: the run of exactly its config, not interrupted."""
+    config = pickplace_rl.resolve_config("fast-1obj", seed=2)
+    summary = pickplace_rl.train(config=config, out=tmp_path / "done", holdout=0)
+    assert sweep._finished(tmp_path / "done", config) == summary
+    other = pickplace_rl.resolve_config("fast-1obj", seed=3)
+    assert sweep._finished(tmp_path / "done", other) is None
+    pickplace_rl.train(config=config, out=tmp_path / "stopped", holdout=0, callback=lambda r: False)
+    assert sweep._finished(tmp_path / "stopped", config) is None
+    assert sweep._finished(tmp_path / "missing", config) is None
+
+
 # The sweeps themselves.
 
 if os.environ.get("PICKPLACE_REQUIRE_RAY"):  # scripts/test.sh: Ray is installed, never skip
