@@ -612,6 +612,22 @@ fn a_seed_experiment_aggregates_runs_and_skips_finished_ones() {
     assert!(again.status.success());
     assert_eq!(String::from_utf8_lossy(&again.stdout), table);
     assert!(String::from_utf8_lossy(&again.stderr).contains("finished before, read back"));
+    // A run cut short by an interrupt is not a finished one: it is trained again.
+    let summary = out.join("seed-1/summary.json");
+    let text = fs::read_to_string(&summary).unwrap();
+    fs::write(
+        &summary,
+        text.replace("\"max-episodes\"", "\"interrupted\"")
+            .replace("\"criterion\"", "\"interrupted\""),
+    )
+    .unwrap();
+    let third = pickplace(&args);
+    assert!(third.status.success());
+    let log = String::from_utf8_lossy(&third.stderr);
+    assert!(
+        log.contains("seed-0: finished before") && log.contains("seed-1: training seed 1"),
+        "{log}"
+    );
     let bad = pickplace(&[
         "experiment",
         "seeds",

@@ -10,7 +10,7 @@ use std::str::FromStr;
 use anyhow::{Context as _, Result, bail};
 use pickplace_rl::aggregate::SeedTable;
 use pickplace_rl::config::TrainConfig;
-use pickplace_rl::run::run_format;
+use pickplace_rl::run::{STATE_FILE, run_format};
 use pickplace_rl::session::{self, RunOptions};
 use serde_json::Value;
 
@@ -100,10 +100,22 @@ pub fn seed_runs(config: &TrainConfig, seeds: &[u64], out: &Path) -> Result<Seed
                 eprintln!("{}: finished before, read back", root.display());
                 summary
             }
+            None if same_config(&root, &config) && root.join(STATE_FILE).is_file() => {
+                // Killed or interrupted: continue it from its training state, to the same
+                // records as a run never stopped.
+                let from = session::Resume::open(&root, None)?;
+                eprintln!(
+                    "{}: resuming seed {seed} from episode {}",
+                    root.display(),
+                    from.done
+                );
+                let report = session::resume(from, &RunOptions::new(&root), &mut [])?;
+                serde_json::to_value(&report.summary)?
+            }
             None => {
                 if root.exists() {
-                    // An unfinished run of this experiment (or one of another config): only a
-                    // run folder is ever cleared.
+                    // An unfinished run without a training state, or a run of another config:
+                    // only a run folder is ever cleared.
                     run_format(&root)
                         .map_err(anyhow::Error::msg)
                         .with_context(|| {
@@ -122,25 +134,33 @@ pub fn seed_runs(config: &TrainConfig, seeds: &[u64], out: &Path) -> Result<Seed
     SeedTable::from_summaries(&summaries).map_err(anyhow::Error::msg)
 }
 
-/// The summary of a finished run of exactly `config` in `root`, if there is one.
-fn finished(root: &Path, config: &TrainConfig) -> Result<Option<Value>> {
-    let (summary, saved) = (root.join("summary.json"), root.join("config.toml"));
-    if !summary.is_file() || !saved.is_file() {
-        return Ok(None);
-    }
-    let same = std::fs::read_to_string(&saved)
+/// Whether `root` holds a run of exactly `config`.
+fn same_config(root: &Path, config: &TrainConfig) -> bool {
+    std::fs::read_to_string(root.join("config.toml"))
         .ok()
         .and_then(|t| TrainConfig::from_toml(&t).ok())
-        .is_some_and(|c| &c == config);
-    if !same {
+        .is_some_and(|c| &c == config)
+}
+
+/// The summary of a finished run of exactly `config` in `root`, if there is one: training
+/// ended on its own (not interrupted) and the held-out evaluation covered the experiment's
+/// [`HOLDOUT`] starts.
+fn finished(root: &Path, config: &TrainConfig) -> Result<Option<Value>> {
+    let path = root.join("summary.json");
+    if !path.is_file() || !same_config(root, config) {
         return Ok(None);
     }
-    let text = std::fs::read_to_string(&summary)
-        .with_context(|| format!("cannot read {}", summary.display()))?;
-    Ok(Some(serde_json::from_str(&text).with_context(|| {
-        format!("{} is not JSON", summary.display())
-    })?))
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let summary: Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    let complete = summary["stop"]["kind"] != "interrupted"
+        && summary["holdout"]["episodes"].as_u64() == Some(HOLDOUT as u64);
+    Ok(complete.then_some(summary))
 }
+
+/// Held-out starts of every run of an experiment (`RunOptions::new`'s).
+const HOLDOUT: usize = 1000;
 
 /// `pickplace experiment seeds`: the config over `seeds`, as a markdown report.
 pub fn seeds(config: &TrainConfig, seeds: &[u64], out: &Path, command: &str) -> Result<String> {
