@@ -131,7 +131,15 @@ fn command_line() -> String {
     let mut words = vec!["pickplace".to_string()];
     words.extend(std::env::args().skip(1).map(
         |a| {
-            if a.contains(' ') { format!("'{a}'") } else { a }
+            // Quoted for a POSIX shell where a character is not plainly safe (`;` in a variant).
+            let plain = !a.is_empty()
+                && a.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_./=,:+@%".contains(c));
+            if plain {
+                a
+            } else {
+                format!("'{}'", a.replace('\'', "'\\''"))
+            }
         },
     ));
     words.join(" ")
