@@ -1,40 +1,49 @@
 //! stochastic: the exact optimum of the noisy PickPlace (issue 11), beside `plan` between env
 //! and train/eval — it depends on `env` (the noise model's enumerable outcomes) and on `plan`'s
-//! noise-free A* for the policies that replan — and three policies that act under noise.
+//! noise-free A* for the policies that replan — and the three planning policies that act under
+//! noise.
 //!
 //! # The optimum
 //! For the fully observed noise kinds (grasp, slip, move, push) PickPlace is a finite MDP.
 //! [`StochasticSolver::solve`] runs finite-horizon value iteration over the states reachable
 //! from a start, for the step limit T: the optimal policy maximises the probability of success
 //! within T steps, ties (within 1e-12) broken by fewer expected steps E[min(τ, T)] (τ the step
-//! that solves the task), then by the lower action index. It reports that success probability
-//! and those expected steps, and keeps the policy as a table over (state, step).
-//! [`StochasticSolver::optimal_value`] is the optimal discounted value V*(s0) = max E[Σ γᵗ rₜ]
-//! of the same MDP, the episode ending when the task is solved — a different objective, the one
-//! the agent's Q0 estimates. Both read the true state: under sensor noise they are the fully
-//! observed optimum, an upper bound on what any policy acting on observations can reach
-//! ([`Solution::upper_bound`]).
+//! that solves the task), then by the lower action index. It reports that success probability,
+//! those expected steps and the expected (undiscounted) return of the same policy, and keeps
+//! the policy as a table over (state, step). [`StochasticSolver::optimal_value`] is the optimal
+//! discounted value V*(s0) = max E[Σ γᵗ rₜ] of the same MDP, the episode ending when the task
+//! is solved — a different objective, the one the agent's Q0 estimates. Both read the true
+//! state: under sensor noise they are the fully observed optimum, an upper bound on what any
+//! policy acting on observations can reach ([`Solution::upper_bound`]).
 //!
-//! The reachable states are at most M · (M!/(M−N)! + N · M!/(M−N+1)!) (the targets never
-//! change: every arm location times every placement with at most one object carried), 4,032
-//! for (3,8). Exact optimisation is meant for tasks up to that size: the solver checks this
-//! bound, and a bound on the transitions it would store, against its limits before it
-//! allocates anything, and refuses with an error naming the sizes.
+//! The targets never change, so a table solved from one start holds the optimal action of every
+//! state it reaches, whatever the start: [`StochasticSolver::tables`] solves once per target
+//! tuple, rooted at every given start with those targets ([`Tables`]), which is how `eval
+//! --all-starts` gets exact figures for every start and how [`OptimalPolicy`] caches.
+//!
+//! The reachable states of one target tuple are at most M · (M!/(M−N)! + N · M!/(M−N+1)!)
+//! (every arm location times every placement with at most one object carried), 4,032 for
+//! (3,8). Exact optimisation is meant for tasks up to that size: the solver checks this bound,
+//! and a bound on the transitions it would store, against its limits before it allocates
+//! anything, and refuses with an error naming the sizes.
 //!
 //! # Policies
-//! They act on observations (`act(obs, t)`, `t` the 0-based step index, `t = 0` starting an
-//! episode): [`OpenLoop`] plans once from the observed start with the noise-free A* and
-//! executes the plan blindly; [`Replan`] (FF-Replan) replans with A* from the observation
-//! whenever it departs from the plan's prediction; [`OptimalPolicy`] follows the
-//! value-iteration table, solved from the observed start, and falls back to replanning on
-//! states off its table (an observation the true dynamics cannot reach, or a step past T).
+//! All three are [`Policy`]s acting on observations (`act(env, obs, t)`, `t` the 0-based step
+//! index; [`Policy::reset`] starts an episode): [`OpenLoop`] plans once from the observed start
+//! with the noise-free A* and executes the plan blindly; [`Replan`] (FF-Replan) replans with A*
+//! from the observation whenever it departs from the plan's prediction; [`OptimalPolicy`]
+//! follows the value-iteration table of the observed start's targets (solved at the episode's
+//! reset, or reused from its cache), and falls back to replanning on states off its table (an
+//! observation the true dynamics cannot reach, or a step past T). [`PlanningPolicy`] is any of
+//! the three, chosen by [`PolicyKind`], for the commands that take `--policy`.
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use crate::env::noise::{self, Noise, NoiseError};
-use crate::env::pick_place::{Action, State, Task, is_done};
-use crate::env::{Outcome, RewardKind};
+use crate::env::pick_place::{Action, MAX_OBJECTS, State, Task, is_done};
+use crate::env::policy::Policy;
+use crate::env::{Outcome, PickPlace, RewardKind};
 use crate::error::EnvError;
 use crate::plan::{Objective, Plan, Planner};
 
@@ -77,25 +86,42 @@ pub struct StochasticSolver {
     pub task: Task,
     /// Its noise (sensor noise is ignored: the solver reads true states).
     pub noise: Noise,
-    /// The reward V* is computed with.
+    /// The reward V* and the expected return are computed with.
     pub reward: RewardKind,
     /// Most reachable states (by the bound) a solve may hold.
     pub max_states: u64,
-    /// Most transitions (by the bound) a solve may store, 20 bytes each.
+    /// Most transitions (by the bound) a solve may store, 28 bytes each.
     pub max_transitions: u64,
     /// Most (state, step) policy entries (by the state bound × T) a solve may store, 1 byte
     /// each.
     pub max_policy_entries: u64,
 }
 
-/// The exact optimum from one start for one step limit, and its policy.
+/// What the optimal policy achieves from one state with the whole step limit ahead.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct StateValue {
+    /// The largest probability of solving the task within the step limit T.
+    pub success_probability: f64,
+    /// E[min(τ, T)]: the fewest expected steps among the policies that reach
+    /// `success_probability`.
+    pub expected_steps: f64,
+    /// The expected undiscounted return of that policy (rewards summed until the task is solved
+    /// or T steps have passed).
+    pub expected_return: f64,
+}
+
+/// The exact optimum from one start (or from several with the same targets) for one step
+/// limit, and its policy.
 #[derive(Clone, Debug)]
 pub struct Solution {
-    /// The largest probability of solving the task within `horizon` steps.
+    /// The largest probability of solving the task within `horizon` steps from the (first)
+    /// start.
     pub success_probability: f64,
-    /// E[min(τ, T)] under the optimal policy: the fewest expected steps among the policies that
-    /// reach `success_probability`.
+    /// E[min(τ, T)] under the optimal policy from the (first) start: the fewest expected steps
+    /// among the policies that reach `success_probability`.
     pub expected_steps: f64,
+    /// The expected undiscounted return of the optimal policy from the (first) start.
+    pub expected_return: f64,
     /// T, the step limit.
     pub horizon: u32,
     /// Reachable states (solved ones included).
@@ -106,16 +132,20 @@ pub struct Solution {
     /// observed task, an upper bound on the success probability of any policy that acts on
     /// observations.
     pub upper_bound: bool,
+    /// The targets of every state on the table.
+    pub targets: [u8; MAX_OBJECTS],
     index: HashMap<State, u32>,
     done: Vec<bool>,
     /// `policy[(k − 1) · states + i]`: the action index in state i with k steps left.
     policy: Vec<u8>,
-    /// Success probability and expected steps of every state with `horizon` steps left.
-    values: Vec<(f64, f64)>,
+    /// The value of every state with `horizon` steps left.
+    values: Vec<StateValue>,
+    /// V* of every state under the discount asked for, if one was.
+    discounted: Option<Vec<f64>>,
 }
 
 impl Solution {
-    /// Whether `state` is on the table (reachable from the start).
+    /// Whether `state` is on the table (reachable from a start it was solved from).
     pub fn contains(&self, state: &State) -> bool {
         self.index.contains_key(state)
     }
@@ -136,10 +166,68 @@ impl Solution {
         ))
     }
 
-    /// (success probability, expected steps) of the optimal policy from `state` with the whole
-    /// `horizon` ahead; `None` off the table.
-    pub fn value(&self, state: &State) -> Option<(f64, f64)> {
+    /// What the optimal policy achieves from `state` with the whole `horizon` ahead; `None`
+    /// off the table.
+    pub fn value(&self, state: &State) -> Option<StateValue> {
         self.index.get(state).map(|&i| self.values[i as usize])
+    }
+
+    /// V*(`state`) under the discount the table was solved with; `None` off the table or when
+    /// no discount was given.
+    pub fn optimal_value(&self, state: &State) -> Option<f64> {
+        let v = self.discounted.as_ref()?;
+        self.index.get(state).map(|&i| v[i as usize])
+    }
+
+    /// Entries of the policy table (states × horizon): the measure of its memory.
+    pub fn policy_entries(&self) -> usize {
+        self.policy.len()
+    }
+}
+
+/// Tables of the optimal policy, one per target tuple: the table of a state's targets holds
+/// its optimal action when the state was reachable from a start that table was solved from.
+#[derive(Clone, Debug, Default)]
+pub struct Tables {
+    by_targets: HashMap<[u8; MAX_OBJECTS], Solution>,
+    entries: usize,
+}
+
+impl Tables {
+    /// The table holding `state`, if any.
+    pub fn get(&self, state: &State) -> Option<&Solution> {
+        self.by_targets
+            .get(&state.target_pos)
+            .filter(|s| s.contains(state))
+    }
+
+    /// Adds `solution`, replacing the table of the same targets.
+    pub fn insert(&mut self, solution: Solution) {
+        self.entries += solution.policy_entries();
+        if let Some(old) = self.by_targets.insert(solution.targets, solution) {
+            self.entries -= old.policy_entries();
+        }
+    }
+
+    /// Forgets every table.
+    pub fn clear(&mut self) {
+        self.by_targets.clear();
+        self.entries = 0;
+    }
+
+    /// Number of tables.
+    pub fn len(&self) -> usize {
+        self.by_targets.len()
+    }
+
+    /// No table at all.
+    pub fn is_empty(&self) -> bool {
+        self.by_targets.is_empty()
+    }
+
+    /// Policy entries over every table.
+    pub fn policy_entries(&self) -> usize {
+        self.entries
     }
 }
 
@@ -150,6 +238,8 @@ pub struct Optimum {
     pub success_probability: f64,
     /// See [`Solution::expected_steps`].
     pub expected_steps: f64,
+    /// See [`Solution::expected_return`].
+    pub expected_return: f64,
     /// V*(s0) under the discount factor asked for.
     pub optimal_value: f64,
     /// Reachable states.
@@ -158,7 +248,7 @@ pub struct Optimum {
     pub upper_bound: bool,
 }
 
-/// The reachable part of the MDP: states in discovery order (the start first), and per state
+/// The reachable part of the MDP: states in discovery order (the starts first), and per state
 /// and action the range of its outcomes.
 struct Graph {
     states: Vec<State>,
@@ -169,7 +259,7 @@ struct Graph {
     offsets: Vec<u32>,
     next: Vec<u32>,
     prob: Vec<f64>,
-    /// The reward of each outcome (empty when not asked for).
+    /// The reward of each outcome.
     reward: Vec<f64>,
 }
 
@@ -191,7 +281,7 @@ impl StochasticSolver {
         })
     }
 
-    /// The bound on reachable states: M · (M!/(M−N)! + N · M!/(M−N+1)!).
+    /// The bound on reachable states of one target tuple: M · (M!/(M−N)! + N · M!/(M−N+1)!).
     pub fn state_bound(&self) -> u128 {
         let (n, m) = (self.task.objects() as u128, self.task.locations() as u128);
         let perm = |k: u128| (0..k).fold(1u128, |acc, i| acc.saturating_mul(m - i));
@@ -224,7 +314,8 @@ impl StochasticSolver {
         self.state_bound().saturating_mul(per_state)
     }
 
-    /// Refuses a solve whose bounds exceed the limits, before anything is allocated.
+    /// Refuses a solve (of one target tuple) whose bounds exceed the limits, before anything
+    /// is allocated.
     pub fn check_size(&self, horizon: u32) -> Result<(), SolveError> {
         let too_large = |what, needed: u128, limit: u64| {
             if needed > limit as u128 {
@@ -249,13 +340,10 @@ impl StochasticSolver {
         )
     }
 
-    /// The optimal policy from `start` for step limit `horizon`, with its success probability
-    /// and expected steps (see the module docs).
+    /// The optimal policy from `start` for step limit `horizon`, with its success probability,
+    /// expected steps and expected return (see the module docs).
     pub fn solve(&self, start: &State, horizon: u32) -> Result<Solution, SolveError> {
-        self.task.check_state(start)?;
-        self.check_size(horizon)?;
-        let graph = self.graph(start, false);
-        Ok(self.finite_horizon(graph, horizon))
+        self.solve_group(std::slice::from_ref(start), horizon, None)
     }
 
     /// V*(start) under discount `gamma` ∈ [0, 1]: Gauss–Seidel value iteration to a change
@@ -264,41 +352,95 @@ impl StochasticSolver {
         self.task.check_state(start)?;
         check_discount(gamma)?;
         self.check_size(0)?;
-        let graph = self.graph(start, true);
-        discounted(&graph, self.task.num_actions(), gamma)
+        let graph = self.graph(std::slice::from_ref(start));
+        Ok(discounted(&graph, self.task.num_actions(), gamma)?[0])
     }
 
     /// [`StochasticSolver::solve`] and [`StochasticSolver::optimal_value`] from one
     /// enumeration of the reachable states.
     pub fn optimum(&self, start: &State, horizon: u32, gamma: f64) -> Result<Optimum, SolveError> {
-        self.task.check_state(start)?;
-        check_discount(gamma)?;
-        self.check_size(horizon)?;
-        let graph = self.graph(start, true);
-        let optimal_value = discounted(&graph, self.task.num_actions(), gamma)?;
-        let solution = self.finite_horizon(graph, horizon);
+        let solution = self.solve_group(std::slice::from_ref(start), horizon, Some(gamma))?;
         Ok(Optimum {
             success_probability: solution.success_probability,
             expected_steps: solution.expected_steps,
-            optimal_value,
+            expected_return: solution.expected_return,
+            optimal_value: solution
+                .optimal_value(start)
+                .expect("the start is on its table"),
             states: solution.states,
             upper_bound: solution.upper_bound,
         })
     }
 
-    /// Breadth-first enumeration of the states reachable from `start` (sizes checked by the
+    /// One table per target tuple of `starts`, each rooted at every start with those targets,
+    /// with V* under `gamma` when given: afterwards every start is on its table (the exact
+    /// figures of every start from one solve per target tuple).
+    pub fn tables(
+        &self,
+        starts: &[State],
+        horizon: u32,
+        gamma: Option<f64>,
+    ) -> Result<Tables, SolveError> {
+        let mut groups: Vec<([u8; MAX_OBJECTS], Vec<State>)> = Vec::new();
+        let mut group_of: HashMap<[u8; MAX_OBJECTS], usize> = HashMap::new();
+        for s in starts {
+            let k = *group_of.entry(s.target_pos).or_insert_with(|| {
+                groups.push((s.target_pos, Vec::new()));
+                groups.len() - 1
+            });
+            groups[k].1.push(*s);
+        }
+        let mut tables = Tables::default();
+        for (_, roots) in groups {
+            tables.insert(self.solve_group(&roots, horizon, gamma)?);
+        }
+        Ok(tables)
+    }
+
+    /// The table of `roots` (non-empty, all with the same targets).
+    fn solve_group(
+        &self,
+        roots: &[State],
+        horizon: u32,
+        gamma: Option<f64>,
+    ) -> Result<Solution, SolveError> {
+        for r in roots {
+            self.task.check_state(r)?;
+        }
+        if let Some(g) = gamma {
+            check_discount(g)?;
+        }
+        self.check_size(horizon)?;
+        assert!(
+            roots.iter().all(|r| r.target_pos == roots[0].target_pos),
+            "one table per target tuple"
+        );
+        let graph = self.graph(roots);
+        let discounted = gamma
+            .map(|g| discounted(&graph, self.task.num_actions(), g))
+            .transpose()?;
+        Ok(self.finite_horizon(graph, horizon, discounted))
+    }
+
+    /// Breadth-first enumeration of the states reachable from `roots` (sizes checked by the
     /// caller).
-    fn graph(&self, start: &State, with_rewards: bool) -> Graph {
+    fn graph(&self, roots: &[State]) -> Graph {
         let actions = self.task.num_actions();
         let mut g = Graph {
-            states: vec![*start],
-            index: HashMap::from([(*start, 0)]),
+            states: Vec::new(),
+            index: HashMap::new(),
             done: Vec::new(),
             offsets: vec![0],
             next: Vec::new(),
             prob: Vec::new(),
             reward: Vec::new(),
         };
+        for r in roots {
+            if !g.index.contains_key(r) {
+                g.index.insert(*r, g.states.len() as u32);
+                g.states.push(*r);
+            }
+        }
         let mut scratch: Vec<Outcome<State>> = Vec::new();
         let mut i = 0;
         while i < g.states.len() {
@@ -316,9 +458,7 @@ impl StochasticSolver {
                         });
                         g.next.push(j);
                         g.prob.push(o.probability);
-                        if with_rewards {
-                            g.reward.push(self.reward.reward(&s, action, &o.state));
-                        }
+                        g.reward.push(self.reward.reward(&s, action, &o.state));
                     }
                 }
                 g.offsets.push(g.next.len() as u32);
@@ -328,16 +468,25 @@ impl StochasticSolver {
         g
     }
 
-    fn finite_horizon(&self, g: Graph, horizon: u32) -> Solution {
+    fn finite_horizon(&self, g: Graph, horizon: u32, discounted: Option<Vec<f64>>) -> Solution {
         let n = g.states.len();
         let actions = self.task.num_actions();
-        // (success probability, expected steps) with k − 1 steps left; solved states count as
-        // success with no further steps.
-        let init = |i: usize| if g.done[i] { (1.0, 0.0) } else { (0.0, 0.0) };
-        let mut prev: Vec<(f64, f64)> = (0..n).map(init).collect();
+        // The values with k − 1 steps left; solved states count as success with no further
+        // steps or rewards.
+        let init = |i: usize| StateValue {
+            success_probability: if g.done[i] { 1.0 } else { 0.0 },
+            expected_steps: 0.0,
+            expected_return: 0.0,
+        };
+        let mut prev: Vec<StateValue> = (0..n).map(init).collect();
         let mut cur = prev.clone();
         let mut policy = vec![0u8; horizon as usize * n];
-        let mut q = vec![(0.0f64, 0.0f64); actions];
+        let zero = StateValue {
+            success_probability: 0.0,
+            expected_steps: 0.0,
+            expected_return: 0.0,
+        };
+        let mut q = vec![zero; actions];
         for k in 1..=horizon as usize {
             for i in 0..n {
                 if g.done[i] {
@@ -346,18 +495,28 @@ impl StochasticSolver {
                 for (a, qa) in q.iter_mut().enumerate() {
                     let range = g.offsets[i * actions + a] as usize
                         ..g.offsets[i * actions + a + 1] as usize;
-                    let (mut p, mut steps) = (0.0, 0.0);
+                    let (mut p, mut steps, mut ret) = (0.0, 0.0, 0.0);
                     for e in range {
-                        let (pj, sj) = prev[g.next[e] as usize];
-                        p += g.prob[e] * pj;
-                        steps += g.prob[e] * sj;
+                        let v = &prev[g.next[e] as usize];
+                        p += g.prob[e] * v.success_probability;
+                        steps += g.prob[e] * v.expected_steps;
+                        ret += g.prob[e] * (g.reward[e] + v.expected_return);
                     }
-                    *qa = (p, 1.0 + steps);
+                    *qa = StateValue {
+                        success_probability: p,
+                        expected_steps: 1.0 + steps,
+                        expected_return: ret,
+                    };
                 }
-                let best_p = q.iter().map(|x| x.0).fold(f64::NEG_INFINITY, f64::max);
+                let best_p = q
+                    .iter()
+                    .map(|x| x.success_probability)
+                    .fold(f64::NEG_INFINITY, f64::max);
                 let mut best = usize::MAX;
-                for (a, &(p, steps)) in q.iter().enumerate() {
-                    if p >= best_p - TIE && (best == usize::MAX || steps < q[best].1 - TIE) {
+                for (a, v) in q.iter().enumerate() {
+                    if v.success_probability >= best_p - TIE
+                        && (best == usize::MAX || v.expected_steps < q[best].expected_steps - TIE)
+                    {
                         best = a;
                     }
                 }
@@ -366,18 +525,21 @@ impl StochasticSolver {
             }
             std::mem::swap(&mut prev, &mut cur);
         }
-        let (success_probability, expected_steps) = prev[0];
+        let first = prev[0];
         Solution {
-            success_probability,
-            expected_steps,
+            success_probability: first.success_probability,
+            expected_steps: first.expected_steps,
+            expected_return: first.expected_return,
             horizon,
             states: n,
             transitions: g.next.len(),
             upper_bound: self.noise.has_sensor(),
+            targets: g.states[0].target_pos,
             index: g.index,
             done: g.done,
             policy,
             values: prev,
+            discounted,
         }
     }
 }
@@ -391,8 +553,8 @@ fn check_discount(gamma: f64) -> Result<(), SolveError> {
 }
 
 /// Gauss–Seidel value iteration of the discounted return, in reverse discovery order (states
-/// far from the start, nearer the goal, first).
-fn discounted(g: &Graph, actions: usize, gamma: f64) -> Result<f64, SolveError> {
+/// far from the start, nearer the goal, first): V* of every state of `g`.
+fn discounted(g: &Graph, actions: usize, gamma: f64) -> Result<Vec<f64>, SolveError> {
     const MAX_SWEEPS: usize = 100_000;
     let n = g.states.len();
     let mut v = vec![0.0f64; n];
@@ -419,7 +581,7 @@ fn discounted(g: &Graph, actions: usize, gamma: f64) -> Result<f64, SolveError> 
             v[i] = best;
         }
         if change < TIE {
-            return Ok(v[0]);
+            return Ok(v);
         }
     }
     Err(SolveError::NotConverged {
@@ -466,15 +628,34 @@ pub struct PlanningStats {
     pub failures: u64,
 }
 
-/// Plans once from the observed start with the noise-free A* (fewest steps) and executes the
-/// plan blindly, whatever is observed; once the plan is used up it repeats a move to the arm's
-/// (observed, hence true) location, which changes nothing.
+impl PlanningStats {
+    /// One timed A* search from `obs` (a replan when `replan`).
+    fn search(&mut self, planner: &Planner, obs: &State, replan: bool) -> Option<Plan> {
+        let clock = Instant::now();
+        let plan = planner.plan(obs, Objective::Steps).ok();
+        let elapsed = clock.elapsed();
+        self.searches += 1;
+        self.search_time += elapsed;
+        self.failures += plan.is_none() as u64;
+        if replan {
+            self.replans += 1;
+            self.replan_time += elapsed;
+        }
+        plan
+    }
+}
+
+/// Plans once from the observed start with the noise-free A* (fewest steps), at the episode's
+/// first `act`, and executes the plan blindly, whatever is observed; once the plan is used up
+/// it repeats a move to the arm's (observed, hence true) location, which changes nothing.
 #[derive(Clone, Debug)]
 pub struct OpenLoop {
     planner: Planner,
     plan: Option<Plan>,
     /// The step the plan was made at (`None`: not planned this episode).
     planned_at: Option<u32>,
+    /// Its searches (one per episode) and their time.
+    pub stats: PlanningStats,
 }
 
 impl OpenLoop {
@@ -484,29 +665,30 @@ impl OpenLoop {
             planner: Planner::new(task, reward),
             plan: None,
             planned_at: None,
+            stats: PlanningStats::default(),
         }
     }
+}
 
+impl Policy<PickPlace> for OpenLoop {
     /// Forgets the plan: the next `act` plans from its observation.
-    pub fn start_episode(&mut self) {
+    fn reset(&mut self, _env: &PickPlace, _obs: &State) {
         self.plan = None;
         self.planned_at = None;
     }
 
-    /// The plan's action for step `t` (`t = 0`, or a step before the plan's, starts an
-    /// episode).
-    pub fn act(&mut self, obs: &State, t: u32) -> Action {
-        if t == 0 || self.planned_at.is_some_and(|start| t < start) {
-            self.start_episode();
-        }
-        let start = *self.planned_at.get_or_insert(t);
-        if start == t && self.plan.is_none() {
-            self.plan = self.planner.plan(obs, Objective::Steps).ok();
-        }
-        let k = (t - start) as usize;
-        match &self.plan {
-            Some(p) if k < p.steps() => p.actions[k],
-            _ => Action::MoveTo(obs.arm_pos),
+    fn act(&mut self, _env: &PickPlace, obs: &State, t: u32) -> usize {
+        let start = match self.planned_at {
+            Some(start) => start,
+            None => {
+                self.plan = self.stats.search(&self.planner, obs, false);
+                *self.planned_at.insert(t)
+            }
+        };
+        let k = t.checked_sub(start).map(|k| k as usize);
+        match (&self.plan, k) {
+            (Some(p), Some(k)) if k < p.steps() => p.actions[k].index(),
+            _ => Action::MoveTo(obs.arm_pos).index(),
         }
     }
 }
@@ -533,35 +715,22 @@ impl Replan {
         }
     }
 
-    /// Forgets the plan: the next `act` plans afresh (not counted as a replan).
-    pub fn start_episode(&mut self) {
+    /// Forgets the plan: the next action plans afresh (not counted as a replan).
+    fn start_episode(&mut self) {
         self.plan = None;
         self.position = 0;
     }
 
-    /// The next action of the plan, replanning first if `obs` departs from it (`t = 0` starts
-    /// an episode).
-    pub fn act(&mut self, obs: &State, t: u32) -> Action {
-        if t == 0 {
-            self.start_episode();
-        }
+    /// The next action of the plan, replanning first if `obs` departs from it.
+    fn next_action(&mut self, obs: &State) -> Action {
         let on_plan = self
             .plan
             .as_ref()
             .is_some_and(|p| self.position < p.steps() && p.states[self.position] == *obs);
         if !on_plan {
             let replan = self.plan.is_some();
-            let clock = Instant::now();
-            self.plan = self.planner.plan(obs, Objective::Steps).ok();
-            let elapsed = clock.elapsed();
+            self.plan = self.stats.search(&self.planner, obs, replan);
             self.position = 0;
-            self.stats.searches += 1;
-            self.stats.search_time += elapsed;
-            self.stats.failures += self.plan.is_none() as u64;
-            if replan {
-                self.stats.replans += 1;
-                self.stats.replan_time += elapsed;
-            }
         }
         match &self.plan {
             Some(p) if self.position < p.steps() => {
@@ -573,33 +742,52 @@ impl Replan {
     }
 }
 
+impl Policy<PickPlace> for Replan {
+    /// Forgets the plan: the first `act` plans afresh, which is no replan.
+    fn reset(&mut self, _env: &PickPlace, _obs: &State) {
+        self.start_episode();
+    }
+
+    fn act(&mut self, _env: &PickPlace, obs: &State, _t: u32) -> usize {
+        self.next_action(obs).index()
+    }
+}
+
 /// What the optimal policy did, over every episode it ran.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct OptimalStats {
-    /// Value iterations run (one per episode whose observed start was off the last table).
+    /// Value iterations run at an episode's reset (its observed start was on no cached table).
     pub solves: u64,
-    /// Episodes that reused the last table (their observed start was on it).
+    /// Episodes whose observed start was on a cached table.
     pub reused: u64,
-    /// Time spent solving.
+    /// Time spent solving, at resets and in [`OptimalPolicy::precompute`].
     pub solve_time: Duration,
     /// Solves refused by the solver's limits (the episode then replans throughout).
     pub failed_solves: u64,
     /// Steps whose observation was off the table, where it replanned instead.
     pub off_table_steps: u64,
+    /// Times the cache outgrew [`OptimalPolicy::max_cached_entries`] and was emptied.
+    pub evictions: u64,
 }
 
-/// The value-iteration policy: at an episode's start it solves from the observed start for the
-/// step limit (or reuses the last table when that start is on it: a table holds the optimal
-/// action of every state it reaches, whatever the start), then looks up the optimal action of
-/// each observation. Off the table — an observation the true dynamics cannot reach from the
-/// start (sensor noise), a step past the limit, or a refused solve — it falls back to
-/// [`Replan`]. Under sensor noise it acts on observations as if they were true.
+/// The value-iteration policy. At an episode's reset it looks up the table of the observed
+/// start's targets in its cache, and solves from that start when the start is on none (a table
+/// holds the optimal action of every state it reaches, whatever the start it was solved from,
+/// so one table serves every start with those targets it reaches); each step it looks up the
+/// optimal action of the observation. Off the table — an observation the true dynamics cannot
+/// reach from the start (sensor noise), a step past the limit, or a refused solve — it falls
+/// back to [`Replan`]. Under sensor noise it acts on observations as if they were true.
 #[derive(Clone, Debug)]
 pub struct OptimalPolicy {
     solver: StochasticSolver,
     horizon: u32,
-    solution: Option<Solution>,
+    cache: Tables,
+    /// The episode's table is the cache's table of these targets (`None`: no table).
+    current: Option<[u8; MAX_OBJECTS]>,
     fallback: Replan,
+    /// Most policy entries the cache keeps (1 byte each, plus about 60 bytes per state of
+    /// every table); beyond, it is emptied before the next table goes in.
+    pub max_cached_entries: usize,
     /// Solves, reuses and fallbacks.
     pub stats: OptimalStats,
     /// The last solve's error, if it was refused.
@@ -615,16 +803,33 @@ impl OptimalPolicy {
         Ok(OptimalPolicy {
             solver,
             horizon,
-            solution: None,
+            cache: Tables::default(),
+            current: None,
             fallback,
+            max_cached_entries: 64_000_000,
             stats: OptimalStats::default(),
             last_error: None,
         })
     }
 
-    /// The table in use, if any.
+    /// The solver.
+    pub fn solver(&self) -> &StochasticSolver {
+        &self.solver
+    }
+
+    /// The step limit its tables are solved for.
+    pub fn horizon(&self) -> u32 {
+        self.horizon
+    }
+
+    /// The episode's table, if any.
     pub fn solution(&self) -> Option<&Solution> {
-        self.solution.as_ref()
+        self.current.and_then(|k| self.cache.by_targets.get(&k))
+    }
+
+    /// The cached tables.
+    pub fn tables(&self) -> &Tables {
+        &self.cache
     }
 
     /// The fallback's planning effort.
@@ -632,41 +837,166 @@ impl OptimalPolicy {
         self.fallback.stats
     }
 
-    /// Nothing to forget (tables are reused across episodes); the fallback forgets its plan.
-    pub fn start_episode(&mut self) {
-        self.fallback.start_episode();
+    /// Solves the tables of `starts` now (one per target tuple, see
+    /// [`StochasticSolver::tables`]), so that episodes from them only look actions up; returns
+    /// the time it took.
+    pub fn precompute(&mut self, starts: &[State]) -> Result<Duration, SolveError> {
+        let clock = Instant::now();
+        let tables = self.solver.tables(starts, self.horizon, None)?;
+        for (_, solution) in tables.by_targets {
+            self.add(solution);
+        }
+        let elapsed = clock.elapsed();
+        self.stats.solve_time += elapsed;
+        Ok(elapsed)
     }
 
-    /// The optimal action for observation `obs` after `t` steps (`t = 0` starts an episode).
-    pub fn act(&mut self, obs: &State, t: u32) -> Action {
-        if t == 0 || (self.solution.is_none() && self.last_error.is_none()) {
-            if t == 0 {
-                self.start_episode();
-                self.last_error = None;
+    fn add(&mut self, solution: Solution) {
+        if self.cache.policy_entries() + solution.policy_entries() > self.max_cached_entries
+            && !self.cache.is_empty()
+        {
+            self.cache.clear();
+            self.stats.evictions += 1;
+        }
+        self.cache.insert(solution);
+    }
+}
+
+impl Policy<PickPlace> for OptimalPolicy {
+    /// Finds or solves the table of the observed start; the fallback forgets its plan.
+    fn reset(&mut self, _env: &PickPlace, obs: &State) {
+        self.fallback.start_episode();
+        self.last_error = None;
+        if self.cache.get(obs).is_some() {
+            self.stats.reused += 1;
+            self.current = Some(obs.target_pos);
+            return;
+        }
+        let clock = Instant::now();
+        let solved = self.solver.solve(obs, self.horizon);
+        self.stats.solve_time += clock.elapsed();
+        self.stats.solves += 1;
+        match solved {
+            Ok(solution) => {
+                self.add(solution);
+                self.current = Some(obs.target_pos);
             }
-            if self.solution.as_ref().is_some_and(|s| s.contains(obs)) {
-                self.stats.reused += 1;
-            } else {
-                let clock = Instant::now();
-                let solved = self.solver.solve(obs, self.horizon);
-                self.stats.solve_time += clock.elapsed();
-                self.stats.solves += 1;
-                match solved {
-                    Ok(solution) => self.solution = Some(solution),
-                    Err(e) => {
-                        self.solution = None;
-                        self.stats.failed_solves += 1;
-                        self.last_error = Some(e);
-                    }
-                }
+            Err(e) => {
+                self.current = None;
+                self.stats.failed_solves += 1;
+                self.last_error = Some(e);
             }
         }
-        match self.solution.as_ref().and_then(|s| s.action(obs, t)) {
-            Some(a) => a,
+    }
+
+    fn act(&mut self, _env: &PickPlace, obs: &State, t: u32) -> usize {
+        match self.solution().and_then(|s| s.action(obs, t)) {
+            Some(a) => a.index(),
             None => {
                 self.stats.off_table_steps += 1;
-                self.fallback.act(obs, t)
+                self.fallback.next_action(obs).index()
             }
+        }
+    }
+}
+
+/// The planning policies a command can name (`--policy`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyKind {
+    /// [`OpenLoop`]: plan once with the noise-free A*, execute blindly.
+    OpenLoop,
+    /// [`Replan`]: FF-Replan, A* from the observation whenever it departs from the plan.
+    Replan,
+    /// [`OptimalPolicy`]: the value-iteration table of the noisy task.
+    Optimal,
+}
+
+impl PolicyKind {
+    /// The name `--policy` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyKind::OpenLoop => "open-loop",
+            PolicyKind::Replan => "replan",
+            PolicyKind::Optimal => "optimal",
+        }
+    }
+}
+
+/// One of the planning policies, so that `sim`, `eval` and the experiments run whichever is
+/// named the same way.
+#[derive(Clone, Debug)]
+pub enum PlanningPolicy {
+    /// See [`OpenLoop`].
+    OpenLoop(OpenLoop),
+    /// See [`Replan`].
+    Replan(Replan),
+    /// See [`OptimalPolicy`].
+    Optimal(Box<OptimalPolicy>),
+}
+
+impl PlanningPolicy {
+    /// The policy `kind` for `solver`'s task, noise and reward, with step limit `horizon` (the
+    /// optimal policy's; the others ignore it). Only the optimal policy can be refused (a task
+    /// too large for its tables).
+    pub fn new(
+        kind: PolicyKind,
+        solver: StochasticSolver,
+        horizon: u32,
+    ) -> Result<Self, SolveError> {
+        Ok(match kind {
+            PolicyKind::OpenLoop => {
+                PlanningPolicy::OpenLoop(OpenLoop::new(solver.task, solver.reward))
+            }
+            PolicyKind::Replan => PlanningPolicy::Replan(Replan::new(solver.task, solver.reward)),
+            PolicyKind::Optimal => {
+                PlanningPolicy::Optimal(Box::new(OptimalPolicy::new(solver, horizon)?))
+            }
+        })
+    }
+
+    /// Which policy it is.
+    pub fn kind(&self) -> PolicyKind {
+        match self {
+            PlanningPolicy::OpenLoop(_) => PolicyKind::OpenLoop,
+            PlanningPolicy::Replan(_) => PolicyKind::Replan,
+            PlanningPolicy::Optimal(_) => PolicyKind::Optimal,
+        }
+    }
+
+    /// Its A* searches so far: the open loop's one per episode, the replanner's, the optimal
+    /// policy's fallback's.
+    pub fn planning(&self) -> PlanningStats {
+        match self {
+            PlanningPolicy::OpenLoop(p) => p.stats,
+            PlanningPolicy::Replan(p) => p.stats,
+            PlanningPolicy::Optimal(p) => p.fallback_stats(),
+        }
+    }
+
+    /// The optimal policy, if it is that one.
+    pub fn optimal(&self) -> Option<&OptimalPolicy> {
+        match self {
+            PlanningPolicy::Optimal(p) => Some(p),
+            _ => None,
+        }
+    }
+}
+
+impl Policy<PickPlace> for PlanningPolicy {
+    fn reset(&mut self, env: &PickPlace, obs: &State) {
+        match self {
+            PlanningPolicy::OpenLoop(p) => p.reset(env, obs),
+            PlanningPolicy::Replan(p) => p.reset(env, obs),
+            PlanningPolicy::Optimal(p) => p.reset(env, obs),
+        }
+    }
+
+    fn act(&mut self, env: &PickPlace, obs: &State, t: u32) -> usize {
+        match self {
+            PlanningPolicy::OpenLoop(p) => p.act(env, obs, t),
+            PlanningPolicy::Replan(p) => p.act(env, obs, t),
+            PlanningPolicy::Optimal(p) => p.act(env, obs, t),
         }
     }
 }
@@ -701,7 +1031,8 @@ mod tests {
             let table = tables
                 .entry(start.target_pos)
                 .or_insert_with(|| s.solve(&start, 45).unwrap());
-            let (success, steps) = table.value(&start).unwrap();
+            let v = table.value(&start).unwrap();
+            let (success, steps) = (v.success_probability, v.expected_steps);
             if k % 97 == 0 {
                 let own = s.solve(&start, 45).unwrap();
                 assert_eq!(
@@ -945,9 +1276,11 @@ mod tests {
         env.reset(Some(1));
         for _ in 0..episodes {
             env.set_state(start).unwrap();
+            replan.reset(&env, &start);
             let mut obs = start;
             for t in 0..200 {
-                let step = env.step(replan.act(&obs, t).index());
+                let a = act(&mut replan, &env, &obs, t);
+                let step = env.step(a.index());
                 obs = step.state;
                 steps += 1;
                 if step.terminated {
@@ -1016,18 +1349,25 @@ mod tests {
         assert!(o.expected_steps > 8.0 && o.success_probability < 1.0);
     }
 
-    /// Runs `episodes` episodes of `act` from seeded resets; (successes, total steps).
+    /// One action of `policy` through the `Policy` trait.
+    fn act(policy: &mut impl Policy<PickPlace>, env: &PickPlace, obs: &State, t: u32) -> Action {
+        Action::from_index(policy.act(env, obs, t))
+    }
+
+    /// Runs `episodes` episodes of `policy` from seeded resets; (successes, total steps).
     fn run(
         env: &mut PickPlace,
         episodes: u64,
         horizon: u32,
-        mut act: impl FnMut(&State, u32) -> Action,
+        policy: &mut impl Policy<PickPlace>,
     ) -> (u64, u64) {
         let (mut successes, mut steps) = (0, 0);
         for seed in 0..episodes {
             let mut obs = env.reset(Some(seed));
+            policy.reset(env, &obs);
             for t in 0..horizon {
-                let step = env.step(act(&obs, t).index());
+                let a = policy.act(env, &obs, t);
+                let step = env.step(a);
                 obs = step.state;
                 steps += 1;
                 if step.terminated {
@@ -1053,22 +1393,13 @@ mod tests {
             })
             .sum();
         let mut open = OpenLoop::new(task, RewardKind::Shaped);
-        assert_eq!(
-            run(&mut env, 100, 45, |o, t| open.act(o, t)),
-            (100, shortest)
-        );
+        assert_eq!(run(&mut env, 100, 45, &mut open), (100, shortest));
         let mut replan = Replan::new(task, RewardKind::Shaped);
-        assert_eq!(
-            run(&mut env, 100, 45, |o, t| replan.act(o, t)),
-            (100, shortest)
-        );
+        assert_eq!(run(&mut env, 100, 45, &mut replan), (100, shortest));
         assert_eq!((replan.stats.searches, replan.stats.replans), (100, 0));
         let solver = StochasticSolver::new(task, Noise::default(), RewardKind::Shaped).unwrap();
         let mut optimal = OptimalPolicy::new(solver, 45).unwrap();
-        assert_eq!(
-            run(&mut env, 100, 45, |o, t| optimal.act(o, t)),
-            (100, shortest)
-        );
+        assert_eq!(run(&mut env, 100, 45, &mut optimal), (100, shortest));
         assert_eq!(optimal.stats.off_table_steps, 0);
         assert_eq!(optimal.stats.solves + optimal.stats.reused, 100);
         assert!(
@@ -1092,13 +1423,15 @@ mod tests {
         let mut replan = Replan::new(task, RewardKind::Shaped);
         for (which, expected) in [(0, [4, 1, 5, 2, 5, 5]), (1, [4, 1, 1, 1, 1, 1])] {
             env.set_state(start).unwrap();
+            open.reset(&env, &start);
+            replan.reset(&env, &start);
             let mut obs = start;
             let mut numbers = Vec::new();
             for t in 0..6 {
                 let a = if which == 0 {
-                    open.act(&obs, t)
+                    act(&mut open, &env, &obs, t)
                 } else {
-                    replan.act(&obs, t)
+                    act(&mut replan, &env, &obs, t)
                 };
                 numbers.push(a.number());
                 obs = env.step(a.index()).state;
@@ -1106,8 +1439,9 @@ mod tests {
             assert_eq!(numbers, expected, "policy {which}");
         }
         assert_eq!((replan.stats.searches, replan.stats.replans), (5, 4));
-        // A new episode (t = 0) plans afresh, which is no replan.
-        replan.act(&start, 0);
+        // A new episode plans afresh, which is no replan.
+        replan.reset(&env, &start);
+        act(&mut replan, &env, &start, 0);
         assert_eq!((replan.stats.searches, replan.stats.replans), (6, 4));
     }
 
@@ -1128,10 +1462,12 @@ mod tests {
         let (mut successes, mut steps, mut square) = (0u64, 0.0, 0.0);
         for _ in 0..episodes {
             env.set_state(start).unwrap();
+            policy.reset(&env, &start);
             let mut obs = start;
             let mut n = 0.0;
             for t in 0..horizon {
-                let step = env.step(policy.act(&obs, t).index());
+                let a = act(&mut policy, &env, &obs, t);
+                let step = env.step(a.index());
                 obs = step.state;
                 n += 1.0;
                 if step.terminated {
@@ -1166,12 +1502,14 @@ mod tests {
         for _ in 0..episodes {
             for (k, which) in [0, 1].into_iter().enumerate() {
                 env.set_state(start).unwrap();
+                open.reset(&env, &start);
+                replan.reset(&env, &start);
                 let mut obs = start;
                 for t in 0..horizon {
                     let a = if which == 0 {
-                        open.act(&obs, t)
+                        act(&mut open, &env, &obs, t)
                     } else {
-                        replan.act(&obs, t)
+                        act(&mut replan, &env, &obs, t)
                     };
                     let step = env.step(a.index());
                     obs = step.state;
@@ -1207,13 +1545,149 @@ mod tests {
         // is not on this table.
         let elsewhere = st(task, &[1, 0, 3, 2]);
         assert!(!solution.contains(&elsewhere));
+        let env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
         let mut policy = OptimalPolicy::new(solver, 45).unwrap();
-        assert_eq!(policy.act(&start, 0), Action::MoveTo(2));
-        assert_eq!(policy.act(&elsewhere, 1), Action::MoveTo(3));
+        policy.reset(&env, &start);
+        assert_eq!(act(&mut policy, &env, &start, 0), Action::MoveTo(2));
+        assert_eq!(act(&mut policy, &env, &elsewhere, 1), Action::MoveTo(3));
         assert_eq!(policy.stats.off_table_steps, 1);
         assert_eq!(policy.fallback_stats().searches, 1);
         // Past the step limit too.
-        assert_eq!(policy.act(&start, 45), Action::MoveTo(2));
+        assert_eq!(act(&mut policy, &env, &start, 45), Action::MoveTo(2));
         assert_eq!(policy.stats.off_table_steps, 2);
+    }
+
+    /// The expected return of the optimal policy by hand, on the grasp-failure case above
+    /// (arm 1, object 2, target 3): a success after G picks returns −1.5 − G − 0.5 + 2 = −G,
+    /// so with T = 200 (a cut of probability p^197, below 1e-12 here) E[return] = −1/(1 − p).
+    #[test]
+    fn expected_return_by_hand() {
+        for p in [0.1, 0.5] {
+            let s = solver(1, 3, &format!("grasp={p}"));
+            let solution = s.solve(&st(s.task, &[1, 0, 2, 3]), 200).unwrap();
+            close(solution.expected_return, -1.0 / (1.0 - p), "return");
+        }
+        // Zero noise: the shortest plan's return, −12 for a (2,6) start that is no swap.
+        let s = solver(2, 6, "none");
+        let start = s.task.starts(10_000).unwrap()[0].0;
+        let plan = Planner::new(s.task, RewardKind::Shaped)
+            .plan(&start, Objective::Steps)
+            .unwrap();
+        let solution = s.solve(&start, 45).unwrap();
+        assert_eq!(plan.steps(), 8);
+        close(solution.expected_return, plan.total_return(), "return");
+    }
+
+    /// One table per target tuple serves every start with those targets: the (2,6) starts
+    /// under mixed noise give 30 tables, and each start's value and V* are those of its own
+    /// solve (checked on every 50th start).
+    #[test]
+    fn tables_hold_every_start_of_their_targets() {
+        let s = solver(2, 6, "grasp=0.1,slip=0.05,move=0.1,push=0.02");
+        let starts: Vec<State> = s
+            .task
+            .starts(10_000)
+            .unwrap()
+            .into_iter()
+            .map(|x| x.0)
+            .collect();
+        let tables = s.tables(&starts, 30, Some(0.8)).unwrap();
+        assert_eq!(tables.len(), 30);
+        for (k, start) in starts.iter().enumerate() {
+            let table = tables.get(start).unwrap();
+            if k % 50 == 0 {
+                let own = s.optimum(start, 30, 0.8).unwrap();
+                let v = table.value(start).unwrap();
+                close(v.success_probability, own.success_probability, "success");
+                close(v.expected_steps, own.expected_steps, "steps");
+                close(v.expected_return, own.expected_return, "return");
+                let v_star = table.optimal_value(start).unwrap();
+                assert!((v_star - own.optimal_value).abs() < 1e-9, "{v_star}");
+            }
+        }
+        assert_eq!(tables.policy_entries(), 30 * 30 * 252);
+    }
+
+    /// The optimal policy caches one table per target tuple: over 300 seeded (2,6) starts it
+    /// solves at most 30 times and acts as a fresh solve of each start would; precomputed
+    /// tables leave nothing to solve; a cache too small for two tables is emptied.
+    #[test]
+    fn the_optimal_policy_caches_its_tables() {
+        let task = Task::new(2, 6).unwrap();
+        let noise: Noise = "grasp=0.2,move=0.1".parse().unwrap();
+        let mut env =
+            PickPlace::with_noise(task, RewardKind::Shaped, Encoding::Raw, noise.clone()).unwrap();
+        let solver = StochasticSolver::new(task, noise, RewardKind::Shaped).unwrap();
+        let mut policy = OptimalPolicy::new(solver.clone(), 30).unwrap();
+        let starts: Vec<State> = (0..300).map(|seed| env.reset(Some(seed))).collect();
+        for (k, start) in starts.iter().enumerate() {
+            policy.reset(&env, start);
+            if k % 30 == 0 {
+                let fresh = solver.solve(start, 30).unwrap();
+                for t in [0, 3, 10] {
+                    assert_eq!(
+                        Some(act(&mut policy, &env, start, t)),
+                        fresh.action(start, t)
+                    );
+                }
+            }
+        }
+        let st = policy.stats;
+        assert!(st.solves <= 30, "{st:?}");
+        assert_eq!(st.solves + st.reused, 300);
+        assert_eq!(st.evictions, 0);
+        let mut warm = OptimalPolicy::new(solver.clone(), 30).unwrap();
+        warm.precompute(&starts).unwrap();
+        for start in &starts {
+            warm.reset(&env, start);
+        }
+        assert_eq!((warm.stats.solves, warm.stats.reused), (0, 300));
+        let mut small = OptimalPolicy::new(solver, 30).unwrap();
+        small.max_cached_entries = 30 * 252;
+        for start in &starts[..20] {
+            small.reset(&env, start);
+        }
+        assert!(small.stats.evictions > 0 && small.tables().len() == 1);
+    }
+
+    /// `PlanningPolicy` is the policy its kind names: the same actions as the policy itself.
+    #[test]
+    fn planning_policy_dispatches_to_its_kind() {
+        let task = Task::new(2, 6).unwrap();
+        let noise: Noise = "grasp=0.3,move=0.2".parse().unwrap();
+        let mut env =
+            PickPlace::with_noise(task, RewardKind::Shaped, Encoding::Raw, noise.clone()).unwrap();
+        let solver = StochasticSolver::new(task, noise, RewardKind::Shaped).unwrap();
+        for kind in [
+            PolicyKind::OpenLoop,
+            PolicyKind::Replan,
+            PolicyKind::Optimal,
+        ] {
+            let mut wrapped = PlanningPolicy::new(kind, solver.clone(), 30).unwrap();
+            assert_eq!(wrapped.kind(), kind);
+            let mut own: Box<dyn Policy<PickPlace>> = match kind {
+                PolicyKind::OpenLoop => Box::new(OpenLoop::new(task, RewardKind::Shaped)),
+                PolicyKind::Replan => Box::new(Replan::new(task, RewardKind::Shaped)),
+                PolicyKind::Optimal => Box::new(OptimalPolicy::new(solver.clone(), 30).unwrap()),
+            };
+            for seed in 0..5 {
+                let mut obs = env.reset(Some(seed));
+                wrapped.reset(&env, &obs);
+                own.reset(&env, &obs);
+                for t in 0..30 {
+                    let a = wrapped.act(&env, &obs, t);
+                    assert_eq!(a, own.act(&env, &obs, t), "{kind:?} seed {seed} t {t}");
+                    let step = env.step(a);
+                    obs = step.state;
+                    if step.terminated {
+                        break;
+                    }
+                }
+            }
+            if kind == PolicyKind::Replan {
+                assert!(wrapped.planning().replans > 0);
+            }
+            assert_eq!(wrapped.optimal().is_some(), kind == PolicyKind::Optimal);
+        }
     }
 }

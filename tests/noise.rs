@@ -3,6 +3,7 @@
 //! on a noisy transition exactly as the step computed them when fully observed.
 
 use pickplace_rl::env::pick_place::transition;
+use pickplace_rl::env::policy::Policy;
 use pickplace_rl::env::{
     Action, Encoding, Env, GoalEnv, Noise, PickPlace, RewardKind, State, Task,
 };
@@ -17,9 +18,10 @@ fn episodes(env: &mut PickPlace, count: u64) -> Vec<Vec<StateTransition<State>>>
     (0..count)
         .map(|seed| {
             let mut obs = env.reset(Some(seed));
+            policy.reset(env, &obs);
             let mut episode = Vec::new();
             for t in 0..60 {
-                let action = policy.act(&obs, t).index();
+                let action = policy.act(env, &obs, t);
                 let step = env.step(action);
                 episode.push(StateTransition {
                     state: obs,

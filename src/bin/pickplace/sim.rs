@@ -15,6 +15,7 @@ use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
 use pickplace_rl::policy::{Greedy, Policy, Random};
 use pickplace_rl::run::{Agent, write_atomic};
 use pickplace_rl::seed;
+use pickplace_rl::stochastic::{PlanningPolicy, PolicyKind, StochasticSolver};
 
 #[derive(Args)]
 pub struct SimArgs {
@@ -28,6 +29,11 @@ pub struct SimArgs {
     /// Planner only: what it optimises [default: steps].
     #[arg(long, value_enum, requires = "planner")]
     objective: Option<Objective>,
+    /// Run a planning policy under the noise: open-loop (plan once with A*, execute blindly),
+    /// replan (A* again whenever the observation departs from the plan) or optimal (the exact
+    /// value-iteration policy of the noisy task, up to (3,8)).
+    #[arg(long, value_enum, conflicts_with_all = ["agent", "planner"])]
+    policy: Option<PolicyKind>,
     /// The task without an agent [default: 1 object, 3 locations]; an agent brings its own.
     #[command(flatten)]
     task: TaskArgs,
@@ -50,7 +56,7 @@ pub struct SimArgs {
     #[arg(long)]
     noise: Option<Noise>,
     /// Random policy only: draw among the valid actions (default: among all M + 2 actions).
-    #[arg(long, conflicts_with_all = ["agent", "planner"])]
+    #[arg(long, conflicts_with_all = ["agent", "planner", "policy"])]
     valid_only: bool,
     /// Also write every step as a JSON line to this file.
     #[arg(long)]
@@ -93,11 +99,12 @@ pub fn run(args: SimArgs) -> Result<()> {
         }
     };
     let max_steps = max_steps_or_lesson(&args);
-    let policy_name = match (&agent, args.planner, args.valid_only) {
-        (Some(_), _, _) => format!("greedy agent {}", args.agent.as_ref().unwrap().display()),
-        (None, true, _) => format!("optimal planner ({:?})", args.objective.unwrap_or_default()),
-        (None, false, true) => "random valid actions".into(),
-        (None, false, false) => "random actions".into(),
+    let policy_name = match (&agent, args.planner, args.policy, args.valid_only) {
+        (Some(_), ..) => format!("greedy agent {}", args.agent.as_ref().unwrap().display()),
+        (None, true, ..) => format!("optimal planner ({:?})", args.objective.unwrap_or_default()),
+        (None, false, Some(kind), _) => format!("{} policy", kind.name()),
+        (None, false, None, true) => "random valid actions".into(),
+        (None, false, None, false) => "random actions".into(),
     };
     match &agent {
         Some(agent) => {
@@ -108,6 +115,12 @@ pub fn run(args: SimArgs) -> Result<()> {
         None if args.planner => {
             let planner = Planner::new(env.task, env.reward);
             let mut policy = PlannerPolicy::new(planner, args.objective.unwrap_or_default());
+            simulate(&args, env, &mut policy, &policy_name, max_steps)
+        }
+        None if args.policy.is_some() => {
+            let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
+            let kind = args.policy.expect("checked");
+            let mut policy = PlanningPolicy::new(kind, solver, max_steps)?;
             simulate(&args, env, &mut policy, &policy_name, max_steps)
         }
         None => {
