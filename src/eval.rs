@@ -3,6 +3,8 @@
 //! definition of the evaluation figures that training, `pickplace eval`, the experiments and
 //! every later reader share. The comparison with the optimum sits above, in `optimum`.
 
+use std::time::{Duration, Instant};
+
 use serde::Serialize;
 
 use crate::config::Statistic;
@@ -249,6 +251,51 @@ pub fn evaluate<E: Env, P: Policy<E>>(
         .map(|&seed| run_episode(env, policy, seed, max_steps, |_| {}))
         .collect();
     EvalSummary::new(results)
+}
+
+/// A policy whose decisions are timed: [`Policy::act`] calls, not resets (where the optimal
+/// policy does its precomputation).
+pub struct Timed<P> {
+    /// The policy.
+    pub inner: P,
+    /// Decisions taken.
+    pub decisions: u64,
+    /// Time spent in them.
+    pub time: Duration,
+}
+
+impl<P> Timed<P> {
+    /// Times `inner`'s decisions.
+    pub fn new(inner: P) -> Self {
+        Timed {
+            inner,
+            decisions: 0,
+            time: Duration::ZERO,
+        }
+    }
+
+    /// Mean microseconds per decision (NaN before the first).
+    pub fn us_per_decision(&self) -> f64 {
+        if self.decisions == 0 {
+            f64::NAN
+        } else {
+            1e6 * self.time.as_secs_f64() / self.decisions as f64
+        }
+    }
+}
+
+impl<E: Env, P: Policy<E>> Policy<E> for Timed<P> {
+    fn reset(&mut self, env: &E, obs: &E::State) {
+        self.inner.reset(env, obs)
+    }
+
+    fn act(&mut self, env: &E, obs: &E::State, t: u32) -> usize {
+        let clock = Instant::now();
+        let a = self.inner.act(env, obs, t);
+        self.time += clock.elapsed();
+        self.decisions += 1;
+        a
+    }
 }
 
 /// Reset seeds of held-out evaluation starts: `HOLDOUT_SEED_BASE + i`. Training draws its starts

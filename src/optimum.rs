@@ -1,19 +1,29 @@
-//! optimum: agents measured against the exact optimum, above `plan` and `eval` in the flow
-//! (env → … → train/eval → optimum → run → …). It runs a policy from a set of starts — sampled
-//! by reset seed or every start the reset can draw, weighted by its probability — and compares
-//! each episode with the planner's shortest and best-return plans (the optimality gap, the
-//! share solved optimally, Episode Q0 against V*), and it bounds the best value a training stop
-//! criterion can reach so that `train` can warn when the stop value is out of reach.
+//! optimum: agents measured against the exact optimum, above `plan`, `stochastic` and `eval` in
+//! the flow (env → … → train/eval → optimum → run → …). It runs a policy from a set of starts —
+//! sampled by reset seed or every start the reset can draw, weighted by its probability — and
+//! compares each episode with the planner's shortest and best-return plans (the optimality gap,
+//! the share solved optimally, Episode Q0 against V*); under noise it compares with the exact
+//! stochastic optimum instead (its success probability, expected steps and V*,
+//! [`evaluate_under_noise`]), and gives the optimal policy's exact figures without sampling
+//! ([`exact_figures`]). It also bounds the best value a training stop criterion can reach so
+//! that `train` can warn when the stop value is out of reach.
+//!
+//! One definition of the figures serves every caller: success rate and mean steps (over all
+//! episodes, a failure counted at the step limit T) from [`EvalSummary`], and the optimality gap
+//! [`optimality_gap`] = mean steps ÷ the optimum's mean steps over the same starts — the
+//! shortest plans' without noise, the optimal policy's expected steps E[min(τ, T)] with.
 
 use serde::Serialize;
 
 use crate::config::{Criterion, EnvKind, TrainConfig};
-use crate::env::{Env, PickPlace, State, Task};
+use crate::env::{Env, PickPlace, State, Task, noise};
 use crate::error::ConfigError;
 use crate::eval::{EvalSummary, run_episode_with};
 use crate::learner::qnet::Mlp;
 use crate::plan::{Objective, PlanError, Planner, max_non_final_reward};
 use crate::policy::{Greedy, Policy};
+use crate::seed;
+use crate::stochastic::{StateValue, Tables};
 
 /// One start of an evaluation against the optimum.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -26,14 +36,17 @@ pub struct Start {
     pub weight: f64,
 }
 
-/// The starts reset seeds `seeds` give, weight 1 each.
+/// The (true) starts reset seeds `seeds` give, weight 1 each.
 pub fn seeded_starts(env: &mut PickPlace, seeds: &[u64]) -> Vec<Start> {
     seeds
         .iter()
-        .map(|&id| Start {
-            id,
-            state: env.reset(Some(id)),
-            weight: 1.0,
+        .map(|&id| {
+            env.reset(Some(id));
+            Start {
+                id,
+                state: env.true_state(),
+                weight: 1.0,
+            }
         })
         .collect()
 }
@@ -209,6 +222,234 @@ pub fn evaluate_against_optimum(
     Ok(OptimumEvaluation {
         summary,
         optimum,
+        starts: reports,
+    })
+}
+
+/// One start of an evaluation under noise, as `eval --json --per-start` lists it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct NoisyStartReport {
+    /// Reset seed or exhaustive index.
+    pub id: u64,
+    /// The lesson's state vector of the true start.
+    pub state: Vec<i64>,
+    /// Its weight.
+    pub weight: f64,
+    /// Steps the policy took.
+    pub steps: u32,
+    /// It reached the goal.
+    pub success: bool,
+    /// Its return.
+    pub reward: f64,
+    /// The optimal policy's figures from the true start (none without an exact optimum).
+    pub optimal: Option<StateValue>,
+    /// The agent's max_a Q(o0, a) on the start's observation, when the policy is an agent.
+    pub q0: Option<f32>,
+    /// V*(s0) of the true start under the training discount.
+    pub v_star: Option<f64>,
+}
+
+/// How far a policy is from the stochastic optimum over a set of starts (weighted means).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct NoisyOptimumSummary {
+    /// Mean over the starts of the optimal policy's probability of success within T.
+    pub optimal_success_probability: f64,
+    /// Mean of its expected steps E[min(τ, T)].
+    pub optimal_mean_steps: f64,
+    /// Mean of its expected return.
+    pub optimal_mean_return: f64,
+    /// [`optimality_gap`]: the policy's mean steps (failures at T) ÷ `optimal_mean_steps`.
+    pub optimality_gap: f64,
+    /// The policy's success rate ÷ `optimal_success_probability`.
+    pub success_ratio: f64,
+    /// The noise has sensor noise: the optimum is the fully observed one, an upper bound on
+    /// any policy acting on observations.
+    pub upper_bound: bool,
+    /// Mean Episode Q0 (agents only).
+    pub q0_mean: Option<f64>,
+    /// Mean V*(s0) under the training discount.
+    pub v_star_mean: Option<f64>,
+    /// Mean |Q0 − V*|.
+    pub q0_mean_abs_error: Option<f64>,
+}
+
+/// What [`evaluate_under_noise`] measured.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NoisyEvaluation {
+    /// The evaluation figures of the policy's episodes (weighted by the starts' weights).
+    pub summary: EvalSummary,
+    /// The comparison with the stochastic optimum, when there is one.
+    pub optimum: Option<NoisyOptimumSummary>,
+    /// Every start.
+    pub starts: Vec<NoisyStartReport>,
+}
+
+/// Runs one episode of `policy` in the noisy `env` from `start`, at most `max_steps` steps:
+/// from `reset(Some(start.id))` — the reset seed's start, its observation and its noise —
+/// when that draws `start.state`, as it does for seeded starts; otherwise (an exhaustive list)
+/// the env is reseeded with the id and put in `start.state`, observed through the sensor noise
+/// with a generator of the id (`seed::Stream::Eval`). Returns the result and the first
+/// observation.
+pub fn run_noisy_start(
+    env: &mut PickPlace,
+    policy: &mut impl Policy<PickPlace>,
+    start: &Start,
+    max_steps: u32,
+) -> (crate::eval::EpisodeResult, State) {
+    let mut first = start.state;
+    let result = run_episode_with(
+        env,
+        policy,
+        start.id,
+        |e| {
+            let obs = e.reset(Some(start.id));
+            first = if e.true_state() == start.state {
+                obs
+            } else {
+                e.set_state(start.state).expect("starts are valid states");
+                let mut rng = seed::stream(start.id, seed::Stream::Eval);
+                noise::observe(e.task, e.noise(), &start.state, &mut rng)
+            };
+            first
+        },
+        max_steps,
+        |_| {},
+    );
+    (result, first)
+}
+
+/// Runs `policy` from each start in the noisy `env`, at most `max_steps` steps each (see
+/// [`run_noisy_start`]), and compares with the stochastic optimum `reference` — tables solved
+/// for step limit `max_steps` holding every start ([`crate::stochastic::StochasticSolver::tables`],
+/// with the critic's discount for V*) — when given. With a `critic` it also compares Q0 on the
+/// start's observation with V*(s0).
+pub fn evaluate_under_noise(
+    env: &mut PickPlace,
+    policy: &mut impl Policy<PickPlace>,
+    starts: &[Start],
+    max_steps: u32,
+    reference: Option<&Tables>,
+    critic: Option<Critic<'_>>,
+) -> NoisyEvaluation {
+    let mut results = Vec::with_capacity(starts.len());
+    let mut reports = Vec::with_capacity(starts.len());
+    let mut q_policy = critic.map(|c| Greedy::new(c.net, c.mask_invalid));
+    for start in starts {
+        let (r, first) = run_noisy_start(env, policy, start, max_steps);
+        let table = reference.and_then(|t| t.get(&start.state));
+        reports.push(NoisyStartReport {
+            id: start.id,
+            state: env.task.state_vec(&start.state),
+            weight: start.weight,
+            steps: r.steps,
+            success: r.success,
+            reward: r.reward,
+            optimal: table.and_then(|t| t.value(&start.state)),
+            q0: q_policy.as_mut().map(|g| g.max_q(env, &first)),
+            v_star: table.and_then(|t| t.optimal_value(&start.state)),
+        });
+        results.push(r);
+    }
+    let weights: Vec<f64> = starts.iter().map(|s| s.weight).collect();
+    let summary = EvalSummary::weighted(results, &weights);
+    let mean = |f: &dyn Fn(&NoisyStartReport) -> Option<f64>| weighted_mean(&reports, &weights, f);
+    let optimum = mean(&|r| r.optimal.map(|v| v.success_probability)).map(|p| {
+        let steps = mean(&|r| r.optimal.map(|v| v.expected_steps)).expect("with the success");
+        NoisyOptimumSummary {
+            optimal_success_probability: p,
+            optimal_mean_steps: steps,
+            optimal_mean_return: mean(&|r| r.optimal.map(|v| v.expected_return))
+                .expect("with the success"),
+            optimality_gap: optimality_gap(summary.mean_steps, steps),
+            success_ratio: if p > 0.0 {
+                summary.success_rate / p
+            } else {
+                f64::NAN
+            },
+            upper_bound: env.noise().has_sensor(),
+            q0_mean: mean(&|r| r.q0.map(f64::from)),
+            v_star_mean: mean(&|r| r.v_star),
+            q0_mean_abs_error: mean(&|r| Some((r.q0? as f64 - r.v_star?).abs())),
+        }
+    });
+    NoisyEvaluation {
+        summary,
+        optimum,
+        starts: reports,
+    }
+}
+
+/// The weighted mean of `f` over `reports` when every report has a value (and there is one).
+fn weighted_mean<R>(reports: &[R], weights: &[f64], f: &dyn Fn(&R) -> Option<f64>) -> Option<f64> {
+    let total: f64 = weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+    let values = reports.iter().map(f).collect::<Option<Vec<f64>>>()?;
+    (!values.is_empty())
+        .then(|| values.iter().zip(weights).map(|(x, w)| x * w).sum::<f64>() / total)
+}
+
+/// One start of the optimal policy's exact figures.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ExactStartReport {
+    /// Exhaustive index or reset seed.
+    pub id: u64,
+    /// The lesson's state vector of the start.
+    pub state: Vec<i64>,
+    /// Its weight.
+    pub weight: f64,
+    /// The optimal policy's success probability, expected steps and expected return from it.
+    #[serde(flatten)]
+    pub value: StateValue,
+    /// V*(s0) under the discount the tables were solved with.
+    pub v_star: Option<f64>,
+}
+
+/// The optimal policy's figures over a set of starts, exact (no episode is sampled): the
+/// weighted means of its per-start values.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ExactFigures {
+    /// Number of starts.
+    pub episodes: usize,
+    /// Success probability within the step limit.
+    pub success_rate: f64,
+    /// Expected steps E[min(τ, T)].
+    pub mean_steps: f64,
+    /// Expected return.
+    pub mean_return: f64,
+    /// Mean V*(s0), when the tables were solved with a discount.
+    pub v_star_mean: Option<f64>,
+    /// Under sensor noise these are the fully observed optimum's: an upper bound, not what
+    /// the policy acting on noisy observations reaches.
+    pub upper_bound: bool,
+    /// Every start.
+    #[serde(skip)]
+    pub starts: Vec<ExactStartReport>,
+}
+
+/// The optimal policy's exact figures from `starts`, read off `tables` (which must hold every
+/// start: [`crate::stochastic::StochasticSolver::tables`] of them); `None` if one is missing.
+pub fn exact_figures(task: Task, tables: &Tables, starts: &[Start]) -> Option<ExactFigures> {
+    let mut reports = Vec::with_capacity(starts.len());
+    let mut upper_bound = false;
+    for s in starts {
+        let table = tables.get(&s.state)?;
+        upper_bound |= table.upper_bound;
+        reports.push(ExactStartReport {
+            id: s.id,
+            state: task.state_vec(&s.state),
+            weight: s.weight,
+            value: table.value(&s.state)?,
+            v_star: table.optimal_value(&s.state),
+        });
+    }
+    let weights: Vec<f64> = starts.iter().map(|s| s.weight).collect();
+    let mean = |f: &dyn Fn(&ExactStartReport) -> Option<f64>| weighted_mean(&reports, &weights, f);
+    Some(ExactFigures {
+        episodes: reports.len(),
+        success_rate: mean(&|r| Some(r.value.success_probability))?,
+        mean_steps: mean(&|r| Some(r.value.expected_steps))?,
+        mean_return: mean(&|r| Some(r.value.expected_return))?,
+        v_star_mean: mean(&|r| r.v_star),
+        upper_bound,
         starts: reports,
     })
 }
@@ -432,6 +673,45 @@ mod tests {
         assert_eq!(e.summary.success_rate, 0.0);
         assert!((e.optimum.optimality_gap - 2.5).abs() < 1e-12);
         assert_eq!(e.optimum.optimal_share, 0.0);
+    }
+
+    /// Under noise, every start of an exhaustive list runs from its own state (observed
+    /// through the sensor noise: a valid state), the reference holds the optimum of each, and
+    /// the optimal policy's exact figures are the weighted means of the per-start values.
+    #[test]
+    fn noisy_evaluation_compares_with_the_stochastic_optimum() {
+        let task = Task::new(1, 3).unwrap();
+        let noise: crate::env::Noise = "grasp=0.5,sensor=0.3".parse().unwrap();
+        let mut env =
+            PickPlace::with_noise(task, RewardKind::Shaped, Encoding::Raw, noise.clone()).unwrap();
+        let solver =
+            crate::stochastic::StochasticSolver::new(task, noise, RewardKind::Shaped).unwrap();
+        let starts = all_starts(task, 100).unwrap();
+        let states: Vec<State> = starts.iter().map(|s| s.state).collect();
+        let tables = solver.tables(&states, 10, Some(0.9)).unwrap();
+        let mut policy = crate::stochastic::Replan::new(task, RewardKind::Shaped);
+        for start in &starts {
+            let (_, first) = run_noisy_start(&mut env, &mut policy, start, 10);
+            assert_eq!(task.check_state(&first), Ok(()));
+            assert_eq!(first.target_pos, start.state.target_pos);
+            assert_eq!(run_noisy_start(&mut env, &mut policy, start, 10).1, first);
+        }
+        let e = evaluate_under_noise(&mut env, &mut policy, &starts, 10, Some(&tables), None);
+        let o = e.optimum.unwrap();
+        // By hand (see tests/noise.rs): 1 − 2⁻⁷ and 3 + (1 − 2⁻⁷)/(1/2) from every start.
+        assert!((o.optimal_success_probability - (1.0 - 0.5f64.powi(7))).abs() < 1e-12);
+        assert!((o.optimal_mean_steps - 4.984375).abs() < 1e-12);
+        assert!(o.upper_bound);
+        assert!(
+            e.starts
+                .iter()
+                .all(|r| r.v_star.is_some() && r.q0.is_none())
+        );
+        let exact = exact_figures(task, &tables, &starts).unwrap();
+        assert_eq!(exact.success_rate, o.optimal_success_probability);
+        assert_eq!(exact.mean_steps, o.optimal_mean_steps);
+        assert!(exact.upper_bound && exact.v_star_mean.is_some());
+        assert_eq!(exact_figures(task, &Tables::default(), &starts), None);
     }
 
     #[test]

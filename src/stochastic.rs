@@ -8,9 +8,10 @@
 //! [`StochasticSolver::solve`] runs finite-horizon value iteration over the states reachable
 //! from a start, for the step limit T: the optimal policy maximises the probability of success
 //! within T steps, ties (within 1e-12) broken by fewer expected steps E[min(τ, T)] (τ the step
-//! that solves the task), then by the lower action index. It reports that success probability,
-//! those expected steps and the expected (undiscounted) return of the same policy, and keeps
-//! the policy as a table over (state, step). [`StochasticSolver::optimal_value`] is the optimal
+//! that solves the task), then by the larger expected return (which decides what a policy does
+//! once success is out of reach), then by the lower action index. It reports that success
+//! probability, those expected steps and the expected (undiscounted) return of the same policy,
+//! and keeps the policy as a table over (state, step). [`StochasticSolver::optimal_value`] is the optimal
 //! discounted value V*(s0) = max E[Σ γᵗ rₜ] of the same MDP, the episode ending when the task
 //! is solved — a different objective, the one the agent's Q0 estimates. Both read the true
 //! state: under sensor noise they are the fully observed optimum, an upper bound on what any
@@ -512,11 +513,20 @@ impl StochasticSolver {
                     .iter()
                     .map(|x| x.success_probability)
                     .fold(f64::NEG_INFINITY, f64::max);
+                // Among the actions reaching the best success probability: the fewest
+                // expected steps, then the largest expected return, then the lowest index.
                 let mut best = usize::MAX;
                 for (a, v) in q.iter().enumerate() {
-                    if v.success_probability >= best_p - TIE
-                        && (best == usize::MAX || v.expected_steps < q[best].expected_steps - TIE)
-                    {
+                    if v.success_probability < best_p - TIE {
+                        continue;
+                    }
+                    let better = best == usize::MAX || {
+                        let b = &q[best];
+                        v.expected_steps < b.expected_steps - TIE
+                            || (v.expected_steps <= b.expected_steps + TIE
+                                && v.expected_return > b.expected_return + TIE)
+                    };
+                    if better {
                         best = a;
                     }
                 }
@@ -849,6 +859,16 @@ impl OptimalPolicy {
         let elapsed = clock.elapsed();
         self.stats.solve_time += elapsed;
         Ok(elapsed)
+    }
+
+    /// Takes tables solved elsewhere (e.g. an evaluation's reference, with this step limit)
+    /// into the cache; tables of another step limit are dropped.
+    pub fn adopt(&mut self, tables: Tables) {
+        for (_, solution) in tables.by_targets {
+            if solution.horizon == self.horizon {
+                self.add(solution);
+            }
+        }
     }
 
     fn add(&mut self, solution: Solution) {

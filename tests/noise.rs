@@ -147,3 +147,265 @@ fn relabelling_under_sensor_noise_reads_the_observed_transitions() {
         "some observed transitions misreport the true reward"
     );
 }
+
+// ---- `pickplace eval` under noise, through the binary ----
+
+fn pickplace(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_pickplace"))
+        .args(args)
+        .output()
+        .expect("the binary starts")
+}
+
+fn json(args: &[&str]) -> serde_json::Value {
+    let o = pickplace(args);
+    assert!(
+        o.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+fn f(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+/// By hand, (1,3) with grasp failure p = 1/2 and T = 10: from every start the plan is move to
+/// the object, pick until it holds (G picks, G ~ Geometric(1/2)), move to the target, place, so
+/// τ = 3 + G and success needs G ≤ 7: probability 1 − 2⁻⁷ = 0.9921875; E[min(τ, 10)] = 3 +
+/// Σ_{j<7} 2⁻ʲ = 4.984375. Rewards: move −1.5, each pick −1, move −0.5, place +2, so a success
+/// returns −G; G = 8 leaves one step to move to the target (−0.5): −10; G ≥ 9 (probability
+/// 2⁻⁸) spends the rest picking (the best return once success is out of reach): −1.5 − 9 =
+/// −10.5. E[return] = −Σ_{g≤7} g·2⁻ᵍ − 10·2⁻⁸ − 10.5·2⁻⁸ = −(247 + 5 + 5.25)/128.
+#[test]
+fn eval_gives_the_optimal_policys_exact_figures_by_hand() {
+    let v = json(&[
+        "eval",
+        "--policy",
+        "optimal",
+        "--objects",
+        "1",
+        "--locations",
+        "3",
+        "--noise",
+        "grasp=0.5",
+        "--all-starts",
+        "--max-steps",
+        "10",
+        "--json",
+        "--per-start",
+    ]);
+    assert_eq!(v["exact"], true);
+    assert_eq!(v["episodes"], 12);
+    assert_eq!(v["upper_bound"], false);
+    assert!((f(&v, "success_rate") - 0.9921875).abs() < 1e-12, "{v}");
+    assert!((f(&v, "mean_steps") - 4.984375).abs() < 1e-12, "{v}");
+    assert!((f(&v, "mean_return") + 257.25 / 128.0).abs() < 1e-12, "{v}");
+    let starts = v["starts"].as_array().unwrap();
+    assert_eq!(starts.len(), 12);
+    let weights: f64 = starts.iter().map(|s| f(s, "weight")).sum();
+    assert!((weights - 1.0).abs() < 1e-12);
+    for s in starts {
+        assert!((f(s, "expected_steps") - 4.984375).abs() < 1e-12, "{s}");
+    }
+}
+
+/// The open loop under grasp failure 1/2 on (1,3) succeeds exactly when its one pick does: a
+/// success probability of 1/2 per start, here sampled on 2,000 held-out starts (within 4
+/// standard errors, 4·√(1/4/2000) ≈ 0.045); the reference is the stochastic optimum's exact
+/// figures (above, T = 10), and the gap is mean steps ÷ its expected steps.
+#[test]
+fn eval_samples_a_planner_under_noise_against_the_stochastic_optimum() {
+    let v = json(&[
+        "eval",
+        "--policy",
+        "open-loop",
+        "--objects",
+        "1",
+        "--locations",
+        "3",
+        "--noise",
+        "grasp=0.5",
+        "--episodes",
+        "2000",
+        "--max-steps",
+        "10",
+        "--json",
+    ]);
+    assert!((f(&v, "success_rate") - 0.5).abs() < 0.045, "{v}");
+    assert!((f(&v, "optimal_success_probability") - 0.9921875).abs() < 1e-12);
+    assert!((f(&v, "optimal_mean_steps") - 4.984375).abs() < 1e-12);
+    assert!((f(&v, "optimality_gap") - f(&v, "mean_steps") / 4.984375).abs() < 1e-12);
+    assert!((f(&v, "success_ratio") - f(&v, "success_rate") / 0.9921875).abs() < 1e-12);
+    assert_eq!(v["replans_per_episode"], 0.0);
+    assert_eq!(v["noise"], "grasp=0.5");
+    assert!(f(&v, "us_per_decision") > 0.0);
+    // The same seeds give the same episodes.
+    let again = json(&[
+        "eval",
+        "--policy",
+        "open-loop",
+        "--objects",
+        "1",
+        "--locations",
+        "3",
+        "--noise",
+        "grasp=0.5",
+        "--episodes",
+        "2000",
+        "--max-steps",
+        "10",
+        "--json",
+    ]);
+    assert_eq!(v["mean_return"], again["mean_return"]);
+    // Replanning picks again after a failed grasp: as good as the optimum here.
+    let r = json(&[
+        "eval",
+        "--policy",
+        "replan",
+        "--objects",
+        "1",
+        "--locations",
+        "3",
+        "--noise",
+        "grasp=0.5",
+        "--episodes",
+        "2000",
+        "--max-steps",
+        "10",
+        "--json",
+    ]);
+    assert!(f(&r, "replans_per_episode") > 0.5, "{r}");
+    assert!((f(&r, "success_rate") - 0.9921875).abs() < 0.01, "{r}");
+}
+
+/// Under sensor noise the optimum is the fully observed one, labelled an upper bound; a task
+/// too large for exact optimisation is refused for the optimal policy (exit 2, naming the
+/// sizes: (4,12) under mixed noise) and evaluated without a reference for the others.
+#[test]
+fn eval_labels_the_upper_bound_and_refuses_too_large_tables() {
+    let v = json(&[
+        "eval",
+        "--policy",
+        "optimal",
+        "--objects",
+        "1",
+        "--locations",
+        "3",
+        "--noise",
+        "grasp=0.2,sensor=0.2",
+        "--all-starts",
+        "--json",
+    ]);
+    assert_eq!(v["upper_bound"], true);
+    let text = pickplace(&[
+        "eval",
+        "--policy",
+        "replan",
+        "--objects",
+        "1",
+        "--locations",
+        "3",
+        "--noise",
+        "grasp=0.2,sensor=0.2",
+        "--episodes",
+        "50",
+    ]);
+    let text = String::from_utf8(text.stdout).unwrap();
+    assert!(text.contains("an upper bound under sensor noise"), "{text}");
+    let o = pickplace(&[
+        "eval",
+        "--policy",
+        "optimal",
+        "--objects",
+        "4",
+        "--locations",
+        "12",
+        "--noise",
+        "grasp=0.1,slip=0.05,move=0.1,push=0.02",
+        "--episodes",
+        "5",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("(4,12) task") && err.contains("(3,8)"),
+        "{err}"
+    );
+    let v = json(&[
+        "eval",
+        "--policy",
+        "replan",
+        "--objects",
+        "4",
+        "--locations",
+        "12",
+        "--noise",
+        "grasp=0.1,slip=0.05,move=0.1,push=0.02",
+        "--episodes",
+        "5",
+        "--json",
+    ]);
+    assert!(
+        v["reference"].as_str().unwrap().starts_with("none: "),
+        "{v}"
+    );
+    assert!(v.get("optimality_gap").is_none());
+}
+
+/// An agent trained with noise is evaluated under its noise against the stochastic optimum
+/// (Q0 against V* of the true start), and with `--noise none` as before noise existed.
+#[test]
+fn eval_runs_a_noisy_agent_under_its_noise() {
+    let dir = std::env::temp_dir().join(format!("pickplace-noise-agent-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("noisy.toml");
+    std::fs::write(
+        &config,
+        "name = \"noisy-test\"\n[env]\nobjects = 1\nlocations = 3\nencoding = \"one-hot\"\n\
+         [env.noise]\ngrasp = 0.2\n[agent]\nhidden = [32, 32]\nmask_invalid_actions = true\n\
+         [training]\nmax_episodes = 30\nmax_steps_per_episode = 20\n",
+    )
+    .unwrap();
+    let run = dir.join("run");
+    let o = pickplace(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--quiet",
+        "--holdout",
+        "10",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let agent = run.to_str().unwrap();
+    let v = json(&["eval", "--agent", agent, "--episodes", "100", "--json"]);
+    assert_eq!(v["noise"], "grasp=0.2");
+    assert_eq!(v["max_steps"], 20);
+    let p = f(&v, "optimal_success_probability");
+    assert!(p > 0.99 && p < 1.0, "{v}");
+    assert!(
+        (f(&v, "optimality_gap") - f(&v, "mean_steps") / f(&v, "optimal_mean_steps")).abs() < 1e-12
+    );
+    assert!(
+        v["q0_mean"].is_number() && v["v_star_mean"].is_number(),
+        "{v}"
+    );
+    let clean = json(&[
+        "eval",
+        "--agent",
+        agent,
+        "--episodes",
+        "100",
+        "--noise",
+        "none",
+        "--json",
+    ]);
+    assert!(clean.get("noise").is_none() && clean.get("optimal_share").is_some());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
