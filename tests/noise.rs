@@ -409,3 +409,85 @@ fn eval_runs_a_noisy_agent_under_its_noise() {
     assert!(clean.get("noise").is_none() && clean.get("optimal_share").is_some());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `plan --noise`: the optimal policy's first action (lesson numbering) and figures. By hand
+/// on (1,3), arm 1, object 2, target 3, grasp 1/2, T = 10: move to 2 (action 4) first, success
+/// 1 − 2⁻⁷, E[steps] 4.984375 and E[return] −257.25/128 (see above); V* under γ = 0.9 from
+/// V_carry = −0.5 + 2γ, V_pick = (−1 + γ/2·V_carry)/(1 − γ/2), V* = −1.5 + γ·V_pick.
+#[test]
+fn plan_under_noise_gives_the_first_action_and_the_exact_figures() {
+    let v = json(&[
+        "plan",
+        "--objects",
+        "1",
+        "--locations",
+        "3",
+        "--state",
+        "1,0,2,3",
+        "--noise",
+        "grasp=0.5",
+        "--max-steps",
+        "10",
+        "--discount",
+        "0.9",
+        "--json",
+    ]);
+    assert_eq!(v["first_action"], 4);
+    assert!((f(&v, "success_probability") - 0.9921875).abs() < 1e-12);
+    assert!((f(&v, "expected_steps") - 4.984375).abs() < 1e-12);
+    assert!((f(&v, "expected_return") + 257.25 / 128.0).abs() < 1e-12);
+    let gamma = 0.9;
+    let carry = -0.5 + 2.0 * gamma;
+    let pick = (-1.0 + gamma / 2.0 * carry) / (1.0 - gamma / 2.0);
+    assert!(
+        (f(&v, "optimal_value") - (-1.5 + gamma * pick)).abs() < 1e-9,
+        "{v}"
+    );
+    assert_eq!(v["upper_bound"], false);
+    // A solved state has no first action.
+    let done = json(&[
+        "plan",
+        "--objects",
+        "1",
+        "--locations",
+        "3",
+        "--state",
+        "3,0,3,3",
+        "--noise",
+        "push=0.2",
+        "--json",
+    ]);
+    assert!(done["first_action"].is_null() && f(&done, "success_probability") == 1.0);
+    // Beyond what fits: exit 2 with the sizes, before anything is allocated.
+    let o = pickplace(&[
+        "plan",
+        "--objects",
+        "4",
+        "--locations",
+        "12",
+        "--seed",
+        "1",
+        "--noise",
+        "grasp=0.1,slip=0.05,move=0.1,push=0.02",
+        "--json",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("more than the limit"));
+    for extra in [["--gif", "x.gif"], ["--objective", "return"]] {
+        let mut args = vec![
+            "plan",
+            "--objects",
+            "1",
+            "--locations",
+            "3",
+            "--seed",
+            "1",
+            "--noise",
+            "move=0.1",
+        ];
+        args.extend(extra);
+        let o = pickplace(&args);
+        assert_eq!(o.status.code(), Some(2), "{extra:?}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("does not apply with --noise"));
+    }
+}

@@ -1,13 +1,16 @@
-//! cli › plan: `pickplace plan`, the exact optimal plan from a state, with its frames.
+//! cli › plan: `pickplace plan`, the exact optimal plan from a state, with its frames; under
+//! noise the exact optimal policy's first action and what it achieves.
 
 use std::io::Write as _;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use crate::common::{StartArgs, TaskArgs};
-use pickplace_rl::env::RewardKind;
+use pickplace_rl::config::TrainConfig;
+use pickplace_rl::env::{Noise, RewardKind, State, Task};
 use pickplace_rl::plan::{Objective, Planner};
+use pickplace_rl::stochastic::StochasticSolver;
 
 #[derive(Args)]
 pub struct PlanArgs {
@@ -15,9 +18,23 @@ pub struct PlanArgs {
     task: TaskArgs,
     #[command(flatten)]
     start: StartArgs,
-    /// What to optimise: steps (fewest) or return (largest undiscounted return).
-    #[arg(long, value_enum, default_value_t = Objective::Steps)]
-    objective: Objective,
+    /// What to optimise: steps (fewest) or return (largest undiscounted return) [default:
+    /// steps]. Not with --noise, whose optimum maximises the success probability within
+    /// --max-steps, then minimises the expected steps.
+    #[arg(long, value_enum)]
+    objective: Option<Objective>,
+    /// The uncertain world, e.g. grasp=0.1,slip=0.05,move=0.1,push=0.02: the exact optimal
+    /// policy by value iteration (tasks up to (3,8) under any noise; larger ones when their
+    /// tables fit, else exit 2) — its first action, success probability within --max-steps,
+    /// expected steps and return, and V* under --discount.
+    #[arg(long)]
+    noise: Option<Noise>,
+    /// With --noise: the step limit T [default: 10·N + 10, as eval's].
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    max_steps: Option<u32>,
+    /// With --noise: the discount factor of V* [default: 0.99, the training default].
+    #[arg(long)]
+    discount: Option<f64>,
     /// Reward function the return is counted with.
     #[arg(long, value_enum, default_value_t = RewardKind::Shaped)]
     reward: RewardKind,
@@ -38,11 +55,23 @@ pub struct PlanArgs {
 pub fn run(args: PlanArgs) -> Result<()> {
     let task = args.task.task(None)?;
     let start = args.start.state(task)?;
+    if let Some(noise) = args.noise.clone().filter(|n| !n.is_zero()) {
+        return plan_noisy(&args, task, &start, noise);
+    }
+    for (flag, given) in [
+        ("--max-steps", args.max_steps.is_some()),
+        ("--discount", args.discount.is_some()),
+    ] {
+        if given {
+            bail!("{flag} applies with --noise only (a noise-free plan has no step limit)");
+        }
+    }
+    let objective = args.objective.unwrap_or_default();
     let planner = Planner {
         max_states: args.max_states,
         ..Planner::new(task, args.reward)
     };
-    let plan = planner.plan(&start, args.objective)?;
+    let plan = planner.plan(&start, objective)?;
     if let Some(path) = &args.gif {
         let frames: Vec<_> = plan
             .states
@@ -91,9 +120,79 @@ pub fn run(args: PlanArgs) -> Result<()> {
     writeln!(
         out,
         "\n{:?}-optimal plan: {} steps, return {}, actions {numbers:?}",
-        args.objective,
+        objective,
         plan.steps(),
         plan.total_return()
     )?;
+    Ok(())
+}
+
+/// Under noise: the value-iteration optimum from `start`.
+fn plan_noisy(args: &PlanArgs, task: Task, start: &State, noise: Noise) -> Result<()> {
+    for (flag, given) in [
+        ("--objective", args.objective.is_some()),
+        ("--gif", args.gif.is_some()),
+    ] {
+        if given {
+            bail!(
+                "{flag} does not apply with --noise: the optimum under noise is a policy, not a \
+                 plan (`pickplace sim --policy optimal --noise ... --gif` draws its episodes)"
+            );
+        }
+    }
+    let horizon = args.max_steps.unwrap_or(10 * task.objects() as u32 + 10);
+    let gamma = args
+        .discount
+        .unwrap_or(TrainConfig::default().agent.discount_factor);
+    let solver = StochasticSolver::new(task, noise.clone(), args.reward)?;
+    let tables = solver.tables(std::slice::from_ref(start), horizon, Some(gamma))?;
+    let solution = tables.get(start).expect("the start is on its table");
+    let value = solution.value(start).expect("the start is on its table");
+    let v_star = solution
+        .optimal_value(start)
+        .expect("solved with a discount");
+    let first = solution.action(start, 0);
+    let mut out = std::io::stdout().lock();
+    if args.json {
+        let reply = serde_json::json!({
+            "first_action": first.map(|a| a.number()),
+            "success_probability": value.success_probability,
+            "expected_steps": value.expected_steps,
+            "expected_return": value.expected_return,
+            "optimal_value": v_star,
+            "discount": gamma,
+            "max_steps": horizon,
+            "states": solution.states,
+            "upper_bound": solution.upper_bound,
+            "noise": noise.to_string(),
+        });
+        writeln!(out, "{reply}")?;
+        return Ok(());
+    }
+    writeln!(
+        out,
+        "start {:?}\n{}",
+        task.state_vec(start),
+        task.render(start)
+    )?;
+    writeln!(out, "noise:               {noise}")?;
+    writeln!(
+        out,
+        "optimal policy:      value iteration over {} reachable states, at most {horizon} steps{}",
+        solution.states,
+        if solution.upper_bound {
+            " (fully observed: an upper bound under sensor noise)"
+        } else {
+            ""
+        }
+    )?;
+    match first {
+        Some(a) => writeln!(out, "first action:        {} ({a})", a.number())?,
+        None => writeln!(out, "first action:        none (the start is solved)")?,
+    }
+    writeln!(out, "success probability: {:.6}", value.success_probability)?;
+    writeln!(out, "expected steps:      {:.4}", value.expected_steps)?;
+    writeln!(out, "expected return:     {:.4}", value.expected_return)?;
+    writeln!(out, "{:<21}{v_star:.4}", format!("V*(s0), γ = {gamma}:"))?;
     Ok(())
 }
