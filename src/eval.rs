@@ -31,8 +31,12 @@ pub struct EpisodeResult {
 pub struct StepInfo<'a, S> {
     /// 1-based step number.
     pub t: u32,
-    /// The state the action was taken in.
+    /// The observation the action was taken on (the state, without sensor noise).
     pub state: &'a S,
+    /// The true state the action was taken in.
+    pub true_state: S,
+    /// The true state after the step (what `step.state` observes).
+    pub true_next: S,
     /// The action index.
     pub action: usize,
     /// Whether the action was valid in `state`.
@@ -75,6 +79,7 @@ pub fn run_episode_with<E: Env, P: Policy<E>>(
     mut on_step: impl FnMut(StepInfo<'_, E::State>),
 ) -> EpisodeResult {
     let mut state = reset(env);
+    let mut true_state = env.true_state();
     policy.reset(env, &state);
     let mut valid = vec![false; env.num_actions()];
     let mut result = EpisodeResult {
@@ -92,14 +97,18 @@ pub fn run_episode_with<E: Env, P: Policy<E>>(
         result.reward += step.reward;
         result.invalid_actions += !valid[action] as u32;
         step.truncated |= !step.terminated && result.steps >= max_steps;
+        let true_next = env.true_state();
         on_step(StepInfo {
             t: result.steps,
             state: &state,
+            true_state,
+            true_next,
             action,
             valid: valid[action],
             step: &step,
         });
         state = step.state;
+        true_state = true_next;
         if step.terminated {
             result.success = true;
             break;

@@ -17,8 +17,8 @@ use serde::{Deserialize, Deserializer, Serialize};
 use serde_json::error::Category;
 use serde_json::value::RawValue;
 
-use crate::env::pick_place::{self, Task};
-use crate::env::{Env, PickPlace, RewardKind, TimeLimit};
+use crate::env::pick_place::{self, State, Task};
+use crate::env::{Env, Noise, PickPlace, RewardKind, TimeLimit, noise};
 
 /// Longest request line accepted, in bytes, not counting its newline (1 MiB).
 pub const MAX_LINE_BYTES: usize = 1 << 20;
@@ -76,7 +76,40 @@ struct SessionRequest<'a> {
     seed: Option<&'a RawValue>,
     #[serde(borrow, default, deserialize_with = "present")]
     action: Option<&'a RawValue>,
+    #[serde(borrow, default, deserialize_with = "present")]
+    state: Option<&'a RawValue>,
 }
+
+/// One outcome of an `outcomes` request.
+#[derive(Serialize)]
+struct OutcomeReply {
+    state: Vec<i64>,
+    probability: f64,
+    reward: f64,
+    terminated: bool,
+}
+
+/// The answer to an `outcomes` request.
+#[derive(Serialize)]
+struct OutcomesReply {
+    outcomes: Vec<OutcomeReply>,
+}
+
+/// The answer to an `observations` request.
+#[derive(Serialize)]
+struct ObservationsReply {
+    observations: Vec<ObservationReply>,
+}
+
+/// One observation of an `observations` request.
+#[derive(Serialize)]
+struct ObservationReply {
+    state: Vec<i64>,
+    probability: f64,
+}
+
+/// Most observations an `observations` request enumerates ((M − N + 1)^N bounds their count).
+pub const MAX_OBSERVATIONS: u64 = 100_000;
 
 /// A field that is there, even as `null` (absent fields get `None` from `default`).
 fn present<'de, D: Deserializer<'de>>(d: D) -> Result<Option<&'de RawValue>, D::Error> {
@@ -110,7 +143,13 @@ fn transition(line: &str, reward: RewardKind) -> Result<String, String> {
 
 /// One `pickplace env serve` session: an environment with a time limit, driven by
 /// `{"cmd":"reset","seed":S}` (seed optional), `{"cmd":"step","action":A}`,
-/// `{"cmd":"valid_actions"}` and `{"cmd":"render"}`.
+/// `{"cmd":"valid_actions"}` and `{"cmd":"render"}`; with noise, `reset`, `step`,
+/// `valid_actions` and `render` answer on the observation, and three more requests expose the
+/// model: `{"cmd":"true_state"}` (the state that drives the dynamics), `{"cmd":"outcomes",
+/// "action":A[,"state":[...]]}` (every true next state of a state and action with its
+/// probability, reward and termination: the current true state when `state` is not given) and
+/// `{"cmd":"observations"[,"state":[...]]}` (the sensor model: every observation of a true
+/// state with its probability).
 pub struct Session {
     env: TimeLimit<PickPlace>,
     started: bool,
@@ -122,9 +161,13 @@ enum Command {
     Step,
     ValidActions,
     Render,
+    TrueState,
+    Outcomes,
+    Observations,
 }
 
-const COMMANDS: &str = "\"reset\", \"step\", \"valid_actions\", \"render\"";
+const COMMANDS: &str = "\"reset\", \"step\", \"valid_actions\", \"render\", \"true_state\", \
+                        \"outcomes\", \"observations\"";
 
 impl Session {
     /// A session on `task`; episodes are truncated after `max_steps` steps when given.
@@ -133,6 +176,36 @@ impl Session {
         Session {
             env: TimeLimit::new(env, max_steps.unwrap_or(u32::MAX)),
             started: false,
+        }
+    }
+
+    /// A session on `task` under `noise` (checked against the task).
+    pub fn with_noise(
+        task: Task,
+        reward: RewardKind,
+        max_steps: Option<u32>,
+        noise: Noise,
+    ) -> Result<Self, noise::NoiseError> {
+        let env = PickPlace::with_noise(task, reward, Default::default(), noise)?;
+        Ok(Session {
+            env: TimeLimit::new(env, max_steps.unwrap_or(u32::MAX)),
+            started: false,
+        })
+    }
+
+    /// The state a model request asks about: its `state` field, or the current true state.
+    fn model_state(&self, raw: Option<&RawValue>, name: &str) -> Result<State, String> {
+        match raw {
+            Some(_) => self
+                .env
+                .env
+                .task
+                .state_from_slice(&int_array(raw, "state")?)
+                .map_err(|e| e.to_string()),
+            None if self.started => Ok(self.env.true_state()),
+            None => Err(format!(
+                "no episode yet: give \"state\" or send {{\"cmd\":\"reset\"}} before {name:?}"
+            )),
         }
     }
 
@@ -155,9 +228,13 @@ impl Session {
             "step" => Command::Step,
             "valid_actions" => Command::ValidActions,
             "render" => Command::Render,
+            "true_state" => Command::TrueState,
+            "outcomes" => Command::Outcomes,
+            "observations" => Command::Observations,
             _ => return Err(format!("unknown cmd {name:?}: expected one of {COMMANDS}")),
         };
-        if cmd != Command::Reset && !self.started {
+        let model = matches!(cmd, Command::Outcomes | Command::Observations);
+        if cmd != Command::Reset && !model && !self.started {
             return Err(format!(
                 "no episode yet: send {{\"cmd\":\"reset\"}} before {name:?}"
             ));
@@ -189,6 +266,47 @@ impl Session {
             })),
             Command::Render => {
                 to_line(&serde_json::json!({ "render": task.render(&self.env.state()) }))
+            }
+            Command::TrueState => to_line(&serde_json::json!({
+                "true_state": task.state_vec(&self.env.true_state())
+            })),
+            Command::Outcomes => {
+                let state = self.model_state(req.state, &name)?;
+                let action = task
+                    .action(int_field(req.action, "action")?)
+                    .map_err(|e| e.to_string())?;
+                let reward = self.env.env.reward;
+                let outcomes: Vec<OutcomeReply> =
+                    noise::outcomes(task, self.env.env.noise(), &state, action)
+                        .iter()
+                        .map(|o| OutcomeReply {
+                            state: task.state_vec(&o.state),
+                            probability: o.probability,
+                            reward: reward.reward(&state, action, &o.state),
+                            terminated: pick_place::is_done(&o.state),
+                        })
+                        .collect();
+                to_line(&OutcomesReply { outcomes })
+            }
+            Command::Observations => {
+                let state = self.model_state(req.state, &name)?;
+                let (n, m) = (task.objects() as u32, task.locations() as u64);
+                let bound = (m - n as u64 + 1).checked_pow(n).unwrap_or(u64::MAX);
+                let noise = self.env.env.noise();
+                if noise.has_sensor() && bound > MAX_OBSERVATIONS {
+                    return Err(format!(
+                        "the observations of a ({n},{m}) state number up to {bound}, more than \
+                         the limit of {MAX_OBSERVATIONS}: sample them with reset and step instead"
+                    ));
+                }
+                let observations: Vec<ObservationReply> = noise::observations(task, noise, &state)
+                    .iter()
+                    .map(|o| ObservationReply {
+                        state: task.state_vec(&o.state),
+                        probability: o.probability,
+                    })
+                    .collect();
+                to_line(&ObservationsReply { observations })
             }
         }
     }

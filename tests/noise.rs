@@ -491,3 +491,52 @@ fn plan_under_noise_gives_the_first_action_and_the_exact_figures() {
         assert!(String::from_utf8_lossy(&o.stderr).contains("does not apply with --noise"));
     }
 }
+
+/// `render --observed` draws what a reset under sensor noise shows a policy: for seed 0 on
+/// (2,6) with sensor 0.5 (object 2 truly on 1, reported on 6, as `sim --noise sensor=...`
+/// shows) a frame other than the true start's; it needs sensor noise and a reset seed.
+#[test]
+fn render_draws_the_observation_under_sensor_noise() {
+    let dir = std::env::temp_dir().join(format!("pickplace-noise-render-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let draw = |name: &str, extra: &[&str]| {
+        let out = dir.join(name);
+        let mut args = vec![
+            "render",
+            "--objects",
+            "2",
+            "--locations",
+            "6",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let o = pickplace(&args);
+        (o, out)
+    };
+    let (o, truth) = draw("true.svg", &["--seed", "0"]);
+    assert!(o.status.success());
+    let (o, observed) = draw(
+        "observed.svg",
+        &["--seed", "0", "--noise", "sensor=0.5", "--observed"],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ne!(
+        std::fs::read(&truth).unwrap(),
+        std::fs::read(&observed).unwrap()
+    );
+    for bad in [
+        &["--seed", "0", "--noise", "grasp=0.5", "--observed"][..],
+        &[
+            "--state",
+            "4,0,5,1,3,5",
+            "--noise",
+            "sensor=0.5",
+            "--observed",
+        ][..],
+    ] {
+        let (o, _) = draw("bad.svg", bad);
+        assert_eq!(o.status.code(), Some(2), "{bad:?}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

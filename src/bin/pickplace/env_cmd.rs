@@ -4,7 +4,7 @@ use std::io::{self, BufWriter};
 
 use anyhow::Result;
 use clap::{Args, Subcommand};
-use pickplace_rl::env::{RewardKind, Task};
+use pickplace_rl::env::{Noise, RewardKind, Task};
 use pickplace_rl::protocol::{self, Session};
 
 #[derive(Subcommand)]
@@ -17,7 +17,9 @@ pub enum EnvCommand {
         reward: RewardKind,
     },
     /// A session: {"cmd":"reset","seed":S}, {"cmd":"step","action":A}, {"cmd":"valid_actions"},
-    /// {"cmd":"render"}, one JSON answer line each, as soon as it is read.
+    /// {"cmd":"render"}, and for the noise model {"cmd":"true_state"},
+    /// {"cmd":"outcomes","action":A[,"state":[...]]}, {"cmd":"observations"[,"state":[...]]};
+    /// one JSON answer line each, as soon as it is read.
     Serve(ServeArgs),
 }
 
@@ -35,6 +37,10 @@ pub struct ServeArgs {
     /// Truncate episodes after this many steps (default: no limit).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     max_steps: Option<u32>,
+    /// The uncertain world, e.g. grasp=0.1,slip=0.05,move=0.1,push=0.02,sensor=0.05: reset and
+    /// step answer observations; true_state, outcomes and observations expose the model.
+    #[arg(long)]
+    noise: Option<Noise>,
 }
 
 pub fn run(cmd: EnvCommand) -> Result<()> {
@@ -50,7 +56,8 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
         }
         EnvCommand::Serve(args) => {
             let task = Task::new(args.objects, args.locations)?;
-            let mut session = Session::new(task, args.reward, args.max_steps);
+            let noise = args.noise.unwrap_or_default();
+            let mut session = Session::with_noise(task, args.reward, args.max_steps, noise)?;
             protocol::serve_lines(stdin, &mut stdout, |line| session.handle(line))?;
         }
     }

@@ -8,6 +8,7 @@ use anyhow::{Result, bail};
 use clap::Args;
 
 use crate::common::{StartArgs, TaskArgs};
+use pickplace_rl::env::{Encoding, Env, Noise, PickPlace, RewardKind};
 use pickplace_rl::report::{XAxis, draw_frame, plot_runs};
 
 #[derive(Args)]
@@ -54,11 +55,33 @@ pub struct RenderArgs {
     /// Output file, .png or .svg, in an existing folder.
     #[arg(long)]
     out: PathBuf,
+    /// With --observed: the noise whose sensor reading is drawn, e.g. sensor=0.2 (only sensor
+    /// noise changes what one frame shows).
+    #[arg(long, requires = "observed")]
+    noise: Option<Noise>,
+    /// Draw the observation a reset with --seed gives under --noise (what a policy sees),
+    /// instead of the true start.
+    #[arg(long, requires = "noise")]
+    observed: bool,
 }
 
 pub fn render(args: RenderArgs) -> Result<()> {
     let task = args.task.task(None)?;
-    let state = args.start.state(task)?;
+    let mut state = args.start.state(task)?;
+    if args.observed {
+        let noise = args.noise.clone().expect("clap requires --noise");
+        let Some(seed) = args.start.seed else {
+            bail!("--observed draws the observation of a reset: give --seed instead of --state");
+        };
+        if !noise.has_sensor() {
+            bail!(
+                "--observed with --noise {noise}: without sensor noise the observation is the \
+                 state; give sensor=p"
+            );
+        }
+        let mut env = PickPlace::with_noise(task, RewardKind::Shaped, Encoding::Raw, noise)?;
+        state = env.reset(Some(seed));
+    }
     existing_folder("--out", &args.out)?;
     draw_frame(task, &state, args.reward, &args.out)?;
     writeln!(std::io::stdout(), "wrote {}", args.out.display())?;

@@ -141,6 +141,7 @@ fn simulate(
     max_steps: u32,
 ) -> Result<()> {
     let task = env.task;
+    let sensor = env.noise().has_sensor();
     if !(args.fps > 0.0 && args.fps <= 50.0) {
         bail!(
             "--fps {}: expected a number of frames per second above 0 and at most 50",
@@ -171,10 +172,21 @@ fn simulate(
         let mut episode_return = 0.0;
         // (caption, frame) per state of the episode, the start first.
         let mut frames: Vec<(String, String)> = Vec::new();
+        // Under sensor noise a frame shows the observation, then the true state if it differs.
+        let frame = |obs: &State, truth: &State| {
+            let mut f = task.render(obs);
+            if obs != truth {
+                f.push_str(&format!(
+                    "true state (not observed):\n{}",
+                    task.render(truth)
+                ));
+            }
+            f
+        };
         let mut on_step = |info: StepInfo<'_, _>| {
             if info.t == 1 {
-                frames.push(("start".into(), task.render(info.state)));
-                gif_frames.push((*info.state, None));
+                frames.push(("start".into(), frame(info.state, &info.true_state)));
+                gif_frames.push((info.true_state, None));
             }
             episode_return += info.step.reward;
             let action = Action::from_index(info.action);
@@ -185,8 +197,8 @@ fn simulate(
                 info.step.reward,
                 round(episode_return)
             );
-            frames.push((caption, task.render(&info.step.state)));
-            gif_frames.push((info.step.state, Some(info.step.reward)));
+            frames.push((caption, frame(&info.step.state, &info.true_next)));
+            gif_frames.push((info.true_next, Some(info.step.reward)));
             if args.trajectories.is_some() {
                 let line = serde_json::json!({
                     "episode": i + 1, "seed": reset_seed, "t": info.t,
@@ -194,6 +206,11 @@ fn simulate(
                     "reward": info.step.reward, "next_state": task.state_vec(&info.step.state),
                     "terminated": info.step.terminated, "truncated": info.step.truncated,
                 });
+                let mut line = line;
+                if sensor {
+                    line["true_state"] = task.state_vec(&info.true_state).into();
+                    line["true_next_state"] = task.state_vec(&info.true_next).into();
+                }
                 lines.push_str(&line.to_string());
                 lines.push('\n');
             }
