@@ -779,6 +779,9 @@ pub const PRESET_FILES: &[(&str, &str)] = presets!(
     "fast-2obj",
     "bit-flip-dqn",
     "bit-flip-her",
+    "noisy-1obj",
+    "noisy-2obj",
+    "noisy-sensor-2obj",
 );
 
 /// The TOML text of preset `name`.
