@@ -7,6 +7,7 @@
 //! fontconfig) is needed at run time.
 
 mod canvas;
+pub mod curves;
 pub mod frame;
 pub mod gif;
 pub mod plot;

@@ -52,6 +52,10 @@ pub enum ExperimentCommand {
         #[arg(long, default_value = "runs/experiments/bit-flip")]
         out: PathBuf,
     },
+    /// Robustness under noise (issue 11): each noise kind at several levels plus a mixed
+    /// setting, on (2,6) and (1,3) — trained agents (on the noise and without), open-loop,
+    /// replan and the exact optimal policy: success, steps, return, µs per decision, replans.
+    Robustness(crate::robustness::RobustnessArgs),
 }
 
 /// Per seed, the (success rate, mean steps) at each checkpoint.
@@ -95,6 +99,7 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
         ExperimentCommand::BitFlip { bits, seeds, out } => {
             bit_flip_table(&bits, seeds, &out).map(|t| (t, out))?
         }
+        ExperimentCommand::Robustness(args) => crate::robustness::run(args)?,
     };
     write_atomic(&text.1.join("results.md"), text.0.as_bytes())?;
     writeln!(std::io::stdout(), "{}", text.0)?;

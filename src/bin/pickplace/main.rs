@@ -9,6 +9,7 @@ mod experiment_cmd;
 mod monitor_cmd;
 mod plan_cmd;
 mod report_cmd;
+mod robustness;
 mod sim;
 mod train_cmd;
 

@@ -1,0 +1,716 @@
+//! cli › experiment › robustness: `pickplace experiment robustness`, the measured answer to
+//! "RL or replanning?" under noise (issue 11). For each noise kind (grasp, slip, move, push,
+//! sensor) at each level, plus the presets' mixed setting, on (2,6) and (1,3): the agent trained
+//! on that noise, the agent trained without noise, open-loop, replan and the optimal policy,
+//! each on the same held-out starts under that noise — success within the step limit, mean
+//! steps, mean return, µs per decision, replans per episode. Agents are trained with the noisy
+//! presets' learners (noisy-2obj, noisy-1obj) over several seeds; a finished run (its
+//! `summary.json` exists) is reused, so a long grid completes across sessions.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use pickplace_rl::config::TrainConfig;
+use pickplace_rl::env::{Noise, PickPlace, State, Task};
+use pickplace_rl::eval::{EpisodeResult, EvalSummary, Timed, holdout_seeds, run_episode};
+use pickplace_rl::optimum::{all_starts, exact_figures};
+use pickplace_rl::policy::{Greedy, Policy};
+use pickplace_rl::report::curves::{CurvePanel, Point, Series, draw_curves};
+use pickplace_rl::run::{Agent, write_atomic};
+use pickplace_rl::seed;
+use pickplace_rl::session::{self, RunOptions};
+use pickplace_rl::stochastic::{OpenLoop, OptimalPolicy, Replan, StochasticSolver};
+use rand::Rng as _;
+use serde::Serialize;
+
+#[derive(Args)]
+pub struct RobustnessArgs {
+    /// Training seeds 0..SEEDS per noise setting.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=100))]
+    seeds: u64,
+    /// Tasks as N,M: 2,6 (agents with noisy-2obj's learner) and/or 1,3 (noisy-1obj's).
+    #[arg(long, num_args = 1.., default_values = ["2,6", "1,3"])]
+    tasks: Vec<String>,
+    /// Noise kinds, each at every level.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "grasp,slip,move,push,sensor"
+    )]
+    kinds: Vec<Kind>,
+    /// Noise levels (probabilities; 0 is the noise-free task, always included).
+    #[arg(long, value_delimiter = ',', default_value = "0,0.05,0.1,0.2,0.3")]
+    levels: Vec<f64>,
+    /// Held-out starts per sampled evaluation (reset seeds 10⁹ + i).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    episodes: u64,
+    /// Folder for the runs, results.md, results.json and the figures.
+    #[arg(long, default_value = "runs/experiments/robustness")]
+    out: PathBuf,
+}
+
+/// A noise kind of the grid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Kind {
+    Grasp,
+    Slip,
+    Move,
+    Push,
+    Sensor,
+}
+
+impl Kind {
+    fn name(self) -> &'static str {
+        match self {
+            Kind::Grasp => "grasp",
+            Kind::Slip => "slip",
+            Kind::Move => "move",
+            Kind::Push => "push",
+            Kind::Sensor => "sensor",
+        }
+    }
+
+    fn noise(self, p: f64) -> Noise {
+        let mut n = Noise::default();
+        match self {
+            Kind::Grasp => n.grasp = p,
+            Kind::Slip => n.slip = p,
+            Kind::Move => n.move_ = p,
+            Kind::Push => n.push = p,
+            Kind::Sensor => n.sensor = p,
+        }
+        n
+    }
+}
+
+/// One noise setting of the grid.
+#[derive(Clone, Debug, Serialize)]
+struct Setting {
+    /// "none", "grasp 0.1", …, "mixed (…)".
+    label: String,
+    /// Folder name.
+    slug: String,
+    /// Its kind and level (`None` for no noise and for the mixed setting).
+    kind: Option<Kind>,
+    level: f64,
+    noise: String,
+    #[serde(skip)]
+    model: Noise,
+}
+
+/// A mean and its 95 % interval (`lo`, `hi` NaN when there is none; equal to the mean when
+/// `exact`).
+#[derive(Clone, Copy, Debug, Serialize)]
+struct Interval {
+    mean: f64,
+    lo: f64,
+    hi: f64,
+    exact: bool,
+}
+
+impl Interval {
+    fn exact(v: f64) -> Interval {
+        Interval {
+            mean: v,
+            lo: v,
+            hi: v,
+            exact: true,
+        }
+    }
+
+    fn plain(v: f64) -> Interval {
+        Interval {
+            mean: v,
+            lo: f64::NAN,
+            hi: f64::NAN,
+            exact: false,
+        }
+    }
+
+    /// "m [lo, hi]" with `digits` decimals, scaled by `scale`.
+    fn show(&self, scale: f64, digits: usize) -> String {
+        let (m, lo, hi) = (self.mean * scale, self.lo * scale, self.hi * scale);
+        if !m.is_finite() {
+            "—".into()
+        } else if lo.is_nan() || hi.is_nan() {
+            format!("{m:.digits$}")
+        } else if self.exact {
+            format!("{m:.digits$} (exact)")
+        } else {
+            format!("{m:.digits$} [{lo:.digits$}, {hi:.digits$}]")
+        }
+    }
+}
+
+/// The experiment's one aggregation: the mean of `xs` and its 95 % percentile bootstrap
+/// interval (2,000 resamples drawn with a fixed seed, so a table repeats exactly). One value:
+/// no interval.
+fn aggregate(xs: &[f64]) -> Interval {
+    let n = xs.len();
+    let mean = xs.iter().sum::<f64>() / n.max(1) as f64;
+    if n < 2 {
+        return Interval::plain(if n == 0 { f64::NAN } else { mean });
+    }
+    const RESAMPLES: usize = 2000;
+    let mut rng = seed::stream(0, seed::Stream::Eval);
+    let mut means: Vec<f64> = (0..RESAMPLES)
+        .map(|_| (0..n).map(|_| xs[rng.random_range(0..n)]).sum::<f64>() / n as f64)
+        .collect();
+    means.sort_by(f64::total_cmp);
+    Interval {
+        mean,
+        lo: means[(0.025 * RESAMPLES as f64) as usize],
+        hi: means[(0.975 * RESAMPLES as f64) as usize - 1],
+        exact: false,
+    }
+}
+
+/// What one policy did in one setting.
+#[derive(Clone, Debug, Serialize)]
+struct Row {
+    policy: &'static str,
+    success: Interval,
+    mean_steps: Interval,
+    mean_return: Interval,
+    us_per_decision: Interval,
+    replans_per_episode: Interval,
+    /// How the interval was obtained.
+    basis: String,
+}
+
+/// One setting's rows.
+#[derive(Clone, Debug, Serialize)]
+struct Cell {
+    setting: Setting,
+    rows: Vec<Row>,
+}
+
+/// One task's grid.
+#[derive(Clone, Debug, Serialize)]
+struct TaskResult {
+    objects: usize,
+    locations: usize,
+    preset: &'static str,
+    max_steps: u32,
+    seeds: u64,
+    episodes: u64,
+    mean_training_seconds: f64,
+    cells: Vec<Cell>,
+}
+
+const AGENT: &str = "agent (trained on this noise)";
+const CLEAN_AGENT: &str = "agent (trained without noise)";
+const OPEN_LOOP: &str = "open-loop";
+const REPLAN: &str = "replan";
+const OPTIMAL: &str = "optimal";
+const OPTIMAL_OBSERVED: &str = "optimal policy on observations";
+const UPPER_BOUND: &str = "upper bound (fully observed optimum)";
+
+/// The command line that ran this experiment, every flag as given (for `results.md`).
+fn command_line() -> String {
+    let mut words = vec!["pickplace".to_string()];
+    words.extend(std::env::args().skip(1).map(
+        |a| {
+            if a.contains(' ') { format!("'{a}'") } else { a }
+        },
+    ));
+    words.join(" ")
+}
+
+/// Runs the grid; returns `results.md`'s text and the folder it belongs in.
+pub fn run(args: RobustnessArgs) -> Result<(String, PathBuf)> {
+    for &level in &args.levels {
+        if !(0.0..=1.0).contains(&level) {
+            bail!("--levels {level}: expected probabilities in [0, 1]");
+        }
+    }
+    let mut results = Vec::new();
+    for text in &args.tasks {
+        let (n, m) = parse_task(text)?;
+        results.push(run_task(&args, n, m)?);
+    }
+    let json = serde_json::to_string_pretty(&results)?;
+    write_atomic(&args.out.join("results.json"), json.as_bytes())?;
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# Robustness under noise\n\n`{}`\n\nEach policy runs on the same {} held-out starts \
+         (reset seeds 10⁹ + i) under the row's noise, at most T steps each; success is within T, \
+         mean steps count a failure at T. Agents: greedy, mean and 95 % bootstrap interval over \
+         the training seeds (one figure per seed). Open-loop and replan: mean and 95 % \
+         bootstrap interval over the episodes. Optimal: exact — the value-iteration policy's \
+         success probability, expected steps and expected return over every start, weighted by \
+         the reset law; under sensor noise that is the fully observed optimum, an upper bound, \
+         and the optimal policy acting on noisy observations is sampled as the others. µs per \
+         decision: the policy's own time per action (the optimal policy's tables are solved \
+         beforehand, reported apart in `pickplace bench`). Replans: A* searches beyond each \
+         episode's first.\n",
+        command_line(),
+        args.episodes
+    );
+    for r in &results {
+        task_markdown(&mut md, r);
+    }
+    Ok((md, args.out.clone()))
+}
+
+fn parse_task(text: &str) -> Result<(usize, usize)> {
+    match text.trim() {
+        "1,3" => Ok((1, 3)),
+        "2,6" => Ok((2, 6)),
+        other => bail!(
+            "--tasks {other:?}: expected 1,3 or 2,6 (the tasks with a noisy preset to train \
+             agents with)"
+        ),
+    }
+}
+
+fn settings(args: &RobustnessArgs, mixed: &Noise) -> Vec<Setting> {
+    let mut out = vec![Setting {
+        label: "none".into(),
+        slug: "none".into(),
+        kind: None,
+        level: 0.0,
+        noise: "none".into(),
+        model: Noise::default(),
+    }];
+    for &kind in &args.kinds {
+        for &level in args.levels.iter().filter(|&&l| l > 0.0) {
+            let model = kind.noise(level);
+            out.push(Setting {
+                label: format!("{} {level}", kind.name()),
+                slug: format!("{}-{level}", kind.name()),
+                kind: Some(kind),
+                level,
+                noise: model.to_string(),
+                model,
+            });
+        }
+    }
+    out.push(Setting {
+        label: format!("mixed ({mixed})"),
+        slug: "mixed".into(),
+        kind: None,
+        level: f64::NAN,
+        noise: mixed.to_string(),
+        model: mixed.clone(),
+    });
+    out
+}
+
+/// The agents of one setting: trained now, or read from finished runs.
+fn agents(
+    base: &TrainConfig,
+    setting: &Setting,
+    root: &Path,
+    seeds: u64,
+    walls: &mut Vec<f64>,
+) -> Result<Vec<Agent>> {
+    let mut out = Vec::new();
+    for seed in 0..seeds {
+        let dir = root.join(&setting.slug).join(format!("seed-{seed}"));
+        let summary = dir.join("summary.json");
+        if !summary.is_file() {
+            if dir.join("run.json").is_file() {
+                // An unfinished run (interrupted): nothing of it is kept.
+                std::fs::remove_dir_all(&dir)
+                    .with_context(|| format!("clearing the unfinished run {}", dir.display()))?;
+            }
+            let mut config = base.clone();
+            config.env.noise = setting.model.clone();
+            config.seed = seed;
+            config.name = format!(
+                "robustness-{}x{}-{}",
+                base.env.objects, base.env.locations, setting.slug
+            );
+            eprintln!("training {} seed {seed} ({})", config.name, setting.model);
+            session::run(&config, &RunOptions::new(&dir), &mut [])?;
+        }
+        let text = std::fs::read_to_string(&summary)?;
+        let v: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("reading {}", summary.display()))?;
+        if let Some(w) = v["wall_seconds"].as_f64() {
+            walls.push(w);
+        }
+        out.push(Agent::load(&dir)?);
+    }
+    Ok(out)
+}
+
+/// Runs `policy` from each held-out seed; the episodes and the µs per decision.
+fn sample<P: Policy<PickPlace>>(
+    env: &mut PickPlace,
+    policy: P,
+    seeds: &[u64],
+    max_steps: u32,
+) -> (Vec<EpisodeResult>, Timed<P>) {
+    let mut timed = Timed::new(policy);
+    let results = seeds
+        .iter()
+        .map(|&s| run_episode(env, &mut timed, s, max_steps, |_| {}))
+        .collect();
+    (results, timed)
+}
+
+/// A planner's row from its sampled episodes: intervals over the episodes.
+fn episode_row(policy: &'static str, results: &[EpisodeResult], us: f64, replans: f64) -> Row {
+    let col =
+        |f: &dyn Fn(&EpisodeResult) -> f64| aggregate(&results.iter().map(f).collect::<Vec<_>>());
+    Row {
+        policy,
+        success: col(&|r| r.success as u8 as f64),
+        mean_steps: col(&|r| r.steps as f64),
+        mean_return: col(&|r| r.reward),
+        us_per_decision: Interval::plain(us),
+        replans_per_episode: Interval::plain(replans),
+        basis: format!("over {} episodes", results.len()),
+    }
+}
+
+/// An agent row from per-seed evaluations: intervals over the seeds.
+fn seed_row(policy: &'static str, per_seed: &[(EvalSummary, f64)]) -> Row {
+    let col = |f: &dyn Fn(&(EvalSummary, f64)) -> f64| {
+        aggregate(&per_seed.iter().map(f).collect::<Vec<_>>())
+    };
+    Row {
+        policy,
+        success: col(&|s| s.0.success_rate),
+        mean_steps: col(&|s| s.0.mean_steps),
+        mean_return: col(&|s| s.0.mean_return),
+        us_per_decision: col(&|s| s.1),
+        replans_per_episode: Interval::plain(0.0),
+        basis: format!("over {} training seeds", per_seed.len()),
+    }
+}
+
+fn evaluate_agents(
+    env: &mut PickPlace,
+    agents: &[Agent],
+    seeds: &[u64],
+    max_steps: u32,
+) -> Vec<(EvalSummary, f64)> {
+    agents
+        .iter()
+        .map(|a| {
+            let (results, timed) = sample(
+                env,
+                Greedy::new(&a.net, a.mask_invalid_actions()),
+                seeds,
+                max_steps,
+            );
+            (EvalSummary::new(results), timed.us_per_decision())
+        })
+        .collect()
+}
+
+fn run_task(args: &RobustnessArgs, n: usize, m: usize) -> Result<TaskResult> {
+    let preset = if n == 1 { "noisy-1obj" } else { "noisy-2obj" };
+    let base = TrainConfig::preset(preset)?;
+    let task = Task::new(n, m)?;
+    let max_steps = base.training.max_steps_per_episode;
+    let root = args.out.join(format!("{n}x{m}"));
+    let held_out = holdout_seeds(None, args.episodes as usize);
+    let grid = settings(args, &base.env.noise);
+    let mut walls = Vec::new();
+    let mut trained = Vec::new();
+    for s in &grid {
+        trained.push(agents(&base, s, &root, args.seeds, &mut walls)?);
+    }
+    let every_start = all_starts(task, 10_000).expect("(1,3) and (2,6) starts are few");
+    let start_states: Vec<State> = every_start.iter().map(|s| s.state).collect();
+    let mut cells = Vec::new();
+    for (setting, agents) in grid.iter().zip(&trained) {
+        let clock = Instant::now();
+        let mut env = PickPlace::with_noise(
+            task,
+            base.env.reward,
+            base.env.encoding,
+            setting.model.clone(),
+        )?;
+        let mut rows = vec![seed_row(
+            if setting.slug == "none" {
+                "agent"
+            } else {
+                AGENT
+            },
+            &evaluate_agents(&mut env, agents, &held_out, max_steps),
+        )];
+        if setting.slug != "none" {
+            rows.push(seed_row(
+                CLEAN_AGENT,
+                &evaluate_agents(&mut env, &trained[0], &held_out, max_steps),
+            ));
+        }
+        let (r, t) = sample(
+            &mut env,
+            OpenLoop::new(task, base.env.reward),
+            &held_out,
+            max_steps,
+        );
+        rows.push(episode_row(OPEN_LOOP, &r, t.us_per_decision(), 0.0));
+        let (r, t) = sample(
+            &mut env,
+            Replan::new(task, base.env.reward),
+            &held_out,
+            max_steps,
+        );
+        let replans = t.inner.stats.replans as f64 / r.len() as f64;
+        rows.push(episode_row(REPLAN, &r, t.us_per_decision(), replans));
+        let solver = StochasticSolver::new(task, setting.model.clone(), base.env.reward)?;
+        let tables = solver.tables(&start_states, max_steps, None)?;
+        let exact = exact_figures(task, &tables, &every_start).expect("every start has its table");
+        let mut optimal = OptimalPolicy::new(solver, max_steps)?;
+        optimal.adopt(tables);
+        let (r, t) = sample(&mut env, optimal, &held_out, max_steps);
+        let us = t.us_per_decision();
+        let replans = t.inner.fallback_stats().replans as f64 / r.len() as f64;
+        if setting.model.has_sensor() {
+            rows.push(episode_row(OPTIMAL_OBSERVED, &r, us, replans));
+        }
+        rows.push(Row {
+            policy: if exact.upper_bound {
+                UPPER_BOUND
+            } else {
+                OPTIMAL
+            },
+            success: Interval::exact(exact.success_rate),
+            mean_steps: Interval::exact(exact.mean_steps),
+            mean_return: Interval::exact(exact.mean_return),
+            us_per_decision: Interval::plain(if exact.upper_bound { f64::NAN } else { us }),
+            replans_per_episode: Interval::plain(if exact.upper_bound {
+                f64::NAN
+            } else {
+                replans
+            }),
+            basis: format!("exact over all {} starts", every_start.len()),
+        });
+        eprintln!(
+            "({n},{m}) {}: evaluated in {:.1} s",
+            setting.label,
+            clock.elapsed().as_secs_f64()
+        );
+        cells.push(Cell {
+            setting: setting.clone(),
+            rows,
+        });
+    }
+    let result = TaskResult {
+        objects: n,
+        locations: m,
+        preset,
+        max_steps,
+        seeds: args.seeds,
+        episodes: args.episodes,
+        mean_training_seconds: walls.iter().sum::<f64>() / walls.len().max(1) as f64,
+        cells,
+    };
+    figure(&args.out, &result)?;
+    Ok(result)
+}
+
+/// The policies drawn in the figure, in legend order (the upper bound stands in for the
+/// optimum under sensor noise).
+const DRAWN: [&str; 5] = [AGENT, CLEAN_AGENT, OPEN_LOOP, REPLAN, OPTIMAL];
+
+/// `robustness-NxM.png`: success and mean steps against the noise level, one panel per kind,
+/// one line per policy (the level-0 point of every kind is the noise-free setting).
+fn figure(out: &Path, r: &TaskResult) -> Result<()> {
+    let none = r.cells.iter().find(|c| c.setting.slug == "none");
+    let mut kinds: Vec<Kind> = Vec::new();
+    for c in &r.cells {
+        if let Some(k) = c.setting.kind
+            && !kinds.contains(&k)
+        {
+            kinds.push(k);
+        }
+    }
+    let mut panels = Vec::new();
+    for (metric, label, scale) in [
+        ("success", "success within T (%)", 100.0),
+        ("steps", "mean steps (failures at T)", 1.0),
+    ] {
+        for &kind in &kinds {
+            let cells: Vec<&Cell> = none
+                .into_iter()
+                .chain(r.cells.iter().filter(|c| c.setting.kind == Some(kind)))
+                .collect();
+            let series = DRAWN
+                .iter()
+                .filter_map(|&policy| {
+                    let points: Vec<Point> = cells
+                        .iter()
+                        .filter_map(|c| {
+                            let row = c.rows.iter().find(|row| {
+                                row.policy == policy
+                                    || (policy == AGENT && row.policy == "agent")
+                                    || (policy == CLEAN_AGENT && row.policy == "agent")
+                                    || (policy == OPTIMAL && row.policy == UPPER_BOUND)
+                            })?;
+                            let v = if metric == "success" {
+                                row.success
+                            } else {
+                                row.mean_steps
+                            };
+                            Some(Point {
+                                x: c.setting.level,
+                                y: v.mean * scale,
+                                lo: v.lo * scale,
+                                hi: v.hi * scale,
+                            })
+                        })
+                        .collect();
+                    (!points.is_empty()).then(|| Series {
+                        label: policy.to_string(),
+                        points,
+                    })
+                })
+                .collect();
+            let note = if kind == Kind::Sensor {
+                " (optimal: fully observed bound)"
+            } else {
+                ""
+            };
+            panels.push(CurvePanel {
+                title: format!("{}{note}", kind.name()),
+                x_label: format!("{} probability", kind.name()),
+                y_label: label.into(),
+                series,
+            });
+        }
+    }
+    let path = out.join(format!("robustness-{}x{}.png", r.objects, r.locations));
+    draw_curves(
+        &format!(
+            "({},{}): success and mean steps under noise, T = {} (agents: {} seeds, 95 % intervals)",
+            r.objects, r.locations, r.max_steps, r.seeds
+        ),
+        &panels,
+        kinds.len().max(1),
+        &path,
+    )?;
+    eprintln!("wrote {}", path.display());
+    Ok(())
+}
+
+fn task_markdown(md: &mut String, r: &TaskResult) {
+    let _ = writeln!(
+        md,
+        "## ({},{}), T = {}\n\nAgents: preset `{}` with the row's noise, {} seeds (mean training \
+         wall time {:.2} s per run on this shared machine). Figure: \
+         `robustness-{}x{}.png`.\n",
+        r.objects,
+        r.locations,
+        r.max_steps,
+        r.preset,
+        r.seeds,
+        r.mean_training_seconds,
+        r.objects,
+        r.locations
+    );
+    // Columns in a fixed order; the noise-free agent shares the first, the fully observed
+    // bound the optimum's (marked).
+    let column = |row: &Row| match row.policy {
+        "agent" => AGENT,
+        UPPER_BOUND => OPTIMAL,
+        other => other,
+    };
+    let policies: Vec<&'static str> = [
+        AGENT,
+        CLEAN_AGENT,
+        OPEN_LOOP,
+        REPLAN,
+        OPTIMAL_OBSERVED,
+        OPTIMAL,
+    ]
+    .into_iter()
+    .filter(|&p| {
+        r.cells
+            .iter()
+            .any(|c| c.rows.iter().any(|row| column(row) == p))
+    })
+    .collect();
+    type Pick = fn(&Row) -> Interval;
+    let tables: [(&str, Pick, f64, usize); 5] = [
+        ("Success within T (%)", |r| r.success, 100.0, 1),
+        ("Mean steps (failures at T)", |r| r.mean_steps, 1.0, 2),
+        ("Mean return", |r| r.mean_return, 1.0, 2),
+        ("µs per decision", |r| r.us_per_decision, 1.0, 2),
+        ("Replans per episode", |r| r.replans_per_episode, 1.0, 3),
+    ];
+    for (title, pick, scale, digits) in tables {
+        let _ = writeln!(md, "### {title}\n");
+        let heads: Vec<String> = policies
+            .iter()
+            .map(|&p| {
+                if p == OPTIMAL {
+                    "optimal (sensor: fully observed upper bound)".to_string()
+                } else {
+                    p.to_string()
+                }
+            })
+            .collect();
+        let _ = writeln!(md, "| noise | {} |", heads.join(" | "));
+        let _ = writeln!(md, "|---|{}", "---|".repeat(policies.len()));
+        for c in &r.cells {
+            let _ = write!(md, "| {} |", c.setting.label);
+            for &p in &policies {
+                let row = c.rows.iter().find(|row| column(row) == p);
+                let text = row.map_or("—".to_string(), |row| {
+                    let v = pick(row);
+                    if row.policy == UPPER_BOUND && v.mean.is_finite() {
+                        format!("{:.digits$} (bound)", v.mean * scale)
+                    } else {
+                        v.show(scale, digits)
+                    }
+                });
+                let _ = write!(md, " {text} |");
+            }
+            md.push('\n');
+        }
+        md.push('\n');
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// By hand: one value has no interval; equal values an interval of width 0; the interval of
+    /// 0, …, 9 holds the mean 4.5 and lies inside [0, 9]; the same input gives the same interval.
+    #[test]
+    fn aggregate_gives_a_bootstrap_interval() {
+        let one = aggregate(&[3.0]);
+        assert_eq!(one.mean, 3.0);
+        assert!(one.lo.is_nan());
+        let same = aggregate(&[2.0; 5]);
+        assert_eq!((same.mean, same.lo, same.hi), (2.0, 2.0, 2.0));
+        let xs: Vec<f64> = (0..10).map(f64::from).collect();
+        let a = aggregate(&xs);
+        assert_eq!(a.mean, 4.5);
+        assert!(
+            a.lo < 4.5 && a.hi > 4.5 && a.lo >= 0.0 && a.hi <= 9.0,
+            "{a:?}"
+        );
+        let b = aggregate(&xs);
+        assert_eq!((a.lo, a.hi), (b.lo, b.hi));
+    }
+
+    #[test]
+    fn intervals_are_shown_by_kind() {
+        assert_eq!(Interval::exact(0.5).show(100.0, 1), "50.0 (exact)");
+        assert_eq!(Interval::plain(1.25).show(1.0, 2), "1.25");
+        let i = Interval {
+            mean: 0.5,
+            lo: 0.4,
+            hi: 0.6,
+            exact: false,
+        };
+        assert_eq!(i.show(100.0, 1), "50.0 [40.0, 60.0]");
+        assert_eq!(Interval::plain(f64::NAN).show(1.0, 2), "—");
+    }
+}
