@@ -88,6 +88,10 @@ pub enum ExperimentCommand {
         #[arg(long, default_value = "runs/experiments/bit-flip")]
         out: PathBuf,
     },
+    /// Robustness under noise (issue 11): each noise kind at several levels plus a mixed
+    /// setting, on (2,6) and (1,3) — trained agents (on the noise and without), open-loop,
+    /// replan and the exact optimal policy: success, steps, return, µs per decision, replans.
+    Robustness(crate::robustness::RobustnessArgs),
 }
 
 /// The config an experiment starts from.
@@ -129,19 +133,17 @@ fn spread(xs: &[f64], scale: f64, digits: usize) -> String {
 /// The command line that ran this experiment, every flag as given (for `results.md`).
 fn command_line() -> String {
     let mut words = vec!["pickplace".to_string()];
-    words.extend(std::env::args().skip(1).map(
-        |a| {
-            // Quoted for a POSIX shell where a character is not plainly safe (`;` in a variant).
-            let plain = !a.is_empty()
-                && a.chars()
-                    .all(|c| c.is_ascii_alphanumeric() || "-_./=,:+@%".contains(c));
-            if plain {
-                a
-            } else {
-                format!("'{}'", a.replace('\'', "'\\''"))
-            }
-        },
-    ));
+    words.extend(std::env::args().skip(1).map(|a| {
+        // Quoted for a POSIX shell where a character is not plainly safe (`;` in a variant).
+        let plain = !a.is_empty()
+            && a.chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_./=,:+@%".contains(c));
+        if plain {
+            a
+        } else {
+            format!("'{}'", a.replace('\'', "'\\''"))
+        }
+    }));
     words.join(" ")
 }
 
@@ -181,6 +183,7 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
         ExperimentCommand::BitFlip { bits, seeds, out } => {
             bit_flip_table(&bits, seeds, &out).map(|t| (t, out))?
         }
+        ExperimentCommand::Robustness(args) => crate::robustness::run(args)?,
     };
     write_atomic(&text.1.join("results.md"), text.0.as_bytes())?;
     writeln!(std::io::stdout(), "{}", text.0)?;
