@@ -107,6 +107,12 @@ pub struct AgentConfig {
     /// rewards and bootstrapping from the state n steps later with γⁿ (fewer where the episode
     /// ends first). 1 (MATLAB's default): one-step transitions. Not combined with hindsight.
     pub num_steps_to_look_ahead: usize,
+    /// Ours (SB3's `train_freq`): learn after every k-th environment step (1: every step, as
+    /// MATLAB does).
+    pub learning_frequency: u64,
+    /// Ours (SB3's `gradient_steps`): mini-batch updates each time the agent learns (1, as
+    /// MATLAB does).
+    pub gradient_steps: usize,
     /// `ExperienceBufferLength`.
     pub experience_buffer_length: usize,
     /// `MiniBatchSize`.
@@ -133,6 +139,8 @@ impl Default for AgentConfig {
             target_smooth_factor: 1e-3,
             target_update_frequency: 1,
             num_steps_to_look_ahead: 1,
+            learning_frequency: 1,
+            gradient_steps: 1,
             experience_buffer_length: 10_000,
             mini_batch_size: 64,
             loss: Loss::Mse,
@@ -349,6 +357,10 @@ pub const MAX_LAYERS: usize = 16;
 pub const MAX_HIDDEN_WEIGHTS: usize = 16_777_216;
 /// Largest mini-batch.
 pub const MAX_BATCH: usize = 65_536;
+/// Most environment steps between learning (`agent.learning_frequency`).
+pub const MAX_LEARNING_FREQUENCY: u64 = 1_000_000;
+/// Most updates each time the agent learns (`agent.gradient_steps`).
+pub const MAX_GRADIENT_STEPS: usize = 64;
 /// Most steps of an n-step return (`agent.num_steps_to_look_ahead`).
 pub const MAX_LOOK_AHEAD: usize = 64;
 /// Largest experience buffer, in transitions.
@@ -512,6 +524,18 @@ impl AgentConfig {
             "agent.num_steps_to_look_ahead",
             self.num_steps_to_look_ahead,
             "1 with [agent.hindsight] (n-step returns are not combined with relabelling)",
+        )?;
+        in_range(
+            "agent.learning_frequency",
+            self.learning_frequency,
+            1,
+            MAX_LEARNING_FREQUENCY,
+        )?;
+        in_range(
+            "agent.gradient_steps",
+            self.gradient_steps,
+            1,
+            MAX_GRADIENT_STEPS,
         )?;
         in_range("agent.mini_batch_size", self.mini_batch_size, 1, MAX_BATCH)?;
         check(

@@ -510,7 +510,11 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
                 terminated: step.terminated,
             };
             s.memory.record(&s.env.env, t);
-            if s.memory.replay.len() >= batch_size {
+            // SB3's train_freq / gradient_steps: learn after every `learning_frequency`-th step,
+            // `gradient_steps` mini-batches each time (1 and 1: MATLAB's one update per step).
+            let learns = s.memory.replay.len() >= batch_size
+                && (s.total_steps + 1) % agent.learning_frequency == 0;
+            for _ in 0..if learns { agent.gradient_steps } else { 0 } {
                 s.memory
                     .replay
                     .sample(batch_size, &mut s.sampler, &mut batch);
@@ -873,6 +877,29 @@ mod tests {
                 ..s
             };
             assert!(timeless(resumed_state) == timeless(straight_state));
+        }
+    }
+
+    /// `learning_frequency` k and `gradient_steps` g: updates happen at the env steps whose
+    /// count is a multiple of k once the buffer holds a batch, g at a time — the update count
+    /// is g · |{t ≤ T : t ≥ batch size, k | t}|, derived by hand for a run of T steps.
+    #[test]
+    fn learning_frequency_and_gradient_steps_set_the_update_count() {
+        for (k, g) in [(1u64, 1usize), (3, 1), (1, 2), (4, 3)] {
+            let mut c = small_config();
+            c.training.max_episodes = 12;
+            c.training.stop_training_criteria = Criterion::None;
+            c.evaluator = None;
+            c.agent.learning_frequency = k;
+            c.agent.gradient_steps = g;
+            let batch = c.agent.mini_batch_size as u64;
+            let out = train::<ConfigError>(&c, &StopFlag::new(), |_| Ok(())).unwrap();
+            // The buffer holds t transitions after step t (a plain memory stores at once).
+            let learning_steps = (1..=out.total_steps)
+                .filter(|t| *t >= batch && t % k == 0)
+                .count() as u64;
+            assert!(learning_steps > 0, "the run is long enough to learn");
+            assert_eq!(out.updates, g as u64 * learning_steps, "k {k}, g {g}");
         }
     }
 
