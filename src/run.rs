@@ -1,7 +1,8 @@
 //! run: the files of a run, after train/eval and before report — the run folder (resolved
-//! config, episode and evaluation CSVs, summary) and agent checkpoints (safetensors weights with
-//! their metadata). Every file is written atomically: a temporary file, then a rename, so a crash
-//! never leaves a half-written file in place of the last good one.
+//! config, episode and evaluation CSVs, summary), agent checkpoints (safetensors weights with
+//! their metadata), the training state a run resumes from, the folder's lock and the cleanup
+//! of what interrupted writes leave. Every file is written atomically: a temporary file, then a
+//! rename, so a crash never leaves a half-written file in place of the last good one.
 
 use std::borrow::Cow;
 use std::collections::HashMap;

@@ -2,8 +2,10 @@
 //! into a run folder. It drives [`train`] and turns its [`Event`]s into files (the CSVs, the
 //! checkpoints, the training-progress plots), evaluates the agent on held-out starts and writes
 //! `summary.json`. The CLI, `pickplace experiment` and the Python binding all produce their run
-//! folders through [`run`]; what else watches a run (a progress display, the live monitor, an
-//! experiment's learning curves, a Python callback) is an [`Observer`] passed in by the caller.
+//! folders through [`run`], and [`resume`] continues one from its training state to the results
+//! it would have reached uninterrupted; what else watches a run (a progress display, the live
+//! monitor, an experiment's learning curves, a Python callback) is an [`Observer`] passed in by
+//! the caller.
 //! The library never installs signal handlers: a caller that wants Ctrl-C to stop a run raises
 //! the [`StopFlag`] in [`RunOptions`].
 

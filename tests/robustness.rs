@@ -442,7 +442,9 @@ fn mutant(seed: u64, k: u64) -> Mutant {
     let preset = pick(&mut rng, PRESETS);
     let base = TrainConfig::preset(preset).unwrap().to_toml();
     let mut table: Table = base.parse().unwrap();
-    let mut must_refuse = None;
+    // Values that make the config invalid whatever else holds, while they stay in place (a
+    // later mutation may delete or replace them).
+    let mut planted: Vec<(String, Value, String)> = Vec::new();
     let mut log = vec![format!("preset {preset}")];
     let mut text_edit = None;
     for _ in 0..rng.random_range(1..=3) {
@@ -455,7 +457,8 @@ fn mutant(seed: u64, k: u64) -> Mutant {
                 let (value, wrong_kind) = hostile_value(&mut rng, &path, &current);
                 log.push(format!("{path} = {value}"));
                 if wrong_kind {
-                    must_refuse.get_or_insert(format!("{path} given {value}, of another kind"));
+                    let why = format!("{path} given {value}, of another kind");
+                    planted.push((path.clone(), value.clone(), why));
                 }
                 set(&mut table, &path, Some(value));
             }
@@ -479,15 +482,18 @@ fn mutant(seed: u64, k: u64) -> Mutant {
                     format!("{at}.bogus_field")
                 };
                 log.push(format!("add unknown {path}"));
-                must_refuse.get_or_insert(format!("unknown field {path}"));
+                let why = format!("unknown field {path}");
+                planted.push((path.clone(), Value::Integer(1), why));
                 set(&mut table, &path, Some(Value::Integer(1)));
             }
             _ => text_edit = Some(rng.random_range(0..4u32)),
         }
     }
-    if must_refuse.is_none() {
-        must_refuse = out_of_bounds(&table);
-    }
+    let mut must_refuse = planted
+        .into_iter()
+        .find(|(path, value, _)| get(&table, path).map(Value::to_string) == Some(value.to_string()))
+        .map(|(_, _, why)| why)
+        .or_else(|| out_of_bounds(&table));
     let mut text = toml::to_string(&table).unwrap();
     if let Some(edit) = text_edit {
         // A text edit may make or unmake anything: no expectation.
@@ -825,7 +831,8 @@ fn try_checkpoint(goods: &[Good], seed: u64, k: u64, dir: &Path) -> (LoadOutcome
     (outcome, what)
 }
 
-fn checkpoint_campaign(seed: u64, count: usize) -> BTreeMap<LoadOutcome, usize> {
+/// Counts by file (`agent` or `state`) and outcome.
+fn checkpoint_campaign(seed: u64, count: usize) -> BTreeMap<(String, LoadOutcome), usize> {
     let goods = good_checkpoints();
     let dir = tmp(&format!("checkpoints-{seed}"));
     let mut counts = BTreeMap::new();
@@ -834,7 +841,8 @@ fn checkpoint_campaign(seed: u64, count: usize) -> BTreeMap<LoadOutcome, usize> 
         if outcome > LoadOutcome::SameContent {
             eprintln!("checkpoint {k}: {outcome:?} ({what})");
         }
-        *counts.entry(outcome).or_insert(0) += 1;
+        let file = what.split(' ').next().unwrap_or_default().to_string();
+        *counts.entry((file, outcome)).or_insert(0) += 1;
     }
     let _ = fs::remove_dir_all(&dir);
     counts
@@ -864,6 +872,28 @@ proptest! {
     }
 }
 
+/// A planted invalid value that a later mutation deletes or replaces no longer makes the
+/// config one that must be refused (three mutants of the long campaign, found by it: an unknown
+/// field added then deleted, a value of another kind deleted, then replaced by a valid one).
+#[test]
+fn the_expectation_follows_later_mutations() {
+    for k in [3542, 3962, 5948] {
+        let m = mutant(20_260_101, k);
+        assert!(
+            m.must_refuse.is_none(),
+            "{k}: {:?} {:?}",
+            m.log,
+            m.must_refuse
+        );
+        assert!(m.log.len() >= 3, "{k}: {:?}", m.log);
+    }
+    // And one that stays: the first mutants the campaign flags keep their reason.
+    let flagged = (0..200)
+        .filter(|&k| mutant(20_260_101, k).must_refuse.is_some())
+        .count();
+    assert!(flagged > 50, "{flagged}");
+}
+
 /// A fixed set of checkpoint corruptions (every kind, both files, every config): each is refused
 /// or loads to what was saved.
 #[test]
@@ -871,10 +901,13 @@ fn corrupted_checkpoints_are_refused_or_unchanged() {
     let counts = checkpoint_campaign(7, 400);
     eprintln!("{counts:?}");
     assert!(
-        counts.keys().all(|o| *o <= LoadOutcome::SameContent),
+        counts.keys().all(|(_, o)| *o <= LoadOutcome::SameContent),
         "{counts:?}"
     );
-    assert!(counts.get(&LoadOutcome::Refused).copied().unwrap_or(0) > 300);
+    for file in ["agent", "state"] {
+        let refused = counts[&(file.to_string(), LoadOutcome::Refused)];
+        assert!(refused > 150, "{file}: {counts:?}");
+    }
 }
 
 /// The long config campaign: `PICKPLACE_ROBUSTNESS_CONFIGS` mutants (default 10,000) on two
@@ -904,7 +937,7 @@ fn long_checkpoint_campaign() {
         started.elapsed().as_secs_f64()
     );
     assert!(
-        counts.keys().all(|o| *o <= LoadOutcome::SameContent),
+        counts.keys().all(|(_, o)| *o <= LoadOutcome::SameContent),
         "{counts:?}"
     );
 }
