@@ -802,7 +802,10 @@ mod tests {
                         wall_seconds: 0.0,
                         ..record.clone()
                     },
-                    agent.params.iter().map(|p| p.to_bits()).sum::<u32>()
+                    agent
+                        .params
+                        .iter()
+                        .fold(0u32, |h, p| h.rotate_left(5) ^ p.to_bits())
                 )),
                 Event::Evaluation { record, .. } => lines.push(format!("{record:?}")),
                 Event::SaveAgent { episode, .. } => lines.push(format!("save {episode}")),
