@@ -98,7 +98,16 @@ fn a_run_killed_at_random_moments_and_resumed_ends_as_the_uninterrupted_run() {
 
     let killed_arg = killed.to_str().unwrap();
     let (mut kills, mut resumed_from, mut finished) = (0, Vec::new(), false);
+    // A process killed before it wrote a state made no progress: the next one gets longer (so a
+    // loaded machine still sees states written between kills).
+    let mut patience = 1;
+    let state_time = || {
+        fs::metadata(killed.join("training-state.bin"))
+            .and_then(|m| m.modified())
+            .ok()
+    };
     for wait in kill_times(8) {
+        let before = state_time();
         // The first process trains anew; later ones resume, unless no training state was
         // written before the kill (then the run starts again).
         let mut cmd = if killed.join("training-state.bin").is_file() {
@@ -107,7 +116,7 @@ fn a_run_killed_at_random_moments_and_resumed_ends_as_the_uninterrupted_run() {
             command(&["train", "--config", config, "--out", killed_arg, "--force"])
         };
         let mut child = cmd.spawn().unwrap();
-        std::thread::sleep(wait);
+        std::thread::sleep(wait * patience);
         if child.try_wait().unwrap().is_none() {
             child.kill().unwrap(); // SIGKILL
             kills += 1;
@@ -119,6 +128,11 @@ fn a_run_killed_at_random_moments_and_resumed_ends_as_the_uninterrupted_run() {
             finished = true;
             break;
         }
+        patience = if state_time() == before {
+            patience * 2
+        } else {
+            1
+        };
     }
     if !finished {
         let out = command(&["train", "--resume", killed_arg])
