@@ -623,4 +623,44 @@ mod tests {
         clip_segments(&net, &[3.0, 4.0, 0.0, 0.0], &s, &mut segs);
         assert!(segs.iter().all(|g| g.scale == 1.0));
     }
+
+    /// The loss of a batch of several transitions, each with its own observation and action,
+    /// is the mean of ½·(Q(s_k)[a_k] − y_k)² with Q read off that transition's own row at its
+    /// own action (expected values computed here, one row at a time with `forward_one`; all
+    /// transitions terminate, so y_k = r_k). A loss read at another row or action differs: the
+    /// critic is random, so its Q values are all distinct (checked).
+    #[test]
+    fn each_transition_is_valued_at_its_own_row_and_action() {
+        let sizes = vec![2, 5, 3];
+        let net = Mlp::new(&sizes, &mut seed::stream(11, seed::Stream::Init));
+        let mut dqn = Dqn::from_network(settings(sizes), net.clone(), 4);
+        let obs = [[0.3, -1.0], [1.5, 0.25], [-0.75, 2.0], [0.5, 0.5]];
+        let (actions, rewards) = (vec![2, 0, 1, 2], vec![0.5, -1.0, 2.0, 0.25]);
+        let mut x: Vec<f32> = obs.iter().flatten().copied().collect();
+        x.extend(obs.iter().rev().flatten().copied());
+        let batch = Batch {
+            size: 4,
+            x,
+            actions: actions.clone(),
+            rewards: rewards.clone(),
+            terminated: vec![true; 4],
+            next_valid: vec![],
+        };
+        let (mut scratch, mut q) = ([Vec::new(), Vec::new()], [0.0f32; 3]);
+        let mut all_q = Vec::new();
+        let mut expected = 0.0f64;
+        for k in 0..4 {
+            net.forward_one(&obs[k], &mut scratch, &mut q);
+            all_q.extend(q);
+            let e = q[actions[k]] as f64 - rewards[k] as f64;
+            expected += 0.5 * e * e / 4.0;
+        }
+        all_q.sort_by(f32::total_cmp);
+        assert!(all_q.windows(2).all(|w| w[0] != w[1]), "{all_q:?}");
+        let loss = dqn.update(&batch).loss as f64;
+        assert!(
+            (loss - expected).abs() < 1e-5 * expected.max(1.0),
+            "{loss} vs {expected}"
+        );
+    }
 }
