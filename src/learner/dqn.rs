@@ -663,4 +663,28 @@ mod tests {
             "{loss} vs {expected}"
         );
     }
+
+    /// Updates are counted, and with `target_update_frequency = 3` and τ = 1 the target moves
+    /// only at every third update, then to the online critic exactly (a hard copy).
+    #[test]
+    fn the_target_moves_every_kth_update() {
+        let mut s = settings(vec![2, 4, 3]);
+        s.target_update_frequency = 3;
+        s.target_smooth_factor = 1.0;
+        let net = Mlp::new(&s.sizes, &mut seed::stream(2, seed::Stream::Init));
+        let mut dqn = Dqn::from_network(s, net.clone(), 2);
+        let (_, batch) = one_transition();
+        for k in 1..=6u64 {
+            let before = dqn.target.params.clone();
+            dqn.update(&batch);
+            assert_eq!(dqn.updates, k);
+            if k % 3 == 0 {
+                assert_eq!(dqn.target.params, dqn.online.params, "update {k}");
+                assert_ne!(dqn.target.params, before, "update {k}");
+            } else {
+                assert_eq!(dqn.target.params, before, "update {k}");
+                assert_ne!(dqn.online.params, before, "update {k}");
+            }
+        }
+    }
 }
