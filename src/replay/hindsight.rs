@@ -395,6 +395,56 @@ mod tests {
         assert_eq!(her.replay.len(), 12);
     }
 
+    /// A hindsight memory is between episodes until a transition is recorded and again once the
+    /// episode ends; a plain one stores at once, so it always is. The goal generator a resumed run
+    /// sets is the one relabelling draws from: two memories given the same generator store the
+    /// same copies, and the generator read back is the one set.
+    #[test]
+    fn memory_reports_episode_boundaries_and_takes_a_restored_generator() {
+        let (env, ep) = episode();
+        let (d, a) = (env.obs_len(), env.num_actions());
+        let config = HindsightConfig {
+            strategy: Strategy::Episode,
+            num_goal_samples: 3,
+            keep_carried_goals: true,
+        };
+        let memory = |hindsight| {
+            Memory::new(
+                ReplayBuffer::new(64, d, a, false),
+                hindsight,
+                seed::stream(0, seed::Stream::Hindsight),
+                d,
+                a,
+                false,
+            )
+        };
+        let mut plain = memory(None);
+        plain.record(&env, ep[0]);
+        assert!(plain.between_episodes());
+        let mut her = memory(Some(config));
+        assert!(her.between_episodes());
+        her.record(&env, ep[0]);
+        assert!(!her.between_episodes());
+        her.end_episode(&env);
+        assert!(her.between_episodes());
+
+        let restored = seed::stream(9, seed::Stream::Hindsight);
+        let fill = |rng: Option<&seed::Rng>| {
+            let mut m = memory(Some(config));
+            if let Some(rng) = rng {
+                m.set_generator(rng.clone());
+                assert!(m.generator() == rng);
+            }
+            for t in &ep {
+                m.record(&env, *t);
+            }
+            m.end_episode(&env);
+            m.replay
+        };
+        assert_eq!(fill(Some(&restored)), fill(Some(&restored)));
+        assert_ne!(fill(Some(&restored)), fill(None));
+    }
+
     #[test]
     fn keeping_carried_goals_is_matlabs_literal_relabelling() {
         let out = run(Strategy::Episode, 40, true);
