@@ -10,7 +10,7 @@ cargo test --release --test protocol_robustness -- --ignored --nocapture
 cargo test --release --test robustness -- --ignored --nocapture
 if [[ -z "${PICKPLACE_NO_MUTANTS:-}" ]]; then
     command -v cargo-mutants >/dev/null || cargo install --locked cargo-mutants
-    # The unit tests of the learner, the replay memory and the training loop judge each mutant.
-    cargo mutants --file src/learner/dqn.rs --file src/replay/hindsight.rs -j 1 --timeout 300 \
-        -- --lib -- learner:: replay:: train::
+    # The unit tests of the DQN update and of the replay memory judge each mutant.
+    cargo mutants --file src/learner/dqn.rs --file src/replay/hindsight.rs -j 1 --timeout 60 \
+        -- --lib -- learner::dqn:: replay::
 fi
