@@ -159,6 +159,8 @@ pub struct Resume {
     pub config: TrainConfig,
     /// Episodes done before the break.
     pub done: u64,
+    /// The run folder.
+    pub root: PathBuf,
     state: RunState<'static>,
     lock: RunLock,
 }
@@ -241,6 +243,7 @@ impl Resume {
         Ok(Resume {
             config,
             done,
+            root: root.to_path_buf(),
             state,
             lock,
         })
@@ -259,10 +262,18 @@ pub fn resume(
     let Resume {
         config,
         done,
+        root,
         state,
         lock,
     } = from;
-    let dir = RunDir::resume(&options.root, &config, done)?;
+    if root != options.root {
+        bail!(
+            "the run opened from {} cannot continue into another folder, {}",
+            root.display(),
+            options.root.display()
+        );
+    }
+    let dir = RunDir::resume(&root, &config, done)?;
     let net = |params: &[f32]| {
         let mut net = crate::learner::qnet::Mlp::zeros(&expected_sizes(&config)?);
         if net.params.len() != params.len() {

@@ -37,7 +37,7 @@ enum Command {
     Env(env_cmd::EnvCommand),
     /// Train a DQN agent (MATLAB's train with rlTrainingOptions and rlEvaluator).
     #[command(
-        after_help = "Examples:\n  pickplace train --preset fast-2obj\n  pickplace train --preset lesson-2obj-her --seed 3 --out runs/her-3 --monitor\n  pickplace train --preset fast-1obj --print-config > my.toml && pickplace train --config my.toml"
+        after_help = "Examples:\n  pickplace train --preset fast-2obj\n  pickplace train --preset lesson-2obj-her --seed 3 --out runs/her-3 --monitor\n  pickplace train --preset fast-1obj --print-config > my.toml && pickplace train --config my.toml\n  pickplace train --resume runs/fast-2obj                   (after a crash or Ctrl-C)\n  pickplace train --resume runs/fast-2obj --episodes 20000  (train a finished run on)"
     )]
     Train(train_cmd::TrainArgs),
     /// Evaluate a trained agent (or the planner) on held-out or all starts against the optimum.
