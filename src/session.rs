@@ -2,8 +2,10 @@
 //! into a run folder. It drives [`train`] and turns its [`Event`]s into files (the CSVs, the
 //! checkpoints, the training-progress plots), evaluates the agent on held-out starts and writes
 //! `summary.json`. The CLI, `pickplace experiment` and the Python binding all produce their run
-//! folders through [`run`]; what else watches a run (a progress display, the live monitor, an
-//! experiment's learning curves, a Python callback) is an [`Observer`] passed in by the caller.
+//! folders through [`run`], and [`resume`] continues one from its training state to the results
+//! it would have reached uninterrupted; what else watches a run (a progress display, the live
+//! monitor, an experiment's learning curves, a Python callback) is an [`Observer`] passed in by
+//! the caller.
 //! The library never installs signal handlers: a caller that wants Ctrl-C to stop a run raises
 //! the [`StopFlag`] in [`RunOptions`].
 
@@ -171,6 +173,8 @@ pub struct Resume {
     pub config: TrainConfig,
     /// Episodes done before the break.
     pub done: u64,
+    /// The run folder.
+    pub root: PathBuf,
     state: RunState<'static>,
     lock: RunLock,
 }
@@ -253,6 +257,7 @@ impl Resume {
         Ok(Resume {
             config,
             done,
+            root: root.to_path_buf(),
             state,
             lock,
         })
@@ -271,10 +276,18 @@ pub fn resume(
     let Resume {
         config,
         done,
+        root,
         state,
         lock,
     } = from;
-    let dir = RunDir::resume(&options.root, &config, done)?;
+    if root != options.root {
+        bail!(
+            "the run opened from {} cannot continue into another folder, {}",
+            root.display(),
+            options.root.display()
+        );
+    }
+    let dir = RunDir::resume(&root, &config, done)?;
     let net = |params: &[f32]| {
         let mut net = crate::learner::qnet::Mlp::zeros(&expected_sizes(&config)?);
         if net.params.len() != params.len() {
