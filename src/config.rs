@@ -782,6 +782,7 @@ pub const PRESET_FILES: &[(&str, &str)] = presets!(
     "noisy-1obj",
     "noisy-2obj",
     "noisy-sensor-2obj",
+    "risky-2obj",
 );
 
 /// The TOML text of preset `name`.

@@ -540,3 +540,47 @@ fn render_draws_the_observation_under_sensor_noise() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The probabilistically interesting task of preset risky-2obj: on (2,4) a held object slips
+/// off with 0.8 whenever the arm leaves location 1. From the swap start 4,0,2,3,3,2 (each
+/// object on the other's target; locations 1 and 4 free) a plan parks one object; the exact
+/// optimum parks it on 4 and never risks a slip: exactly 12 steps, success 1 (`plan --noise`
+/// agrees). The noise-free A* parks it on 1, so replanning pays: each try to carry it away
+/// keeps it with 0.2 only (about 5 tries of 2 extra steps), ≈ 22.7 steps and ≈ 89 % success
+/// within 40 — here over 600 episodes, whose standard error (≈ 0.4 steps) leaves the gap of
+/// ~10 steps far clear of the bound asserted.
+#[test]
+fn replanning_pays_where_the_optimum_avoids_the_risky_location() {
+    let base = [
+        "eval",
+        "--objects",
+        "2",
+        "--locations",
+        "4",
+        "--noise",
+        "slip_at=0.8:0:0:0",
+        "--state",
+        "4,0,2,3,3,2",
+        "--episodes",
+        "600",
+        "--max-steps",
+        "40",
+        "--json",
+    ];
+    let with = |policy: &str| {
+        let mut args = base.to_vec();
+        args.extend(["--policy", policy]);
+        json(&args)
+    };
+    let optimal = with("optimal");
+    assert_eq!(f(&optimal, "mean_steps"), 12.0);
+    assert_eq!(f(&optimal, "success_rate"), 1.0);
+    assert_eq!(f(&optimal, "optimal_mean_steps"), 12.0);
+    let replan = with("replan");
+    assert!(f(&replan, "mean_steps") > 18.0, "{replan}");
+    assert!(f(&replan, "success_rate") < 0.95, "{replan}");
+    assert!(f(&replan, "replans_per_episode") > 2.0, "{replan}");
+    let preset = pickplace(&["train", "--preset", "risky-2obj", "--print-config"]);
+    let text = String::from_utf8(preset.stdout).unwrap();
+    assert!(text.contains("slip_at = [0.8, 0.0, 0.0, 0.0]"), "{text}");
+}

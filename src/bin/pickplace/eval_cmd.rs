@@ -5,7 +5,7 @@
 use std::io::Write as _;
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use crate::common::TaskArgs;
@@ -62,6 +62,10 @@ pub struct EvalArgs {
     /// start runs one noisy episode, except for --policy optimal, whose figures are then exact.
     #[arg(long, conflicts_with_all = ["episodes", "seed"])]
     all_starts: bool,
+    /// Start every episode from this state (the lesson's vector, e.g. 4,0,2,3,3,2 for (2,6)),
+    /// each with the noise of its own reset seed: one start's figures.
+    #[arg(long, value_delimiter = ',', conflicts_with = "all_starts")]
+    state: Option<Vec<i64>>,
     /// Step limit per episode (default: the agent's max_steps_per_episode; planner: 10·N + 10).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     max_steps: Option<u32>,
@@ -107,7 +111,22 @@ pub fn run(args: EvalArgs) -> Result<()> {
         Some(a) => a.max_steps(),
         None => 10 * task.objects() as u32 + 10,
     });
-    let (starts, first_seed) = if args.all_starts {
+    let (starts, first_seed) = if let Some(v) = &args.state {
+        let state = task
+            .state_from_slice(v)
+            .with_context(|| format!("--state {v:?}"))?;
+        let first = args.seed.unwrap_or(HOLDOUT_SEED_BASE);
+        let seeds = holdout_seeds(Some(first), args.episodes as usize);
+        let starts = seeds
+            .into_iter()
+            .map(|id| Start {
+                id,
+                state,
+                weight: 1.0,
+            })
+            .collect();
+        (starts, Some(first))
+    } else if args.all_starts {
         match all_starts(task, 200_000) {
             Some(s) => (s, None),
             None => bail!(
@@ -170,6 +189,11 @@ impl Shown<'_> {
         )?;
         let max_steps = self.max_steps;
         match self.first_seed {
+            Some(first) if self.args.state.is_some() => writeln!(
+                out,
+                "starts:              {episodes} episodes from the state {:?} (noise of reset seeds {first}..), at most {max_steps} steps",
+                self.args.state.as_deref().unwrap_or_default()
+            )?,
             Some(first) => writeln!(
                 out,
                 "starts:              {episodes} held-out (reset seeds {first}..), at most {max_steps} steps",
