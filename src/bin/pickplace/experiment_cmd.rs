@@ -131,7 +131,7 @@ fn spread(xs: &[f64], scale: f64, digits: usize) -> String {
 }
 
 /// The command line that ran this experiment, every flag as given (for `results.md`).
-fn command_line() -> String {
+pub(crate) fn command_line() -> String {
     let mut words = vec!["pickplace".to_string()];
     words.extend(std::env::args().skip(1).map(|a| {
         // Quoted for a POSIX shell where a character is not plainly safe (`;` in a variant).

@@ -20,10 +20,9 @@ use pickplace_rl::optimum::{all_starts, exact_figures};
 use pickplace_rl::policy::{Greedy, Policy};
 use pickplace_rl::report::curves::{CurvePanel, Point, Series, draw_curves};
 use pickplace_rl::run::{Agent, write_atomic};
-use pickplace_rl::seed;
 use pickplace_rl::session::{self, RunOptions};
+use pickplace_rl::stats;
 use pickplace_rl::stochastic::{OpenLoop, OptimalPolicy, Replan, StochasticSolver};
-use rand::Rng as _;
 use serde::Serialize;
 
 #[derive(Args)]
@@ -147,25 +146,22 @@ impl Interval {
     }
 }
 
-/// The experiment's one aggregation: the mean of `xs` and its 95 % percentile bootstrap
-/// interval (2,000 resamples drawn with a fixed seed, so a table repeats exactly). One value:
-/// no interval.
-fn aggregate(xs: &[f64]) -> Interval {
-    let n = xs.len();
-    let mean = xs.iter().sum::<f64>() / n.max(1) as f64;
-    if n < 2 {
-        return Interval::plain(if n == 0 { f64::NAN } else { mean });
+/// Bootstrap resamples of an interval over episodes (a thousand values each; the seeds'
+/// intervals take `stats::BOOTSTRAP_REPS`).
+const EPISODE_REPS: usize = 2_000;
+
+/// The experiment's one aggregation: the mean of `xs` and its 95 % percentile-bootstrap
+/// interval ([`stats::bootstrap_interval`] of the mean, `reps` resamples with the module's fixed
+/// seed, so a table repeats exactly). One value: no interval.
+fn aggregate(xs: &[f64], reps: usize) -> Interval {
+    if xs.len() < 2 {
+        return Interval::plain(if xs.is_empty() { f64::NAN } else { xs[0] });
     }
-    const RESAMPLES: usize = 2000;
-    let mut rng = seed::stream(0, seed::Stream::Eval);
-    let mut means: Vec<f64> = (0..RESAMPLES)
-        .map(|_| (0..n).map(|_| xs[rng.random_range(0..n)]).sum::<f64>() / n as f64)
-        .collect();
-    means.sort_by(f64::total_cmp);
+    let i = stats::bootstrap_interval(xs, reps, stats::mean);
     Interval {
-        mean,
-        lo: means[(0.025 * RESAMPLES as f64) as usize],
-        hi: means[(0.975 * RESAMPLES as f64) as usize - 1],
+        mean: stats::mean(xs),
+        lo: i.low,
+        hi: i.high,
         exact: false,
     }
 }
@@ -211,17 +207,6 @@ const OPTIMAL: &str = "optimal";
 const OPTIMAL_OBSERVED: &str = "optimal policy on observations";
 const UPPER_BOUND: &str = "upper bound (fully observed optimum)";
 
-/// The command line that ran this experiment, every flag as given (for `results.md`).
-fn command_line() -> String {
-    let mut words = vec!["pickplace".to_string()];
-    words.extend(std::env::args().skip(1).map(
-        |a| {
-            if a.contains(' ') { format!("'{a}'") } else { a }
-        },
-    ));
-    words.join(" ")
-}
-
 /// Runs the grid; returns `results.md`'s text and the folder it belongs in.
 pub fn run(args: RobustnessArgs) -> Result<(String, PathBuf)> {
     for &level in &args.levels {
@@ -250,7 +235,7 @@ pub fn run(args: RobustnessArgs) -> Result<(String, PathBuf)> {
          decision: the policy's own time per action (the optimal policy's tables are solved \
          beforehand, reported apart in `pickplace bench`). Replans: A* searches beyond each \
          episode's first.\n",
-        command_line(),
+        crate::experiment_cmd::command_line(),
         args.episodes
     );
     for r in &results {
@@ -359,8 +344,9 @@ fn sample<P: Policy<PickPlace>>(
 
 /// A planner's row from its sampled episodes: intervals over the episodes.
 fn episode_row(policy: &'static str, results: &[EpisodeResult], us: f64, replans: f64) -> Row {
-    let col =
-        |f: &dyn Fn(&EpisodeResult) -> f64| aggregate(&results.iter().map(f).collect::<Vec<_>>());
+    let col = |f: &dyn Fn(&EpisodeResult) -> f64| {
+        aggregate(&results.iter().map(f).collect::<Vec<_>>(), EPISODE_REPS)
+    };
     Row {
         policy,
         success: col(&|r| r.success as u8 as f64),
@@ -375,7 +361,10 @@ fn episode_row(policy: &'static str, results: &[EpisodeResult], us: f64, replans
 /// An agent row from per-seed evaluations: intervals over the seeds.
 fn seed_row(policy: &'static str, per_seed: &[(EvalSummary, f64)]) -> Row {
     let col = |f: &dyn Fn(&(EvalSummary, f64)) -> f64| {
-        aggregate(&per_seed.iter().map(f).collect::<Vec<_>>())
+        aggregate(
+            &per_seed.iter().map(f).collect::<Vec<_>>(),
+            stats::BOOTSTRAP_REPS,
+        )
     };
     Row {
         policy,
@@ -684,19 +673,19 @@ mod tests {
     /// 0, …, 9 holds the mean 4.5 and lies inside [0, 9]; the same input gives the same interval.
     #[test]
     fn aggregate_gives_a_bootstrap_interval() {
-        let one = aggregate(&[3.0]);
+        let one = aggregate(&[3.0], EPISODE_REPS);
         assert_eq!(one.mean, 3.0);
         assert!(one.lo.is_nan());
-        let same = aggregate(&[2.0; 5]);
+        let same = aggregate(&[2.0; 5], EPISODE_REPS);
         assert_eq!((same.mean, same.lo, same.hi), (2.0, 2.0, 2.0));
         let xs: Vec<f64> = (0..10).map(f64::from).collect();
-        let a = aggregate(&xs);
+        let a = aggregate(&xs, EPISODE_REPS);
         assert_eq!(a.mean, 4.5);
         assert!(
             a.lo < 4.5 && a.hi > 4.5 && a.lo >= 0.0 && a.hi <= 9.0,
             "{a:?}"
         );
-        let b = aggregate(&xs);
+        let b = aggregate(&xs, EPISODE_REPS);
         assert_eq!((a.lo, a.hi), (b.lo, b.hi));
     }
 
