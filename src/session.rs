@@ -164,7 +164,7 @@ pub fn run(
 ) -> Result<RunReport> {
     config.validate()?;
     let folder = Folder::create(&options.root, config, options)?;
-    carry_out(config, options, folder, None, observers)
+    carry_out(config, options, folder, None, None, observers)
 }
 
 /// A run folder's training state, verified and ready to continue (see [`Resume::open`]).
@@ -177,6 +177,8 @@ pub struct Resume {
     pub root: PathBuf,
     state: RunState<'static>,
     lock: RunLock,
+    /// How the run ended, when it had ended but was killed before writing its summary.
+    completed: Option<StopReason>,
 }
 
 impl Resume {
@@ -236,8 +238,20 @@ impl Resume {
                 .and_then(|v| v.get("kind").and_then(|k| k.as_str()).map(String::from))
                 .unwrap_or_else(|| f.to_string())
         });
+        // A run killed after its last training state but before its summary: resuming it
+        // trains no further and writes what the folder still lacks.
+        let completed = match (&state.finished, episodes) {
+            (Some(json), None)
+                if finished.as_deref() != Some("interrupted")
+                    && !root.join("summary.json").is_file() =>
+            {
+                serde_json::from_str::<StopReason>(json).ok()
+            }
+            _ => None,
+        };
         let total = match episodes {
             Some(n) => n,
+            None if completed.is_some() => done,
             None if finished.as_deref().is_some_and(|k| k != "interrupted") => bail!(
                 "--resume {}: the run is complete ({done} episodes, stopped: {}); give \
                  --episodes N above {done} to train on",
@@ -246,7 +260,7 @@ impl Resume {
             ),
             None => config.training.max_episodes,
         };
-        if total <= done {
+        if total <= done && completed.is_none() {
             bail!(
                 "--episodes {total} is not above the {done} episodes the run has done: give the \
                  new total, above {done}"
@@ -260,6 +274,7 @@ impl Resume {
             root: root.to_path_buf(),
             state,
             lock,
+            completed,
         })
     }
 }
@@ -279,6 +294,7 @@ pub fn resume(
         root,
         state,
         lock,
+        completed,
     } = from;
     if root != options.root {
         bail!(
@@ -311,7 +327,14 @@ pub fn resume(
         None => None,
     };
     let folder = Folder::new(dir, &config, options, lock, best);
-    carry_out(&config, options, folder, Some(state.train), observers)
+    carry_out(
+        &config,
+        options,
+        folder,
+        Some(state.train),
+        completed,
+        observers,
+    )
 }
 
 /// The layer sizes of `config`'s critic.
@@ -352,6 +375,7 @@ fn carry_out(
     options: &RunOptions,
     mut folder: Folder<'_>,
     snapshot: Option<crate::train::TrainSnapshot<'static>>,
+    completed: Option<StopReason>,
     observers: &mut [&mut dyn Observer],
 ) -> Result<RunReport> {
     let bound = stop_bound(config)?;
@@ -366,12 +390,16 @@ fn carry_out(
         }
         observers.iter_mut().try_for_each(|o| o.on_event(&event))
     };
-    let outcome = match snapshot {
+    let mut outcome = match snapshot {
         None => train::<anyhow::Error>(config, &options.stop, on)?,
         Some(snapshot) => {
             crate::train::resume::<anyhow::Error>(config, snapshot, &options.stop, on)?
         }
     };
+    if let Some(stop) = completed {
+        // Nothing was trained: the run ends as it had ended before the kill.
+        outcome.stop = stop;
+    }
     let (agent, agent_choice) = folder.finish(&outcome)?;
 
     let holdout = (options.holdout > 0).then(|| {
@@ -924,6 +952,45 @@ mod tests {
     /// Training 40 episodes, then resuming the folder to 75 gives the CSVs (wall times aside)
     /// and agents of training 75 straight; the resumed run's wall clock goes on from the first
     /// part's; a complete run is not resumed without a new total, nor to fewer episodes.
+    #[test]
+    fn a_run_killed_between_its_last_state_and_its_summary_resumes_to_its_summary() {
+        let root = tmp("no-summary");
+        let mut config = TrainConfig::preset("fast-1obj").unwrap();
+        config.training.max_episodes = 200;
+        let options = RunOptions {
+            holdout: 5,
+            keep_state: true,
+            ..RunOptions::new(&root)
+        };
+        let first = run(&config, &options, &mut []).unwrap();
+        let summary = std::fs::read_to_string(root.join("summary.json")).unwrap();
+        std::fs::remove_file(root.join("summary.json")).unwrap();
+        let from = Resume::open(&root, None).unwrap();
+        assert_eq!(from.config.training.max_episodes, first.outcome.episodes);
+        let again = resume(from, &options, &mut []).unwrap();
+        assert_eq!(again.outcome.stop, first.outcome.stop);
+        assert_eq!(again.outcome.episodes, first.outcome.episodes);
+        let read = |s: &str| {
+            let mut v: serde_json::Value = serde_json::from_str(s).unwrap();
+            for k in [
+                "wall_seconds",
+                "update_seconds",
+                "mean_update_us",
+                "env_steps_per_second",
+                "wall_over_update_time",
+            ] {
+                v.as_object_mut().unwrap().remove(k);
+            }
+            v
+        };
+        let rewritten = std::fs::read_to_string(root.join("summary.json")).unwrap();
+        assert_eq!(read(&rewritten), read(&summary));
+        // Complete with its summary: refused as before.
+        let e = Resume::open(&root, None).err().unwrap().to_string();
+        assert!(e.contains("the run is complete"), "{e}");
+        std::fs::remove_dir_all(root).unwrap();
+    }
+
     #[test]
     fn a_run_resumed_to_more_episodes_is_the_longer_run() {
         let (straight, split) = (tmp("straight"), tmp("split"));

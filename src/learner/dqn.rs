@@ -683,6 +683,7 @@ mod tests {
             rewards: rewards.clone(),
             terminated: vec![true; 4],
             next_valid: vec![],
+            discounts: vec![],
         };
         let (mut scratch, mut q) = ([Vec::new(), Vec::new()], [0.0f32; 3]);
         let mut all_q = Vec::new();
