@@ -7,15 +7,16 @@
 //! For the fully observed noise kinds (grasp, slip, move, push) PickPlace is a finite MDP.
 //! [`StochasticSolver::solve`] runs finite-horizon value iteration over the states reachable
 //! from a start, for the step limit T: the optimal policy maximises the probability of success
-//! within T steps, ties (within 1e-12) broken by fewer expected steps E[min(τ, T)] (τ the step
-//! that solves the task), then by the larger expected return (which decides what a policy does
-//! once success is out of reach), then by the lower action index. It reports that success
-//! probability, those expected steps and the expected (undiscounted) return of the same policy,
-//! and keeps the policy as a table over (state, step). [`StochasticSolver::optimal_value`] is the optimal
-//! discounted value V*(s0) = max E[Σ γᵗ rₜ] of the same MDP, the episode ending when the task
-//! is solved — a different objective, the one the agent's Q0 estimates. Both read the true
-//! state: under sensor noise they are the fully observed optimum, an upper bound on what any
-//! policy acting on observations can reach ([`Solution::upper_bound`]).
+//! within T steps, ties (within [`SUCCESS_TIE`] = 10⁻⁶) broken by fewer expected steps
+//! E[min(τ, T)] (τ the step that solves the task), then by the larger expected return (which
+//! decides what a policy does once success is out of reach), then by the lower action index. It
+//! reports that success probability, those expected steps and the expected (undiscounted)
+//! return of the same policy, and keeps the policy as a table over (state, step).
+//! [`StochasticSolver::optimal_value`] is the optimal discounted value V*(s0) = max E[Σ γᵗ rₜ]
+//! of the same MDP, the episode ending when the task is solved — a different objective, the one
+//! the agent's Q0 estimates. Both read the true state: under sensor noise they are the fully
+//! observed optimum, an upper bound on what any policy acting on observations can reach
+//! ([`Solution::upper_bound`]).
 //!
 //! The targets never change, so a table solved from one start holds the optimal action of every
 //! state it reaches, whatever the start: [`StochasticSolver::tables`] solves once per target
@@ -264,8 +265,17 @@ struct Graph {
     reward: Vec<f64>,
 }
 
-/// Tolerance of the ties of the success probability (and of the expected steps).
+/// Tolerance of the ties of the expected steps and returns, and of value iteration's
+/// convergence.
 const TIE: f64 = 1e-12;
+
+/// Success probabilities closer than this are a tie, which fewer expected steps break. A
+/// lexicographic choice at 1e-12 would buy a gain of 10⁻⁹ in success probability — invisible in
+/// any evaluation: it takes some 10¹² episodes to measure — with half a step more on average
+/// ((2,6), slip 0.05, T = 30: 9.05 expected steps against 8.48 at 10⁻⁶), which made the
+/// "optimum" slower than replanning. At 10⁻⁶ per decision the chosen policy's success
+/// probability is within T · 10⁻⁶ of the largest; the figures reported are its own, exactly.
+pub const SUCCESS_TIE: f64 = 1e-6;
 
 impl StochasticSolver {
     /// A solver for `task` under `noise` (checked against the task), with limits that admit
@@ -517,7 +527,7 @@ impl StochasticSolver {
                 // expected steps, then the largest expected return, then the lowest index.
                 let mut best = usize::MAX;
                 for (a, v) in q.iter().enumerate() {
-                    if v.success_probability < best_p - TIE {
+                    if v.success_probability < best_p - SUCCESS_TIE {
                         continue;
                     }
                     let better = best == usize::MAX || {
