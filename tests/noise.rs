@@ -584,3 +584,101 @@ fn replanning_pays_where_the_optimum_avoids_the_risky_location() {
     let text = String::from_utf8(preset.stdout).unwrap();
     assert!(text.contains("slip_at = [0.8, 0.0, 0.0, 0.0]"), "{text}");
 }
+
+/// `experiment robustness` on a small grid through the binary: the tables, the JSON and the
+/// figure are written, the optimal row is exact (by hand, (1,3) with grasp 0.1 and T = 20:
+/// 3 + (1 − 0.1¹⁷)/0.9 expected steps from every start), and a second run trains nothing
+/// (its finished runs are reused) and gives the same figures.
+#[test]
+fn the_robustness_experiment_writes_its_tables_and_reuses_finished_runs() {
+    let dir = std::env::temp_dir().join(format!("pickplace-noise-rob-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let args = [
+        "experiment",
+        "robustness",
+        "--tasks",
+        "1,3",
+        "--seeds",
+        "2",
+        "--kinds",
+        "grasp,sensor",
+        "--levels",
+        "0,0.1",
+        "--episodes",
+        "50",
+        "--out",
+        dir.to_str().unwrap(),
+    ];
+    let first = pickplace(&args);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    assert!(
+        String::from_utf8_lossy(&first.stderr).contains("training robustness-1x3-grasp-0.1 seed 1")
+    );
+    for f in ["results.md", "results.json", "robustness-1x3.png"] {
+        assert!(dir.join(f).is_file(), "{f}");
+    }
+    let md = std::fs::read_to_string(dir.join("results.md")).unwrap();
+    assert!(
+        md.contains("| grasp 0.1 |") && md.contains("| sensor 0.1 |") && md.contains("(bound)")
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
+    let grasp = &v[0]["cells"][1];
+    assert_eq!(grasp["setting"]["label"], "grasp 0.1");
+    let optimal = grasp["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["policy"] == "optimal")
+        .unwrap();
+    let by_hand = 3.0 + (1.0 - 0.1f64.powi(17)) / 0.9;
+    assert!(
+        (f(&optimal["mean_steps"], "mean") - by_hand).abs() < 1e-12,
+        "{optimal}"
+    );
+    assert_eq!(optimal["mean_steps"]["exact"], true);
+    let second = pickplace(&args);
+    assert!(second.status.success());
+    assert!(!String::from_utf8_lossy(&second.stderr).contains("training "));
+    // The same runs evaluated again give the same figures (all but the timings).
+    let figures = |text: &str| {
+        let a = text.find("### Success").unwrap();
+        let b = text.find("### µs per decision").unwrap();
+        text[a..b].to_string()
+    };
+    let again = std::fs::read_to_string(dir.join("results.md")).unwrap();
+    assert_eq!(figures(&again), figures(&md));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `sim --policy` runs a planning policy under noise, and under sensor noise shows the true
+/// state beside the observation (seed 0 on (2,6) misreports object 2 at sensor 0.3).
+#[test]
+fn sim_runs_planning_policies_and_shows_the_true_state() {
+    let o = pickplace(&[
+        "sim",
+        "--objects",
+        "2",
+        "--locations",
+        "6",
+        "--policy",
+        "optimal",
+        "--noise",
+        "grasp=0.2,sensor=0.3",
+        "--episodes",
+        "2",
+        "--max-steps",
+        "30",
+        "--no-animation",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8(o.stdout).unwrap();
+    assert!(
+        text.contains("optimal policy") && text.contains("true state (not observed)"),
+        "{text}"
+    );
+}
