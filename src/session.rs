@@ -43,6 +43,9 @@ pub struct RunOptions {
     /// than 10 × the time the last write took (a large replay memory takes a while to write);
     /// and always at the end and on an interrupt.
     pub state_every: Duration,
+    /// Also write the training state at the first episode boundary this many episodes after
+    /// the last write (the same throttle applies); `None`: by time only.
+    pub state_every_episodes: Option<u64>,
     /// Keep the training state of a run that ends by its episode count or its stop criterion,
     /// so that it can be trained on (`pickplace train` keeps it); without, it is deleted then
     /// (the agents stay), so that many runs (`pickplace experiment`) do not fill the disk. An
@@ -59,6 +62,7 @@ impl RunOptions {
             holdout: 1000,
             stop: StopFlag::new(),
             state_every: STATE_EVERY,
+            state_every_episodes: None,
             keep_state: false,
         }
     }
@@ -508,6 +512,9 @@ struct Folder<'a> {
     last_state: Instant,
     state_cost: Duration,
     state_every: Duration,
+    state_every_episodes: Option<u64>,
+    /// Episodes done at the last write of the training state.
+    last_state_episodes: u64,
     keep_state: bool,
     /// Held while the folder is written.
     _lock: RunLock,
@@ -561,6 +568,8 @@ impl<'a> Folder<'a> {
             last_state: Instant::now(),
             state_cost: Duration::ZERO,
             state_every: options.state_every,
+            state_every_episodes: options.state_every_episodes,
+            last_state_episodes: 0,
             keep_state: options.keep_state,
             _lock: lock,
         }
@@ -588,6 +597,7 @@ impl<'a> Folder<'a> {
         };
         state.write(&self.dir.root.join(STATE_FILE))?;
         self.last_state = Instant::now();
+        self.last_state_episodes = train.episodes;
         self.state_cost = started.elapsed();
         Ok(())
     }
@@ -636,8 +646,12 @@ impl<'a> Folder<'a> {
                     Some(StopReason::Interrupted) => true,
                     Some(_) => self.keep_state,
                     None => {
-                        let wait = self.state_every.max(self.state_cost * STATE_THROTTLE);
-                        self.last_state.elapsed() >= wait
+                        let throttle = self.state_cost * STATE_THROTTLE;
+                        let since = self.last_state.elapsed();
+                        let by_episodes = self.state_every_episodes.is_some_and(|k| {
+                            state.episodes >= self.last_state_episodes.saturating_add(k)
+                        });
+                        since >= throttle && (since >= self.state_every || by_episodes)
                     }
                 };
                 if due {
@@ -885,6 +899,48 @@ mod tests {
         fn on_finish(&mut self, report: &RunReport) -> Result<()> {
             self.finished = report.summary.stop == StopReason::Interrupted;
             Ok(())
+        }
+    }
+
+    /// Notes, at each episode, whether a training state is on disk.
+    struct StateWatch {
+        root: PathBuf,
+        seen: Vec<bool>,
+    }
+
+    impl Observer for StateWatch {
+        fn on_event(&mut self, event: &Event<'_>) -> Result<()> {
+            if let Event::Episode { .. } = event {
+                self.seen.push(self.root.join(STATE_FILE).is_file());
+            }
+            Ok(())
+        }
+    }
+
+    /// With the time schedule out of reach (an hour), `state_every_episodes = 5` writes the
+    /// state at the boundary after episode 5: it is on disk from episode 6's event on, and
+    /// never before; without it, no state appears during the run.
+    #[test]
+    fn the_training_state_is_written_every_k_episodes_when_asked() {
+        for every in [Some(5), None] {
+            let root = tmp(&format!("state-every-{every:?}"));
+            let mut config = TrainConfig::preset("fast-1obj").unwrap();
+            config.training.stop_training_criteria = crate::config::Criterion::None;
+            config.training.max_episodes = 8;
+            let options = RunOptions {
+                holdout: 0,
+                state_every: Duration::from_secs(3600),
+                state_every_episodes: every,
+                ..RunOptions::new(&root)
+            };
+            let mut watch = StateWatch {
+                root: root.clone(),
+                seen: Vec::new(),
+            };
+            run(&config, &options, &mut [&mut watch]).unwrap();
+            let first = watch.seen.iter().position(|&s| s);
+            assert_eq!(first, every.map(|_| 5), "{every:?}: {:?}", watch.seen);
+            std::fs::remove_dir_all(root).unwrap();
         }
     }
 

@@ -44,6 +44,10 @@ pub struct TrainArgs {
     /// 10 × the time the last write took, and at the end and on an interrupt.
     #[arg(long, default_value_t = 2.0, value_name = "SECONDS", value_parser = parse_seconds)]
     state_every: f64,
+    /// Also write the training state every K episodes (at the first episode end K episodes
+    /// after the last write, with the same throttle).
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
+    state_every_episodes: Option<u64>,
     /// Run folder [default: runs/<name>, or runs/<name>-2, -3, … when that exists]. A folder
     /// that already holds a run is refused unless --force.
     #[arg(long)]
@@ -159,6 +163,7 @@ fn run_options(args: &TrainArgs, root: PathBuf) -> RunOptions {
     RunOptions {
         holdout: args.holdout as usize,
         state_every: Duration::from_secs_f64(args.state_every),
+        state_every_episodes: args.state_every_episodes,
         keep_state: true,
         ..RunOptions::new(root)
     }
