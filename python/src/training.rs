@@ -201,8 +201,11 @@ pub fn train<'py>(
             cb.bind(py).repr()?
         )));
     }
+    // As `pickplace train`: the training state stays, so `pickplace train --resume` can
+    // continue the run.
     let options = RunOptions {
         holdout: holdout as usize,
+        keep_state: true,
         ..RunOptions::new(out)
     };
     let mut watch = PythonWatch {
