@@ -153,6 +153,18 @@ pub struct MetricAggregate {
     pub aggregate: Aggregate,
 }
 
+impl MetricAggregate {
+    /// `x`, a value of this figure, as the tables show it (its scale and decimals; success
+    /// rates rounded down).
+    pub fn show(&self, x: f64) -> String {
+        METRICS
+            .iter()
+            .find(|m| m.label == self.metric)
+            .expect("aggregates come from METRICS")
+            .show(x)
+    }
+}
+
 /// Runs and their aggregates.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SeedTable {
@@ -216,12 +228,8 @@ impl SeedTable {
             crate::stats::BOOTSTRAP_REPS
         );
         for m in &self.aggregates {
-            let metric = METRICS
-                .iter()
-                .find(|x| x.label == m.metric)
-                .expect("aggregates come from METRICS");
             let a = &m.aggregate;
-            let f = |x: f64| metric.show(x);
+            let f = |x: f64| m.show(x);
             let _ = writeln!(
                 t,
                 "| {} | {} | {} [{}, {}] | {} | {} |",

@@ -196,18 +196,9 @@ pub fn evaluate_against_optimum(
         results.push(r);
     }
     let weights: Vec<f64> = starts.iter().map(|s| s.weight).collect();
-    let total: f64 = weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
-    let wmean = |f: &dyn Fn(&StartReport) -> f64| {
-        reports.iter().map(|r| r.weight * f(r)).sum::<f64>() / total
-    };
-    let all_some = |f: &dyn Fn(&StartReport) -> Option<f64>| {
-        reports
-            .iter()
-            .map(f)
-            .collect::<Option<Vec<f64>>>()
-            .filter(|v| !v.is_empty())
-            .map(|v| v.iter().zip(&weights).map(|(x, w)| x * w).sum::<f64>() / total)
-    };
+    let all_some = |f: &dyn Fn(&StartReport) -> Option<f64>| weighted_mean(&reports, &weights, f);
+    // Every report has these: no starts at all give 0, as an empty weighted sum does.
+    let wmean = |f: &dyn Fn(&StartReport) -> f64| all_some(&|r| Some(f(r))).unwrap_or(0.0);
     let summary = EvalSummary::weighted(results, &weights);
     let optimal_mean_steps = wmean(&|r| r.optimal_steps as f64);
     let optimum = OptimumSummary {

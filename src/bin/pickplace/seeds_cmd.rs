@@ -12,6 +12,7 @@ use pickplace_rl::aggregate::SeedTable;
 use pickplace_rl::config::TrainConfig;
 use pickplace_rl::run::{STATE_FILE, run_format};
 use pickplace_rl::session::{self, RunOptions};
+use pickplace_rl::stats::Aggregate;
 use serde_json::Value;
 
 /// Training seeds as a list of ranges: `0-9`, `100-109`, `0,3,5-7`.
@@ -205,15 +206,20 @@ pub fn ablation(
             .with_context(|| format!("variant {}", v.label))?;
         let table = seed_runs(&config, seeds, &out.join(&v.label))?;
         let pick = |label: &str| table.aggregates.iter().find(|m| m.metric == label);
-        let cell = |label: &str, scale: f64, digits: usize| {
-            pick(label).map_or("—".to_string(), |m| {
-                let a = m.aggregate;
-                format!(
-                    "{:.digits$} [{:.digits$}, {:.digits$}]",
-                    a.iqm * scale,
-                    a.iqm_interval.low * scale,
-                    a.iqm_interval.high * scale
-                )
+        // IQM [interval] and the worst seed (`worst` picks min or max), formatted as the
+        // seed tables format them.
+        let cells = |label: &str, worst: fn(&Aggregate) -> f64| {
+            pick(label).map_or(["—".to_string(), "—".to_string()], |m| {
+                let a = &m.aggregate;
+                [
+                    format!(
+                        "{} [{}, {}]",
+                        m.show(a.iqm),
+                        m.show(a.iqm_interval.low),
+                        m.show(a.iqm_interval.high)
+                    ),
+                    m.show(worst(a)),
+                ]
             })
         };
         let median = |f: fn(&pickplace_rl::aggregate::RunRow) -> f64| {
@@ -221,16 +227,12 @@ pub fn ablation(
             xs.sort_by(f64::total_cmp);
             pickplace_rl::stats::quantile_sorted(&xs, 0.5)
         };
-        let worst_success = pick("held-out success (%)").map_or(f64::NAN, |m| m.aggregate.min);
-        let worst_gap = pick("optimality gap").map_or(f64::NAN, |m| m.aggregate.max);
+        let [success, worst_success] = cells("held-out success (%)", |a| a.min);
+        let [gap, worst_gap] = cells("optimality gap", |a| a.max);
         let _ = writeln!(
             t,
-            "| {} | {} | {:.1} | {} | {:.4} | {:.0} | {:.1} |",
+            "| {} | {success} | {worst_success} | {gap} | {worst_gap} | {:.0} | {:.1} |",
             v.label,
-            cell("held-out success (%)", 100.0, 1),
-            (1000.0 * worst_success).floor() / 10.0,
-            cell("optimality gap", 1.0, 4),
-            worst_gap,
             median(|r| r.env_steps as f64),
             median(|r| r.wall_seconds),
         );
