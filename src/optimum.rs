@@ -23,7 +23,7 @@ use crate::learner::qnet::Mlp;
 use crate::plan::{Objective, PlanError, Planner, max_non_final_reward};
 use crate::policy::{Greedy, Policy};
 use crate::seed;
-use crate::stochastic::{StateValue, Tables};
+use crate::stochastic::{Solution, SolveError, StateValue, StochasticSolver, Tables};
 
 /// One start of an evaluation against the optimum.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -424,15 +424,54 @@ pub fn exact_figures(task: Task, tables: &Tables, starts: &[Start]) -> Option<Ex
     for s in starts {
         let table = tables.get(&s.state)?;
         upper_bound |= table.upper_bound;
-        reports.push(ExactStartReport {
-            id: s.id,
-            state: task.state_vec(&s.state),
-            weight: s.weight,
-            value: table.value(&s.state)?,
-            v_star: table.optimal_value(&s.state),
-        });
+        reports.push(exact_report(task, table, s)?);
     }
-    let weights: Vec<f64> = starts.iter().map(|s| s.weight).collect();
+    figures_of(reports, upper_bound)
+}
+
+/// The optimal policy's exact figures from `starts`, solving one target tuple's table at a time
+/// and dropping it once its starts are read: the memory of one table, whatever the number of
+/// starts (every (3,8) start, 336 tables, fits where holding them all would not).
+pub fn solve_exact_figures(
+    solver: &StochasticSolver,
+    starts: &[Start],
+    horizon: u32,
+    gamma: Option<f64>,
+) -> Result<ExactFigures, SolveError> {
+    let mut order: Vec<usize> = (0..starts.len()).collect();
+    order.sort_by_key(|&i| starts[i].state.target_pos);
+    let mut reports: Vec<Option<ExactStartReport>> = vec![None; starts.len()];
+    let mut upper_bound = false;
+    for group in order.chunk_by(|&a, &b| starts[a].state.target_pos == starts[b].state.target_pos) {
+        let roots: Vec<State> = group.iter().map(|&i| starts[i].state).collect();
+        let tables = solver.tables(&roots, horizon, gamma)?;
+        for &i in group {
+            let table = tables
+                .get(&starts[i].state)
+                .expect("a group's table holds its roots");
+            upper_bound |= table.upper_bound;
+            reports[i] = exact_report(solver.task, table, &starts[i]);
+        }
+    }
+    let reports = reports
+        .into_iter()
+        .collect::<Option<Vec<_>>>()
+        .expect("a table holds the value of its roots");
+    Ok(figures_of(reports, upper_bound).expect("the figures of solved starts"))
+}
+
+fn exact_report(task: Task, table: &Solution, s: &Start) -> Option<ExactStartReport> {
+    Some(ExactStartReport {
+        id: s.id,
+        state: task.state_vec(&s.state),
+        weight: s.weight,
+        value: table.value(&s.state)?,
+        v_star: table.optimal_value(&s.state),
+    })
+}
+
+fn figures_of(reports: Vec<ExactStartReport>, upper_bound: bool) -> Option<ExactFigures> {
+    let weights: Vec<f64> = reports.iter().map(|r| r.weight).collect();
     let mean = |f: &dyn Fn(&ExactStartReport) -> Option<f64>| weighted_mean(&reports, &weights, f);
     Some(ExactFigures {
         episodes: reports.len(),
@@ -703,6 +742,33 @@ mod tests {
         assert_eq!(exact.mean_steps, o.optimal_mean_steps);
         assert!(exact.upper_bound && exact.v_star_mean.is_some());
         assert_eq!(exact_figures(task, &Tables::default(), &starts), None);
+        // Solving one table at a time gives the same figures, start by start.
+        let solver = StochasticSolver::new(task, env.noise().clone(), env.reward).unwrap();
+        let streamed = solve_exact_figures(&solver, &starts, 10, Some(0.9)).unwrap();
+        assert_eq!(streamed, exact);
+    }
+
+    /// Over every (2,6) start (30 target tuples) the one-table-at-a-time figures equal those
+    /// read off all the tables at once, start by start and in the starts' order.
+    #[test]
+    fn streamed_exact_figures_equal_the_tables_figures() {
+        let task = Task::new(2, 6).unwrap();
+        let noise: noise::Noise = "grasp=0.1,push=0.05".parse().unwrap();
+        let solver = StochasticSolver::new(task, noise, RewardKind::Shaped).unwrap();
+        let starts = all_starts(task, 10_000).unwrap();
+        let states: Vec<State> = starts.iter().map(|s| s.state).collect();
+        let tables = solver.tables(&states, 20, None).unwrap();
+        assert_eq!(tables.len(), 30);
+        let all = exact_figures(task, &tables, &starts).unwrap();
+        let streamed = solve_exact_figures(&solver, &starts, 20, None).unwrap();
+        assert_eq!(streamed, all);
+        assert!(
+            streamed
+                .starts
+                .iter()
+                .zip(&starts)
+                .all(|(r, s)| r.id == s.id)
+        );
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! For the fully observed noise kinds (grasp, slip, move, push) PickPlace is a finite MDP.
 //! [`StochasticSolver::solve`] runs finite-horizon value iteration over the states reachable
 //! from a start, for the step limit T: the optimal policy maximises the probability of success
-//! within T steps, ties (within [`SUCCESS_TIE`] = 10⁻⁶) broken by fewer expected steps
+//! within T steps, ties (within [`SUCCESS_TIE`] = 10⁻¹²) broken by fewer expected steps
 //! E[min(τ, T)] (τ the step that solves the task), then by the larger expected return (which
 //! decides what a policy does once success is out of reach), then by the lower action index. It
 //! reports that success probability, those expected steps and the expected (undiscounted)
@@ -269,13 +269,13 @@ struct Graph {
 /// convergence.
 const TIE: f64 = 1e-12;
 
-/// Success probabilities closer than this are a tie, which fewer expected steps break. A
-/// lexicographic choice at 1e-12 would buy a gain of 10⁻⁹ in success probability — invisible in
-/// any evaluation: it takes some 10¹² episodes to measure — with half a step more on average
-/// ((2,6), slip 0.05, T = 30: 9.05 expected steps against 8.48 at 10⁻⁶), which made the
-/// "optimum" slower than replanning. At 10⁻⁶ per decision the chosen policy's success
-/// probability is within T · 10⁻⁶ of the largest; the figures reported are its own, exactly.
-pub const SUCCESS_TIE: f64 = 1e-6;
+/// Success probabilities closer than this are a tie, which fewer expected steps break: the
+/// issue's definition of the optimum (success first, strictly, up to rounding). It has a price
+/// the README reports: success gains far too small to measure (of order 10⁻⁹, some 10¹²
+/// episodes to see one) are bought with more expected steps ((2,6), slip 0.05, T = 30: 9.05
+/// expected steps, against 8.48 with ties at 10⁻⁶), so under slip noise replanning can be the
+/// faster policy while the optimum is the surer one.
+pub const SUCCESS_TIE: f64 = 1e-12;
 
 impl StochasticSolver {
     /// A solver for `task` under `noise` (checked against the task), with limits that admit

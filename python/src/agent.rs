@@ -92,7 +92,10 @@ impl AgentCore {
     /// The state an observation row shows: a state vector, or a one-hot encoding decoded (and
     /// checked by encoding it again).
     fn state_of(&self, task: Task, r: usize, values: &[f64]) -> PyResult<State> {
-        let one_hot = self.agent.config.env.encoding == Encoding::OneHot;
+        let one_hot = matches!(
+            self.agent.config.env.encoding,
+            Encoding::OneHot | Encoding::OneHotSorted
+        );
         let one_hot_len = Encoding::OneHot.len(task);
         if values.len() == task.state_len() {
             let mut v = Vec::with_capacity(values.len());

@@ -614,6 +614,12 @@ pub enum Encoding {
     /// position over 0..M (M + 1, slot 0 = carried), each target over 1..M (M; a target 0,
     /// which only a literal hindsight relabel can make, sets no slot).
     OneHot,
+    /// The one-hot encoding with the objects listed in a canonical order (by target, then
+    /// position), and the arm state naming the carried object by its rank in that order. The
+    /// task is symmetric in its objects (the reward, is-done and every noise kind treat them
+    /// alike), so states that differ only by the objects' numbering get one observation: the
+    /// critic sees N! times fewer distinct inputs. Same length as `one-hot`.
+    OneHotSorted,
 }
 
 impl Encoding {
@@ -622,7 +628,7 @@ impl Encoding {
         let (n, m) = (task.objects(), task.locations());
         match self {
             Encoding::Raw => task.state_len(),
-            Encoding::OneHot => m + (n + 1) + n * (m + 1) + n * m,
+            Encoding::OneHot | Encoding::OneHotSorted => m + (n + 1) + n * (m + 1) + n * m,
         }
     }
 
@@ -639,24 +645,48 @@ impl Encoding {
                     out[2 + n + i] = s.target_pos[i] as f32;
                 }
             }
-            Encoding::OneHot => {
-                out.fill(0.0);
-                out[s.arm_pos as usize - 1] = 1.0;
-                let mut base = m;
-                out[base + s.arm_state as usize] = 1.0;
-                base += n + 1;
-                for i in 0..n {
-                    out[base + s.objects_pos[i] as usize] = 1.0;
-                    base += m + 1;
+            Encoding::OneHot => one_hot(n, m, s, |i| i, out),
+            Encoding::OneHotSorted => {
+                // Sorting at most MAX_OBJECTS indices by a (target, position) key: ties only
+                // between objects equal in both, whose order cannot show in the encoding.
+                let mut order = [0u8; MAX_OBJECTS];
+                for (i, slot) in order[..n].iter_mut().enumerate() {
+                    *slot = i as u8;
                 }
-                for i in 0..n {
-                    if s.target_pos[i] > 0 {
-                        out[base + s.target_pos[i] as usize - 1] = 1.0;
-                    }
-                    base += m;
-                }
+                order[..n].sort_unstable_by_key(|&i| {
+                    (s.target_pos[i as usize], s.objects_pos[i as usize])
+                });
+                one_hot(n, m, s, |k| order[k] as usize, out)
             }
         }
+    }
+}
+
+/// The one-hot encoding of `s` with the `k`-th object slot showing object `object(k)`; the arm
+/// state names the carried object by its slot.
+#[inline]
+fn one_hot(n: usize, m: usize, s: &State, object: impl Fn(usize) -> usize, out: &mut [f32]) {
+    out.fill(0.0);
+    out[s.arm_pos as usize - 1] = 1.0;
+    let mut base = m;
+    let carried_slot = match s.arm_state {
+        0 => 0,
+        held => (0..n)
+            .position(|k| object(k) + 1 == held as usize)
+            .map_or(0, |k| k + 1),
+    };
+    out[base + carried_slot] = 1.0;
+    base += n + 1;
+    for k in 0..n {
+        out[base + s.objects_pos[object(k)] as usize] = 1.0;
+        base += m + 1;
+    }
+    for k in 0..n {
+        let target = s.target_pos[object(k)];
+        if target > 0 {
+            out[base + target as usize - 1] = 1.0;
+        }
+        base += m;
     }
 }
 
@@ -666,8 +696,9 @@ impl std::str::FromStr for Encoding {
         match s {
             "raw" => Ok(Encoding::Raw),
             "one-hot" => Ok(Encoding::OneHot),
+            "one-hot-sorted" => Ok(Encoding::OneHotSorted),
             other => Err(format!(
-                "unknown encoding {other:?}: expected \"raw\" or \"one-hot\""
+                "unknown encoding {other:?}: expected \"raw\", \"one-hot\" or \"one-hot-sorted\""
             )),
         }
     }
@@ -1249,6 +1280,28 @@ mod tests {
     }
 
     #[test]
+    fn sorted_one_hot_lists_objects_by_target() {
+        let t = two();
+        // Object 1 carried with target 5, object 2 at 3 with target 4: sorted by target, slot 1
+        // shows object 2 and slot 2 object 1, so the arm (holding object 1) holds slot 2.
+        let s = st(t, &[2, 1, 0, 3, 5, 4]);
+        let mut out = vec![9.0; Encoding::OneHotSorted.len(t)];
+        Encoding::OneHotSorted.encode(t, &s, &mut out);
+        let ones: Vec<usize> = (0..out.len()).filter(|&i| out[i] == 1.0).collect();
+        // arm_pos 2 → 1; slot 2 held → 6+2; slot 1 at 3 → 9+3; slot 2 carried → 16+0;
+        // slot 1's target 4 → 23+3; slot 2's target 5 → 29+4.
+        assert_eq!(ones, [1, 8, 12, 16, 26, 33]);
+        // The same state with the objects numbered the other way encodes the same, and it is
+        // already in canonical order, so it is also its plain one-hot encoding.
+        let swapped = st(t, &[2, 2, 3, 0, 4, 5]);
+        let (mut a, mut b) = (vec![0.0; out.len()], vec![0.0; out.len()]);
+        Encoding::OneHotSorted.encode(t, &swapped, &mut a);
+        Encoding::OneHot.encode(t, &swapped, &mut b);
+        assert_eq!((&a, &b), (&out, &out));
+        assert_eq!("one-hot-sorted".parse(), Ok(Encoding::OneHotSorted));
+    }
+
+    #[test]
     fn render_shows_arm_objects_and_targets() {
         let t = two();
         let text = t.render(&st(t, &[2, 1, 0, 3, 2, 5]));
@@ -1325,6 +1378,47 @@ Arm at Location 2 | Status: Carrying Object 1 | On target: 0/2
                 prop_assert!(plain.rng == zero.rng, "the zero-noise step drew from the generator");
             }
             prop_assert_eq!(plain.reset(None), zero.reset(None));
+        }
+
+        /// Renumbering the objects never changes the sorted encoding; the plain one-hot
+        /// encoding of the renumbering that sorts them by target is the same vector.
+        #[test]
+        fn sorted_one_hot_is_invariant_under_renumbering(
+            task in task_strategy(),
+            seed in any::<u64>(),
+            shuffle in any::<u64>(),
+        ) {
+            let n = task.objects();
+            let mut draws = seed::episode(seed);
+            let s = crate::env::noise::tests::random_state(task, &mut draws);
+            let mut perm: Vec<usize> = (0..n).collect();
+            let mut r = seed::episode(shuffle);
+            for i in (1..n).rev() {
+                perm.swap(i, r.random_range(0..=i));
+            }
+            let renumber = |perm: &[usize]| {
+                let mut t = s;
+                for (new, &old) in perm.iter().enumerate() {
+                    t.objects_pos[new] = s.objects_pos[old];
+                    t.target_pos[new] = s.target_pos[old];
+                }
+                if s.arm_state > 0 {
+                    let held = perm.iter().position(|&o| o + 1 == s.arm_state as usize).unwrap();
+                    t.arm_state = held as u8 + 1;
+                }
+                t
+            };
+            let len = Encoding::OneHotSorted.len(task);
+            let encode = |e: Encoding, x: &State| {
+                let mut out = vec![0.0; len];
+                e.encode(task, x, &mut out);
+                out
+            };
+            let sorted = encode(Encoding::OneHotSorted, &s);
+            prop_assert_eq!(&encode(Encoding::OneHotSorted, &renumber(&perm)), &sorted);
+            let mut by_target: Vec<usize> = (0..n).collect();
+            by_target.sort_by_key(|&i| s.target_pos[i]);
+            prop_assert_eq!(&encode(Encoding::OneHot, &renumber(&by_target)), &sorted);
         }
 
         #[test]

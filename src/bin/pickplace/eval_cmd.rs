@@ -14,7 +14,7 @@ use pickplace_rl::env::{BitFlip, Encoding, Env, Noise, PickPlace, RewardKind};
 use pickplace_rl::eval::{HOLDOUT_SEED_BASE, Timed, evaluate, holdout_seeds};
 use pickplace_rl::optimum::{
     Critic, ExactFigures, NoisyEvaluation, OptimumEvaluation, Start, all_starts,
-    evaluate_against_optimum, evaluate_under_noise, exact_figures, seeded_starts,
+    evaluate_against_optimum, evaluate_under_noise, seeded_starts, solve_exact_figures,
 };
 use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
 use pickplace_rl::policy::Greedy;
@@ -127,10 +127,17 @@ pub fn run(args: EvalArgs) -> Result<()> {
             .collect();
         (starts, Some(first))
     } else if args.all_starts {
-        match all_starts(task, 200_000) {
+        // The optimal policy's exact figures hold one table at a time (every (3,8) start);
+        // the others run an episode and keep a report per start.
+        let limit = if args.policy == Some(PolicyKind::Optimal) {
+            MAX_EXACT_STARTS
+        } else {
+            MAX_EPISODE_STARTS
+        };
+        match all_starts(task, limit) {
             Some(s) => (s, None),
             None => bail!(
-                "--all-starts: {} objects on {} locations have more than 200000 starts; sample \
+                "--all-starts: {} objects on {} locations have more than {limit} starts; sample \
                  them with --episodes instead",
                 task.objects(),
                 task.locations()
@@ -168,6 +175,12 @@ pub fn run(args: EvalArgs) -> Result<()> {
         eval_noisy(&shown, &mut env, agent.as_ref(), &starts)
     }
 }
+
+/// Most starts `--all-starts` enumerates for the optimal policy's exact figures (every (3,8)
+/// start, 381,360 of them, solved one target tuple at a time).
+const MAX_EXACT_STARTS: usize = 1_000_000;
+/// Most starts `--all-starts` runs an episode from (every (2,6) start, for agents and planners).
+const MAX_EPISODE_STARTS: usize = 200_000;
 
 /// What every report of `eval` heads with.
 struct Shown<'a> {
@@ -337,12 +350,12 @@ fn eval_noisy(
         // The optimal policy needs its tables: refuse a task too large for them up front.
         StochasticSolver::new(env.task, env.noise().clone(), env.reward)?.check_size(max_steps)?;
     }
-    let tables = reference(env, starts, max_steps, gamma)?;
     if args.policy == Some(PolicyKind::Optimal) && args.all_starts {
-        let tables = tables.map_err(anyhow::Error::from)?;
-        let exact = exact_figures(env.task, &tables, starts).expect("every start has its table");
+        let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
+        let exact = solve_exact_figures(&solver, starts, max_steps, gamma)?;
         return print_exact(shown, env, &exact);
     }
+    let tables = reference(env, starts, max_steps, gamma)?;
     let mut replans = None;
     let timed_us;
     let NoisyEvaluation {
