@@ -862,6 +862,7 @@ pub const PRESET_FILES: &[(&str, &str)] = presets!(
     "lesson-2obj-her",
     "fast-1obj",
     "fast-2obj",
+    "fast-3obj",
     "bit-flip-dqn",
     "bit-flip-her",
     "noisy-1obj",

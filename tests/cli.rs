@@ -640,3 +640,67 @@ fn a_seed_experiment_aggregates_runs_and_skips_finished_ones() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("learn_rat"));
     fs::remove_dir_all(out).unwrap();
 }
+
+/// `experiment scale` gives one row per number of objects — the seed table's figures of its
+/// runs, A*'s time per plan and the agents' per decision — and a figure; finished runs are read
+/// back; a seed count per preset that does not match is refused (exit 2).
+#[test]
+fn a_scale_experiment_has_a_row_per_number_of_objects() {
+    let out = tmp("scale-experiment");
+    fs::create_dir_all(&out).unwrap();
+    let two = out.join("tiny-2obj.toml");
+    fs::write(
+        &two,
+        "[env]\nobjects = 2\nlocations = 4\nencoding = \"one-hot-sorted\"\n\
+         [agent]\nhidden = [16, 16]\nmask_invalid_actions = true\n\
+         [training]\nmax_episodes = 30\nmax_steps_per_episode = 20\n",
+    )
+    .unwrap();
+    let presets = format!("fast-1obj,{}", two.display());
+    let grid = out.join("grid");
+    let args = [
+        "experiment",
+        "scale",
+        "--presets",
+        &presets,
+        "--seeds",
+        "2,1",
+        "--timing-starts",
+        "20",
+        "--out",
+        grid.to_str().unwrap(),
+    ];
+    let first = pickplace(&args);
+    assert!(first.status.success(), "{first:?}");
+    let md = String::from_utf8_lossy(&first.stdout).into_owned();
+    assert!(md.contains("| 1 | 3 | `fast-1obj` | 2 | 100.0"), "{md}");
+    assert!(md.contains("| 2 | 4 | `"), "{md}");
+    let results: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(grid.join("results.json")).unwrap()).unwrap();
+    let rows = results.as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[1]["objects"], 2);
+    assert_eq!(rows[1]["table"]["rows"].as_array().unwrap().len(), 1);
+    assert!(rows[0]["plan_us_median"].as_f64().unwrap() > 0.0);
+    assert!(rows[0]["decision_us"].as_f64().unwrap() > 0.0);
+    // fast-1obj's plans from (1,3) starts take 4 steps each (README, the planner's reference).
+    assert_eq!(rows[0]["plan_mean_steps"], 4.0);
+    assert!(grid.join("scale.png").is_file() && grid.join("results.md").is_file());
+    let again = pickplace(&args);
+    assert!(again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("finished before, read back"));
+    let bad = pickplace(&[
+        "experiment",
+        "scale",
+        "--presets",
+        "fast-1obj",
+        "--seeds",
+        "1,2",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("expected one count per preset"),
+        "{bad:?}"
+    );
+    fs::remove_dir_all(out).unwrap();
+}

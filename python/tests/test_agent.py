@@ -199,3 +199,30 @@ def test_bad_checkpoints_and_observations_raise_value_error(run, tmp_path):
     # In a batch, the row at fault is named.
     with pytest.raises(ValueError, match="observation 1: "):
         agent.q_values([[1, 0, 2, 1], [4, 0, 2, 1]])
+
+
+def test_a_sorted_encoding_agent_reads_state_vectors_and_one_hot_rows_alike(tmp_path):
+    """An agent trained on ``one-hot-sorted`` inputs encodes what it is given itself: a state
+    vector and the plain one-hot row of the same state give the same Q-values, and so does
+    the state with its two objects numbered the other way (the encoding lists objects by
+    target, so renumbering them cannot change the input)."""
+    train(
+        "fast-2obj",
+        seed=0,
+        out=tmp_path / "run",
+        overrides={"env.encoding": "one-hot-sorted", "training.max_episodes": 20},
+    )
+    agent = load_agent(tmp_path / "run")
+    assert agent.config["env"]["encoding"] == "one-hot-sorted"
+    state_env = PickPlaceEnv(objects=2, locations=6)
+    onehot_env = PickPlaceEnv(objects=2, locations=6, observation="one-hot")
+    states = np.array([state_env.reset(seed=s)[0] for s in range(40)])
+    rows = np.array([onehot_env.reset(seed=s)[0] for s in range(40)])
+    q = agent.q_values(states)
+    np.testing.assert_array_equal(agent.q_values(rows), q)
+    # [arm_pos, arm_state, pos1, pos2, target1, target2] with objects 1 and 2 swapped; an
+    # arm holding object k then holds object 3 - k.
+    swapped = states[:, [0, 1, 3, 2, 5, 4]].copy()
+    held = swapped[:, 1] > 0
+    swapped[held, 1] = 3 - swapped[held, 1]
+    np.testing.assert_array_equal(agent.q_values(swapped), q)

@@ -92,6 +92,10 @@ pub enum ExperimentCommand {
     /// setting, on (2,6) and (1,3) — trained agents (on the noise and without), open-loop,
     /// replan and the exact optimal policy: success, steps, return, µs per decision, replans.
     Robustness(crate::robustness::RobustnessArgs),
+    /// Success against the number of objects (issue 12): one preset per N (fast-1obj …
+    /// fast-5obj), each over its seeds (finished runs read back), beside A*'s µs per plan and
+    /// the agents' µs per decision on the same held-out starts; results.md and scale.png.
+    Scale(crate::scale::ScaleArgs),
 }
 
 /// The config an experiment starts from.
@@ -184,6 +188,7 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
             bit_flip_table(&bits, seeds, &out).map(|t| (t, out))?
         }
         ExperimentCommand::Robustness(args) => crate::robustness::run(args)?,
+        ExperimentCommand::Scale(args) => crate::scale::run(args)?,
     };
     write_atomic(&text.1.join("results.md"), text.0.as_bytes())?;
     writeln!(std::io::stdout(), "{}", text.0)?;

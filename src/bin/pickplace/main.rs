@@ -10,6 +10,7 @@ mod monitor_cmd;
 mod plan_cmd;
 mod report_cmd;
 mod robustness;
+mod scale;
 mod seeds_cmd;
 mod sim;
 mod train_cmd;
