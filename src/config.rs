@@ -863,6 +863,8 @@ pub const PRESET_FILES: &[(&str, &str)] = presets!(
     "fast-1obj",
     "fast-2obj",
     "fast-3obj",
+    "fast-4obj",
+    "fast-5obj",
     "bit-flip-dqn",
     "bit-flip-her",
     "noisy-1obj",
