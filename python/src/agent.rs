@@ -94,7 +94,7 @@ impl AgentCore {
     fn state_of(&self, task: Task, r: usize, values: &[f64]) -> PyResult<State> {
         let one_hot = matches!(
             self.agent.config.env.encoding,
-            Encoding::OneHot | Encoding::OneHotSorted
+            Encoding::OneHot | Encoding::OneHotSorted | Encoding::Relational
         );
         let one_hot_len = Encoding::OneHot.len(task);
         if values.len() == task.state_len() {

@@ -620,6 +620,11 @@ pub enum Encoding {
     /// alike), so states that differ only by the objects' numbering get one observation: the
     /// critic sees N! times fewer distinct inputs. Same length as `one-hot`.
     OneHotSorted,
+    /// `one-hot-sorted` followed by four relations per object, in the same order: it lies on
+    /// its target, the arm is at it, the arm is at its target, another object lies on its
+    /// target (4N more inputs). The rules of the task are stated in these relations, which a
+    /// critic reading one-hot positions must otherwise learn slot by slot.
+    Relational,
 }
 
 impl Encoding {
@@ -629,6 +634,7 @@ impl Encoding {
         match self {
             Encoding::Raw => task.state_len(),
             Encoding::OneHot | Encoding::OneHotSorted => m + (n + 1) + n * (m + 1) + n * m,
+            Encoding::Relational => m + (n + 1) + n * (m + 1) + n * m + 4 * n,
         }
     }
 
@@ -647,19 +653,38 @@ impl Encoding {
             }
             Encoding::OneHot => one_hot(n, m, s, |i| i, out),
             Encoding::OneHotSorted => {
-                // Sorting at most MAX_OBJECTS indices by a (target, position) key: ties only
-                // between objects equal in both, whose order cannot show in the encoding.
-                let mut order = [0u8; MAX_OBJECTS];
-                for (i, slot) in order[..n].iter_mut().enumerate() {
-                    *slot = i as u8;
-                }
-                order[..n].sort_unstable_by_key(|&i| {
-                    (s.target_pos[i as usize], s.objects_pos[i as usize])
-                });
+                let order = canonical_order(n, s);
                 one_hot(n, m, s, |k| order[k] as usize, out)
+            }
+            Encoding::Relational => {
+                let order = canonical_order(n, s);
+                let split = Encoding::OneHot.len(task);
+                let (hot, relations) = out.split_at_mut(split);
+                one_hot(n, m, s, |k| order[k] as usize, hot);
+                let bit = |b: bool| if b { 1.0 } else { 0.0 };
+                for (k, rel) in relations.chunks_exact_mut(4).enumerate() {
+                    let i = order[k] as usize;
+                    let (pos, target) = (s.objects_pos[i], s.target_pos[i]);
+                    rel[0] = bit(pos == target);
+                    rel[1] = bit(pos == s.arm_pos);
+                    rel[2] = bit(target == s.arm_pos);
+                    rel[3] = bit((0..n).any(|j| j != i && s.objects_pos[j] == target));
+                }
             }
         }
     }
+}
+
+/// The objects' indices sorted by (target, position): ties only between objects equal in both,
+/// whose order cannot show in an encoding.
+#[inline]
+fn canonical_order(n: usize, s: &State) -> [u8; MAX_OBJECTS] {
+    let mut order = [0u8; MAX_OBJECTS];
+    for (i, slot) in order[..n].iter_mut().enumerate() {
+        *slot = i as u8;
+    }
+    order[..n].sort_unstable_by_key(|&i| (s.target_pos[i as usize], s.objects_pos[i as usize]));
+    order
 }
 
 /// The one-hot encoding of `s` with the `k`-th object slot showing object `object(k)`; the arm
@@ -697,8 +722,10 @@ impl std::str::FromStr for Encoding {
             "raw" => Ok(Encoding::Raw),
             "one-hot" => Ok(Encoding::OneHot),
             "one-hot-sorted" => Ok(Encoding::OneHotSorted),
+            "relational" => Ok(Encoding::Relational),
             other => Err(format!(
-                "unknown encoding {other:?}: expected \"raw\", \"one-hot\" or \"one-hot-sorted\""
+                "unknown encoding {other:?}: expected \"raw\", \"one-hot\", \"one-hot-sorted\" \
+                 or \"relational\""
             )),
         }
     }
@@ -1302,6 +1329,29 @@ mod tests {
     }
 
     #[test]
+    fn relational_adds_four_relations_per_object_in_sorted_order() {
+        let t = two();
+        // Arm at 3 holding nothing; object 1 at 3 with target 5 (occupied by object 2), object 2
+        // at 5 with target 4. Sorted by target: slot 1 is object 2, slot 2 object 1.
+        let s = st(t, &[3, 0, 3, 5, 5, 4]);
+        let len = Encoding::Relational.len(t);
+        assert_eq!(len, Encoding::OneHot.len(t) + 8);
+        let mut out = vec![9.0; len];
+        Encoding::Relational.encode(t, &s, &mut out);
+        let mut sorted = vec![0.0; Encoding::OneHotSorted.len(t)];
+        Encoding::OneHotSorted.encode(t, &s, &mut sorted);
+        assert_eq!(&out[..sorted.len()], &sorted[..]);
+        // Slot 1 (object 2: at 5, target 4, arm at 3): not on target, arm not at it, arm not
+        // at its target, its target 4 free. Slot 2 (object 1: at 3, target 5): not on target,
+        // the arm is at it, not at its target, its target holds object 2.
+        assert_eq!(
+            &out[sorted.len()..],
+            &[0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0]
+        );
+        assert_eq!("relational".parse(), Ok(Encoding::Relational));
+    }
+
+    #[test]
     fn render_shows_arm_objects_and_targets() {
         let t = two();
         let text = t.render(&st(t, &[2, 1, 0, 3, 2, 5]));
@@ -1335,6 +1385,12 @@ Arm at Location 2 | Status: Carrying Object 1 | On target: 0/2
         (1usize..=4)
             .prop_flat_map(|n| (Just(n), n + 1..=n + 8))
             .prop_map(|(n, m)| Task::new(n, m).unwrap())
+    }
+
+    fn encode_relational(task: Task, s: &State) -> Vec<f32> {
+        let mut out = vec![0.0; Encoding::Relational.len(task)];
+        Encoding::Relational.encode(task, s, &mut out);
+        out
     }
 
     proptest! {
@@ -1380,7 +1436,7 @@ Arm at Location 2 | Status: Carrying Object 1 | On target: 0/2
             prop_assert_eq!(plain.reset(None), zero.reset(None));
         }
 
-        /// Renumbering the objects never changes the sorted encoding; the plain one-hot
+        /// Renumbering the objects never changes the sorted or the relational encoding; the plain one-hot
         /// encoding of the renumbering that sorts them by target is the same vector.
         #[test]
         fn sorted_one_hot_is_invariant_under_renumbering(
@@ -1416,6 +1472,8 @@ Arm at Location 2 | Status: Carrying Object 1 | On target: 0/2
             };
             let sorted = encode(Encoding::OneHotSorted, &s);
             prop_assert_eq!(&encode(Encoding::OneHotSorted, &renumber(&perm)), &sorted);
+            let relational = encode_relational(task, &s);
+            prop_assert_eq!(&encode_relational(task, &renumber(&perm)), &relational);
             let mut by_target: Vec<usize> = (0..n).collect();
             by_target.sort_by_key(|&i| s.target_pos[i]);
             prop_assert_eq!(&encode(Encoding::OneHot, &renumber(&by_target)), &sorted);
