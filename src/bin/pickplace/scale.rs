@@ -22,7 +22,7 @@ use pickplace_rl::run::Agent;
 use pickplace_rl::stats;
 use serde::Serialize;
 
-use crate::seeds_cmd::seed_runs;
+use crate::seeds_cmd::{Worst, iqm_cells, median_of, seed_runs};
 use crate::train_cmd::load_config;
 
 #[derive(Args)]
@@ -168,32 +168,6 @@ fn decision_us(agent: &Agent, env: &PickPlace, starts: &[pickplace_rl::env::Stat
     passes[2]
 }
 
-/// The cell of `metric` as the seed tables show it: IQM [interval], worst seed.
-fn cells(table: &SeedTable, metric: &str, worst_is_max: bool) -> (String, String) {
-    table
-        .aggregates
-        .iter()
-        .find(|m| m.metric == metric)
-        .map_or(("—".into(), "—".into()), |m| {
-            let a = &m.aggregate;
-            (
-                format!(
-                    "{} [{}, {}]",
-                    m.show(a.iqm),
-                    m.show(a.iqm_interval.low),
-                    m.show(a.iqm_interval.high)
-                ),
-                m.show(if worst_is_max { a.max } else { a.min }),
-            )
-        })
-}
-
-fn median_of(table: &SeedTable, f: fn(&pickplace_rl::aggregate::RunRow) -> f64) -> f64 {
-    let mut xs: Vec<f64> = table.rows.iter().map(f).collect();
-    xs.sort_by(f64::total_cmp);
-    stats::quantile_sorted(&xs, 0.5)
-}
-
 fn markdown(rows: &[ScaleRow]) -> String {
     let mut md = String::new();
     let _ = writeln!(
@@ -209,8 +183,8 @@ fn markdown(rows: &[ScaleRow]) -> String {
         crate::experiment_cmd::command_line()
     );
     for r in rows {
-        let (success, worst_success) = cells(&r.table, "held-out success (%)", false);
-        let (gap, worst_gap) = cells(&r.table, "optimality gap", true);
+        let [success, worst_success] = iqm_cells(&r.table, "held-out success (%)", Worst::Min);
+        let [gap, worst_gap] = iqm_cells(&r.table, "optimality gap", Worst::Max);
         let _ = writeln!(
             md,
             "| {} | {} | `{}` | {} | {success} | {worst_success} | {gap} | {worst_gap} | {:.0} | \

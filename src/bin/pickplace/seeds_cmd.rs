@@ -8,11 +8,10 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use anyhow::{Context as _, Result, bail};
-use pickplace_rl::aggregate::SeedTable;
+use pickplace_rl::aggregate::{RunRow, SeedTable};
 use pickplace_rl::config::TrainConfig;
 use pickplace_rl::run::{STATE_FILE, run_format};
 use pickplace_rl::session::{self, RunOptions};
-use pickplace_rl::stats::Aggregate;
 use serde_json::Value;
 
 /// Training seeds as a list of ranges: `0-9`, `100-109`, `0,3,5-7`.
@@ -205,36 +204,14 @@ pub fn ablation(
             .with_overrides(&v.overrides)
             .with_context(|| format!("variant {}", v.label))?;
         let table = seed_runs(&config, seeds, &out.join(&v.label))?;
-        let pick = |label: &str| table.aggregates.iter().find(|m| m.metric == label);
-        // IQM [interval] and the worst seed (`worst` picks min or max), formatted as the
-        // seed tables format them.
-        let cells = |label: &str, worst: fn(&Aggregate) -> f64| {
-            pick(label).map_or(["—".to_string(), "—".to_string()], |m| {
-                let a = &m.aggregate;
-                [
-                    format!(
-                        "{} [{}, {}]",
-                        m.show(a.iqm),
-                        m.show(a.iqm_interval.low),
-                        m.show(a.iqm_interval.high)
-                    ),
-                    m.show(worst(a)),
-                ]
-            })
-        };
-        let median = |f: fn(&pickplace_rl::aggregate::RunRow) -> f64| {
-            let mut xs: Vec<f64> = table.rows.iter().map(f).collect();
-            xs.sort_by(f64::total_cmp);
-            pickplace_rl::stats::quantile_sorted(&xs, 0.5)
-        };
-        let [success, worst_success] = cells("held-out success (%)", |a| a.min);
-        let [gap, worst_gap] = cells("optimality gap", |a| a.max);
+        let [success, worst_success] = iqm_cells(&table, "held-out success (%)", Worst::Min);
+        let [gap, worst_gap] = iqm_cells(&table, "optimality gap", Worst::Max);
         let _ = writeln!(
             t,
             "| {} | {success} | {worst_success} | {gap} | {worst_gap} | {:.0} | {:.1} |",
             v.label,
-            median(|r| r.env_steps as f64),
-            median(|r| r.wall_seconds),
+            median_of(&table, |r| r.env_steps as f64),
+            median_of(&table, |r| r.wall_seconds),
         );
         tables.push((v.label.clone(), table));
     }
@@ -247,6 +224,43 @@ pub fn ablation(
         .collect::<Result<_, serde_json::Error>>()?;
     write_json(out, &json)?;
     Ok(t)
+}
+
+/// Which seed is the worst of a figure: the lowest (success) or the highest (gap).
+#[derive(Clone, Copy)]
+pub enum Worst {
+    Min,
+    Max,
+}
+
+/// The cells of `metric` as the seed tables show them: "IQM [95 % interval]" and the worst
+/// seed; dashes when the table has no such figure.
+pub fn iqm_cells(table: &SeedTable, metric: &str, worst: Worst) -> [String; 2] {
+    table.aggregates.iter().find(|m| m.metric == metric).map_or(
+        ["—".to_string(), "—".to_string()],
+        |m| {
+            let a = &m.aggregate;
+            [
+                format!(
+                    "{} [{}, {}]",
+                    m.show(a.iqm),
+                    m.show(a.iqm_interval.low),
+                    m.show(a.iqm_interval.high)
+                ),
+                m.show(match worst {
+                    Worst::Min => a.min,
+                    Worst::Max => a.max,
+                }),
+            ]
+        },
+    )
+}
+
+/// The median over the table's runs of `f`.
+pub fn median_of(table: &SeedTable, f: fn(&RunRow) -> f64) -> f64 {
+    let mut xs: Vec<f64> = table.rows.iter().map(f).collect();
+    xs.sort_by(f64::total_cmp);
+    pickplace_rl::stats::quantile_sorted(&xs, 0.5)
 }
 
 fn write_json(out: &Path, value: &impl serde::Serialize) -> Result<()> {
