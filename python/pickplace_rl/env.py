@@ -29,6 +29,21 @@ def one_hot_space(objects: int, locations: int) -> spaces.Box:
     return spaces.Box(0.0, 1.0, shape=(m + (n + 1) + n * (m + 1) + n * m,), dtype=np.float32)
 
 
+def encoded_space(objects: int, locations: int, observation: str) -> spaces.Box:
+    """The float32 encodings: ``"one-hot"`` and ``"one-hot-sorted"`` (the same codes with the
+    objects listed by target, so that renumbering the objects does not change the observation),
+    and ``"relational"`` (``"one-hot-sorted"`` plus four 0/1 relations per object: on its target,
+    under the arm, its target under the arm, its target taken by another object)."""
+    space = one_hot_space(objects, locations)
+    if observation == "relational":
+        return spaces.Box(0.0, 1.0, shape=(space.shape[0] + 4 * objects,), dtype=np.float32)
+    return space
+
+
+#: The observations that are float32 encodings (the others: the int64 state vector).
+ENCODED = ("one-hot", "one-hot-sorted", "relational")
+
+
 class PickPlaceEnv(gym.Env):
     """The MATLAB lesson's ``PickPlaceDiscreteEnv``: a robot arm on a row of ``locations``
     carries ``objects`` objects to their targets.
@@ -39,7 +54,9 @@ class PickPlaceEnv(gym.Env):
     Observations (``observation="state"``) are the lesson's 1-based state vector
     ``[arm_pos, arm_state, objects_pos(1..N), target_pos(1..N)]`` as int64, ``arm_state`` 0 when
     the arm is empty and k while it holds object k, an object's position 0 while it is carried.
-    ``observation="one-hot"`` gives the one-hot encoding as float32 (35 values for (2, 6)).
+    ``observation="one-hot"`` gives the one-hot encoding as float32 (35 values for (2, 6));
+    ``"one-hot-sorted"`` and ``"relational"`` give the Rust library's other two encodings, which
+    the ``fast-*`` presets' agents read (see :func:`encoded_space`).
 
     ``reward`` is ``"shaped"`` (the lesson's ``RewardFunc``) or ``"sparse"``, bit for bit the Rust
     library's. An episode is ``terminated`` when every object lies on its target and
@@ -72,8 +89,8 @@ class PickPlaceEnv(gym.Env):
         self.reward_name, self.max_steps, self.observation = reward, max_steps, observation
         self.action_space = spaces.Discrete(locations + 2)
         self.observation_space = (
-            one_hot_space(objects, locations)
-            if observation == "one-hot"
+            encoded_space(objects, locations, observation)
+            if observation in ENCODED
             else state_space(objects, locations)
         )
         self._seeded = False

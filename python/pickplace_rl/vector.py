@@ -12,7 +12,7 @@ from gymnasium.vector.utils import batch_space
 
 from ._args import int_arg, seed_arg
 from ._pickplace import VecCore
-from .env import one_hot_space, state_space
+from .env import ENCODED, encoded_space, state_space
 
 
 class PickPlaceVectorEnv(VectorEnv):
@@ -53,9 +53,11 @@ class PickPlaceVectorEnv(VectorEnv):
         self.render_mode = None
         self.single_action_space = spaces.Discrete(locations + 2)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        one_hot = observation == "one-hot"
+        one_hot = observation in ENCODED
         self.single_observation_space = (
-            one_hot_space(objects, locations) if one_hot else state_space(objects, locations)
+            encoded_space(objects, locations, observation)
+            if one_hot
+            else state_space(objects, locations)
         )
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         width = self.single_observation_space.shape[0]

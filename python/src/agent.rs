@@ -89,14 +89,17 @@ impl AgentCore {
         Ok(Row { input, valid })
     }
 
-    /// The state an observation row shows: a state vector, or a one-hot encoding decoded (and
-    /// checked by encoding it again).
+    /// The state an observation row shows: a state vector, a one-hot encoding (plain or
+    /// sorted) decoded, or a relational encoding whose relation bits must be the decoded
+    /// state's own.
     fn state_of(&self, task: Task, r: usize, values: &[f64]) -> PyResult<State> {
+        let encoding = self.agent.config.env.encoding;
         let one_hot = matches!(
-            self.agent.config.env.encoding,
+            encoding,
             Encoding::OneHot | Encoding::OneHotSorted | Encoding::Relational
         );
         let one_hot_len = Encoding::OneHot.len(task);
+        let relational_len = Encoding::Relational.len(task);
         if values.len() == task.state_len() {
             let mut v = Vec::with_capacity(values.len());
             for (i, &x) in values.iter().enumerate() {
@@ -112,28 +115,43 @@ impl AgentCore {
                 .state_from_slice(&v)
                 .map_err(|e| value_error(format!("observation {r}: {e}")));
         }
-        if one_hot && values.len() == one_hot_len {
-            return decode_one_hot(task, values)
-                .ok_or_else(|| {
-                    value_error(format!(
-                        "observation {r} is not a one-hot encoding of a state of {} objects on \
-                         {} locations",
-                        task.objects(),
-                        task.locations()
-                    ))
-                })
+        let relational = encoding == Encoding::Relational && values.len() == relational_len;
+        if one_hot && (values.len() == one_hot_len || relational) {
+            let not_an_encoding = || {
+                value_error(format!(
+                    "observation {r} is not a {} encoding of a state of {} objects on {} \
+                     locations",
+                    if relational { "relational" } else { "one-hot" },
+                    task.objects(),
+                    task.locations()
+                ))
+            };
+            let state = decode_one_hot(task, &values[..one_hot_len])
+                .ok_or_else(not_an_encoding)
                 .and_then(|v| {
                     task.state_from_slice(&v)
                         .map_err(|e| value_error(format!("observation {r}: {e}")))
-                });
+                })?;
+            if relational {
+                let mut again = vec![0.0f32; relational_len];
+                Encoding::Relational.encode(task, &state, &mut again);
+                if again.iter().zip(values).any(|(&a, &b)| a as f64 != b) {
+                    return Err(not_an_encoding());
+                }
+            }
+            return Ok(state);
         }
-        let expected = if one_hot {
-            format!(
+        let expected = match (one_hot, encoding) {
+            (true, Encoding::Relational) => format!(
+                "{} (the state vector), {one_hot_len} (its one-hot encoding) or \
+                 {relational_len} (its relational encoding)",
+                task.state_len()
+            ),
+            (true, _) => format!(
                 "{} (the state vector) or {one_hot_len} (its one-hot encoding)",
                 task.state_len()
-            )
-        } else {
-            format!("{} (the state vector)", task.state_len())
+            ),
+            _ => format!("{} (the state vector)", task.state_len()),
         };
         Err(value_error(format!(
             "observation {r} has {} values, expected {expected}",

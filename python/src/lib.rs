@@ -33,7 +33,8 @@ struct Spec {
     task: Task,
     reward: RewardKind,
     max_steps: u32,
-    one_hot: bool,
+    /// The float32 encoding of the observations, or `None` for the lesson's state vector.
+    encoding: Option<Encoding>,
 }
 
 impl Spec {
@@ -52,12 +53,15 @@ impl Spec {
                 u32::MAX
             )));
         }
-        let one_hot = match observation {
-            "state" => false,
-            "one-hot" => true,
+        let encoding = match observation {
+            "state" => None,
+            "one-hot" => Some(Encoding::OneHot),
+            "one-hot-sorted" => Some(Encoding::OneHotSorted),
+            "relational" => Some(Encoding::Relational),
             other => {
                 return Err(value_error(format!(
-                    "unknown observation {other:?}: expected \"state\" or \"one-hot\""
+                    "unknown observation {other:?}: expected \"state\", \"one-hot\", \
+                     \"one-hot-sorted\" or \"relational\""
                 )));
             }
         };
@@ -65,8 +69,13 @@ impl Spec {
             task,
             reward,
             max_steps: max_steps as u32,
-            one_hot,
+            encoding,
         })
+    }
+
+    /// Observations are float32 encodings (not int64 state vectors).
+    fn one_hot(&self) -> bool {
+        self.encoding.is_some()
     }
 
     fn env(&self) -> TimeLimit<PickPlace> {
@@ -77,10 +86,9 @@ impl Spec {
     }
 
     fn obs_len(&self) -> usize {
-        if self.one_hot {
-            Encoding::OneHot.len(self.task)
-        } else {
-            self.task.state_len()
+        match self.encoding {
+            Some(e) => e.len(self.task),
+            None => self.task.state_len(),
         }
     }
 
@@ -131,7 +139,7 @@ fn write_positions_one_hot(values: &[u8], m: usize, out: &mut [f32]) {
 /// The observation dtype and length of the goal view's three parts.
 fn goal_lens(spec: &Spec) -> (usize, usize) {
     let (n, m) = (spec.task.objects(), spec.task.locations());
-    if spec.one_hot {
+    if spec.one_hot() {
         (m + (n + 1) + n * (m + 1), n * (m + 1))
     } else {
         (2 + n, n)
@@ -156,7 +164,7 @@ impl EnvCore {
             let n = task.objects();
             let m = task.locations();
             let dict = PyDict::new(py);
-            if self.spec.one_hot {
+            if self.spec.one_hot() {
                 let (obs_len, goal_len) = goal_lens(&self.spec);
                 let mut obs = vec![0.0f32; obs_len];
                 obs[s.arm_pos as usize - 1] = 1.0;
@@ -177,9 +185,9 @@ impl EnvCore {
                 dict.set_item("desired_goal", PyArray1::from_slice(py, &v[2 + n..]))?;
             }
             Ok(dict.into_any())
-        } else if self.spec.one_hot {
+        } else if let Some(encoding) = self.spec.encoding {
             let mut out = vec![0.0f32; self.spec.obs_len()];
-            Encoding::OneHot.encode(task, s, &mut out);
+            encoding.encode(task, s, &mut out);
             Ok(PyArray1::from_slice(py, &out).into_any())
         } else {
             let mut out = [0i64; 2 + 2 * MAX_OBJECTS];
@@ -233,6 +241,12 @@ impl EnvCore {
         goal: bool,
     ) -> PyResult<EnvCore> {
         let spec = Spec::parse(objects, locations, reward, max_steps, observation)?;
+        if goal && !matches!(spec.encoding, None | Some(Encoding::OneHot)) {
+            return Err(value_error(format!(
+                "observation {observation:?} is not a goal view: the goal-conditioned \
+                 environment takes \"state\" or \"one-hot\""
+            )));
+        }
         Ok(EnvCore {
             spec,
             env: spec.env(),
@@ -392,8 +406,8 @@ impl VecCore {
         if let Some(obs) = b.obs_i.as_deref_mut() {
             write_state(task, s, &mut obs[i * len..(i + 1) * len]);
         }
-        if let Some(obs) = b.obs_f.as_deref_mut() {
-            Encoding::OneHot.encode(task, s, &mut obs[i * len..(i + 1) * len]);
+        if let (Some(obs), Some(encoding)) = (b.obs_f.as_deref_mut(), self.spec.encoding) {
+            encoding.encode(task, s, &mut obs[i * len..(i + 1) * len]);
         }
         let k = task.num_actions();
         write_mask(s, &mut b.mask[i * k..(i + 1) * k]);
@@ -468,7 +482,7 @@ impl VecCore {
         };
         let mut success = success.readwrite();
         let mut mask = action_mask.readwrite();
-        let (mut oi, mut of) = obs_arrays(obs, self.spec.one_hot)?;
+        let (mut oi, mut of) = obs_arrays(obs, self.spec.one_hot())?;
         let len = n * self.spec.obs_len();
         let mut b = Buffers {
             obs_i: match oi.as_mut() {
@@ -534,7 +548,7 @@ impl VecCore {
             truncated.readwrite(),
         );
         let (mut success, mut mask) = (success.readwrite(), action_mask.readwrite());
-        let (mut oi, mut of) = obs_arrays(obs, self.spec.one_hot)?;
+        let (mut oi, mut of) = obs_arrays(obs, self.spec.one_hot())?;
         let len = n * self.spec.obs_len();
         let mut b = Buffers {
             obs_i: match oi.as_mut() {

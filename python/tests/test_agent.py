@@ -201,28 +201,36 @@ def test_bad_checkpoints_and_observations_raise_value_error(run, tmp_path):
         agent.q_values([[1, 0, 2, 1], [4, 0, 2, 1]])
 
 
-def test_a_sorted_encoding_agent_reads_state_vectors_and_one_hot_rows_alike(tmp_path):
-    """An agent trained on ``one-hot-sorted`` inputs encodes what it is given itself: a state
-    vector and the plain one-hot row of the same state give the same Q-values, and so does
-    the state with its two objects numbered the other way (the encoding lists objects by
-    target, so renumbering them cannot change the input)."""
+@pytest.mark.parametrize("encoding", ["one-hot-sorted", "relational"])
+def test_sorted_and_relational_agents_read_every_observation_alike(tmp_path, encoding):
+    """An agent trained on ``one-hot-sorted`` or ``relational`` inputs (fast-2obj's own) encodes
+    what it is given itself: a state vector, the plain one-hot row, the row of its own encoding
+    (``PickPlaceEnv(observation=encoding)``) and the state with its two objects numbered the
+    other way all give the same Q-values; a relational row whose relation bits contradict its
+    positions is refused."""
     train(
         "fast-2obj",
         seed=0,
         out=tmp_path / "run",
-        overrides={"env.encoding": "one-hot-sorted", "training.max_episodes": 20},
+        overrides={"env.encoding": encoding, "training.max_episodes": 20},
     )
     agent = load_agent(tmp_path / "run")
-    assert agent.config["env"]["encoding"] == "one-hot-sorted"
-    state_env = PickPlaceEnv(objects=2, locations=6)
-    onehot_env = PickPlaceEnv(objects=2, locations=6, observation="one-hot")
-    states = np.array([state_env.reset(seed=s)[0] for s in range(40)])
-    rows = np.array([onehot_env.reset(seed=s)[0] for s in range(40)])
-    q = agent.q_values(states)
-    np.testing.assert_array_equal(agent.q_values(rows), q)
+    assert agent.config["env"]["encoding"] == encoding
+    envs = {o: PickPlaceEnv(objects=2, locations=6, observation=o) for o in ["state", "one-hot", encoding]}
+    rows = {o: np.array([e.reset(seed=s)[0] for s in range(40)]) for o, e in envs.items()}
+    assert rows[encoding].shape == (40, 35 + (8 if encoding == "relational" else 0))
+    assert all(envs[encoding].observation_space.contains(r) for r in rows[encoding])
+    q = agent.q_values(rows["state"])
+    for o in ("one-hot", encoding):
+        np.testing.assert_array_equal(agent.q_values(rows[o]), q)
     # [arm_pos, arm_state, pos1, pos2, target1, target2] with objects 1 and 2 swapped; an
     # arm holding object k then holds object 3 - k.
-    swapped = states[:, [0, 1, 3, 2, 5, 4]].copy()
+    swapped = rows["state"][:, [0, 1, 3, 2, 5, 4]].copy()
     held = swapped[:, 1] > 0
     swapped[held, 1] = 3 - swapped[held, 1]
     np.testing.assert_array_equal(agent.q_values(swapped), q)
+    if encoding == "relational":
+        bad = rows[encoding][0].copy()
+        bad[-1] = 1.0 - bad[-1]
+        with pytest.raises(ValueError, match="not a relational encoding"):
+            agent.q_values(bad)

@@ -14,7 +14,7 @@ from lesson_reference import shaped_reward, sparse_reward
 from pickplace_rl import PickPlaceEnv, PickPlaceGoalEnv
 
 
-@pytest.mark.parametrize("observation", ["state", "one-hot"])
+@pytest.mark.parametrize("observation", ["state", "one-hot", "one-hot-sorted", "relational"])
 @pytest.mark.parametrize("render_mode", [None, "ansi", "rgb_array"])
 def test_env_checker_passes(observation, render_mode):
     env = gym.make(

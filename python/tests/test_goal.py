@@ -125,3 +125,10 @@ def test_compute_reward_refuses_bad_input():
     two[1] = 1.0
     with pytest.raises(ValueError, match="object 1: not a one-hot code"):
         hot.compute_reward(two, nxt["desired_goal"], info)
+
+
+def test_the_goal_view_refuses_encodings_without_one():
+    """The sorted and relational encodings have no achieved / desired goal split: refused."""
+    for observation in ("one-hot-sorted", "relational"):
+        with pytest.raises(ValueError, match="is not a goal view"):
+            PickPlaceGoalEnv(objects=2, locations=6, observation=observation)

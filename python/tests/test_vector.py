@@ -34,7 +34,7 @@ def assert_same(a, b):
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
 
 
-@pytest.mark.parametrize("observation", ["state", "one-hot"])
+@pytest.mark.parametrize("observation", ["state", "one-hot", "relational"])
 @pytest.mark.parametrize("task,max_steps", [((1, 3), 6), ((2, 6), 10)])
 def test_vector_env_equals_n_single_envs(observation, task, max_steps):
     n, m = task
