@@ -432,6 +432,9 @@ pub fn exact_figures(task: Task, tables: &Tables, starts: &[Start]) -> Option<Ex
 /// The optimal policy's exact figures from `starts`, solving one target tuple's table at a time
 /// and dropping it once its starts are read: the memory of one table, whatever the number of
 /// starts (every (3,8) start, 336 tables, fits where holding them all would not).
+///
+/// # Panics
+/// If `starts` is empty (there are no figures of no starts; the CLI never asks).
 pub fn solve_exact_figures(
     solver: &StochasticSolver,
     starts: &[Start],

@@ -15,8 +15,9 @@ class Agent:
     """A trained agent (load it with :func:`load_agent`).
 
     Observations are what :class:`~pickplace_rl.PickPlaceEnv` gives: the lesson's state vector
-    (``observation="state"``) or, for an agent trained on one-hot input, the one-hot encoding
-    (``observation="one-hot"``) — one observation, or a batch as rows of a 2-d array. A
+    (``observation="state"``) or, for an agent trained on an encoding of the one-hot family,
+    the ``"one-hot"`` and ``"one-hot-sorted"`` rows and, for a ``"relational"`` agent, also
+    the ``"relational"`` ones — one observation, or a batch as rows of a 2-d array. A
     bit-flip agent takes its bits then its goal, as 0/1.
 
     Actions are the environment's **Gymnasium indices**: :meth:`act` returns index ``a``, the

@@ -56,7 +56,7 @@ class PickPlaceEnv(gym.Env):
     the arm is empty and k while it holds object k, an object's position 0 while it is carried.
     ``observation="one-hot"`` gives the one-hot encoding as float32 (35 values for (2, 6));
     ``"one-hot-sorted"`` and ``"relational"`` give the Rust library's other two encodings, which
-    the ``fast-*`` presets' agents read (see :func:`encoded_space`).
+    the agents of ``fast-2obj`` … ``fast-5obj`` read (see :func:`encoded_space`).
 
     ``reward`` is ``"shaped"`` (the lesson's ``RewardFunc``) or ``"sparse"``, bit for bit the Rust
     library's. An episode is ``terminated`` when every object lies on its target and

@@ -48,8 +48,9 @@ impl AgentCore {
     }
 
     /// Row `r` of the batch: for PickPlace agents the lesson's state vector (length 2 + 2N,
-    /// integers; the `"state"` observation) or, for one-hot agents, the one-hot encoding (the
-    /// `"one-hot"` observation); for bit-flip agents the bits then the goal, as 0/1.
+    /// integers; the `"state"` observation) or, for agents of the one-hot family, the one-hot
+    /// encoding (the `"one-hot"` or `"one-hot-sorted"` observation) or, for relational agents,
+    /// also the `"relational"` one; for bit-flip agents the bits then the goal, as 0/1.
     fn row(&self, r: usize, values: &[f64]) -> PyResult<Row> {
         let k = self.agent.net.outputs();
         let mut input = vec![0.0f32; self.agent.net.inputs()];
@@ -135,8 +136,20 @@ impl AgentCore {
             if relational {
                 let mut again = vec![0.0f32; relational_len];
                 Encoding::Relational.encode(task, &state, &mut again);
-                if again.iter().zip(values).any(|(&a, &b)| a as f64 != b) {
-                    return Err(not_an_encoding());
+                if let Some(i) = (0..relational_len).find(|&i| again[i] as f64 != values[i]) {
+                    let what = if i < one_hot_len {
+                        "the one-hot part is not in the encoding's order (objects by target)"
+                            .to_string()
+                    } else {
+                        let k = i - one_hot_len;
+                        let relation = ["on its target", "at the arm", "target at the arm", "target taken"];
+                        format!("relation {:?} of object slot {}", relation[k % 4], k / 4 + 1)
+                    };
+                    return Err(value_error(format!(
+                        "observation {r}[{i}] = {}, expected {} ({what}): not a relational \
+                         encoding of the state its one-hot part shows",
+                        values[i], again[i]
+                    )));
                 }
             }
             return Ok(state);

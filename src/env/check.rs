@@ -318,7 +318,12 @@ mod tests {
     fn pick_place_passes_for_every_reward_and_encoding() {
         for (n, m) in [(1, 3), (2, 6), (3, 8)] {
             for reward in [RewardKind::Shaped, RewardKind::Sparse] {
-                for encoding in [Encoding::Raw, Encoding::OneHot] {
+                for encoding in [
+                    Encoding::Raw,
+                    Encoding::OneHot,
+                    Encoding::OneHotSorted,
+                    Encoding::Relational,
+                ] {
                     let mut env = PickPlace::new(Task::new(n, m).unwrap(), reward, encoding);
                     let report = check_env(&mut env, CheckOptions::default()).unwrap();
                     assert_eq!(report.steps, 50 * 100);

@@ -616,14 +616,19 @@ pub enum Encoding {
     OneHot,
     /// The one-hot encoding with the objects listed in a canonical order (by target, then
     /// position), and the arm state naming the carried object by its rank in that order. The
-    /// task is symmetric in its objects (the reward, is-done and every noise kind treat them
-    /// alike), so states that differ only by the objects' numbering get one observation: the
-    /// critic sees N! times fewer distinct inputs. Same length as `one-hot`.
+    /// task is symmetric in its objects (the reward, is-done and every fully observed noise
+    /// kind treat them alike; sensor noise draws its misreports in object order, so there the
+    /// symmetry holds in distribution only up to that order), so states that differ only by
+    /// the objects' numbering get one observation: the critic sees N! times fewer distinct
+    /// inputs. Same length as `one-hot`.
     OneHotSorted,
     /// `one-hot-sorted` followed by four relations per object, in the same order: it lies on
     /// its target, the arm is at it, the arm is at its target, another object lies on its
     /// target (4N more inputs). The rules of the task are stated in these relations, which a
-    /// critic reading one-hot positions must otherwise learn slot by slot.
+    /// critic reading one-hot positions must otherwise learn slot by slot. As equalities of
+    /// positions they hold for relabelled states too: a carried object (position 0) is never
+    /// "at the arm"; under a literal hindsight relabel with target 0 it is "on its target"
+    /// (as `is_done` counts it), and another object then "lies on" a target 0 while carried.
     Relational,
 }
 
@@ -1446,7 +1451,13 @@ Arm at Location 2 | Status: Carrying Object 1 | On target: 0/2
         ) {
             let n = task.objects();
             let mut draws = seed::episode(seed);
-            let s = crate::env::noise::tests::random_state(task, &mut draws);
+            let mut s = crate::env::noise::tests::random_state(task, &mut draws);
+            if draws.random_range(0..2) == 0 {
+                // A hindsight relabel: the targets another state's positions, possibly
+                // equal to these objects' own or 0 (a carried object's).
+                let other = crate::env::noise::tests::random_state(task, &mut draws);
+                s.target_pos = other.objects_pos;
+            }
             let mut perm: Vec<usize> = (0..n).collect();
             let mut r = seed::episode(shuffle);
             for i in (1..n).rev() {
@@ -1475,7 +1486,7 @@ Arm at Location 2 | Status: Carrying Object 1 | On target: 0/2
             let relational = encode_relational(task, &s);
             prop_assert_eq!(&encode_relational(task, &renumber(&perm)), &relational);
             let mut by_target: Vec<usize> = (0..n).collect();
-            by_target.sort_by_key(|&i| s.target_pos[i]);
+            by_target.sort_by_key(|&i| (s.target_pos[i], s.objects_pos[i]));
             prop_assert_eq!(&encode(Encoding::OneHot, &renumber(&by_target)), &sorted);
         }
 

@@ -127,9 +127,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
             .collect();
         (starts, Some(first))
     } else if args.all_starts {
-        // The optimal policy's exact figures hold one table at a time (every (3,8) start);
-        // the others run an episode and keep a report per start.
-        let limit = if args.policy == Some(PolicyKind::Optimal) {
+        // The optimal policy's exact figures under noise hold one table at a time (every
+        // (3,8) start); everything else runs an episode and keeps a report per start.
+        let limit = if args.policy == Some(PolicyKind::Optimal) && !noise.is_zero() {
             MAX_EXACT_STARTS
         } else {
             MAX_EPISODE_STARTS

@@ -61,7 +61,7 @@ enum Command {
     /// Run the README's experiments (the lesson's DQN-vs-HER claim, the HER bit-flip result).
     #[command(subcommand)]
     #[command(
-        after_help = "Examples:\n  pickplace experiment lesson-claim --settings fast --seeds 5\n  pickplace experiment bit-flip --bits 5,10 --seeds 3"
+        after_help = "Examples:\n  pickplace experiment lesson-claim --settings fast --seeds 5\n  pickplace experiment bit-flip --bits 5,10 --seeds 3\n  pickplace experiment seeds --preset fast-3obj --seeds 0-4\n  pickplace experiment scale --presets fast-1obj,fast-2obj,fast-3obj --seeds 5,5,2"
     )]
     Experiment(experiment_cmd::ExperimentCommand),
     /// Draw training-progress figures from run folders (PNG or SVG).

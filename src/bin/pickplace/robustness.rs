@@ -4,8 +4,8 @@
 //! on that noise, the agent trained without noise, open-loop, replan and the optimal policy,
 //! each on the same held-out starts under that noise — success within the step limit, mean
 //! steps, mean return, µs per decision, replans per episode. Agents are trained with the noisy
-//! presets' learners (noisy-2obj, noisy-1obj) over several seeds; a finished run (its
-//! `summary.json` exists) is reused, so a long grid completes across sessions.
+//! presets' learners (noisy-2obj, noisy-1obj) over several seeds; a finished run of the same
+//! config (its `summary.json` exists) is reused, so a long grid completes across sessions.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -300,19 +300,22 @@ fn agents(
     for seed in 0..seeds {
         let dir = root.join(&setting.slug).join(format!("seed-{seed}"));
         let summary = dir.join("summary.json");
-        if !summary.is_file() {
+        let mut config = base.clone();
+        config.env.noise = setting.model.clone();
+        config.seed = seed;
+        config.name = format!(
+            "robustness-{}x{}-{}",
+            base.env.objects, base.env.locations, setting.slug
+        );
+        // Reused only when finished and of exactly this config (a preset changed since, e.g.
+        // its encoding, makes the old run another experiment's).
+        let reusable = summary.is_file() && crate::seeds_cmd::same_config(&dir, &config);
+        if !reusable {
             if dir.join("run.json").is_file() {
-                // An unfinished run (interrupted): nothing of it is kept.
+                // An unfinished run (interrupted) or another config's: nothing of it is kept.
                 std::fs::remove_dir_all(&dir)
-                    .with_context(|| format!("clearing the unfinished run {}", dir.display()))?;
+                    .with_context(|| format!("clearing the run {}", dir.display()))?;
             }
-            let mut config = base.clone();
-            config.env.noise = setting.model.clone();
-            config.seed = seed;
-            config.name = format!(
-                "robustness-{}x{}-{}",
-                base.env.objects, base.env.locations, setting.slug
-            );
             eprintln!("training {} seed {seed} ({})", config.name, setting.model);
             session::run(&config, &RunOptions::new(&dir), &mut [])?;
         }

@@ -27,7 +27,7 @@ use crate::train_cmd::load_config;
 
 #[derive(Args)]
 pub struct ScaleArgs {
-    /// Presets (or TOML config files), one per number of objects, in increasing N.
+    /// Presets (or TOML config files), one per row of the table (one per number of objects).
     #[arg(
         long,
         value_delimiter = ',',
@@ -44,6 +44,9 @@ pub struct ScaleArgs {
     #[arg(long, default_value = "runs/experiments/scale")]
     out: PathBuf,
 }
+
+/// Most training seeds per preset.
+const MAX_SEEDS: u64 = 1000;
 
 /// One number of objects: the agents' seed table, the planner's and the agents' timings.
 #[derive(Serialize)]
@@ -81,10 +84,15 @@ pub fn run(args: ScaleArgs) -> Result<(String, PathBuf)> {
             args.presets.join(",")
         );
     }
-    if let Some(zero) = args.seeds.iter().position(|&k| k == 0) {
+    if let Some(bad) = args
+        .seeds
+        .iter()
+        .position(|&k| !(1..=MAX_SEEDS).contains(&k))
+    {
         bail!(
-            "--seeds: preset {} has 0 seeds, expected at least 1",
-            args.presets[zero]
+            "--seeds: preset {} has {} seeds, expected 1 to {MAX_SEEDS}",
+            args.presets[bad],
+            args.seeds[bad]
         );
     }
     let configs = args
@@ -92,9 +100,18 @@ pub fn run(args: ScaleArgs) -> Result<(String, PathBuf)> {
         .iter()
         .map(|p| load(p))
         .collect::<Result<Vec<_>>>()?;
-    for (p, c) in args.presets.iter().zip(&configs) {
+    for (k, (p, c)) in args.presets.iter().zip(&configs).enumerate() {
         if c.env.kind != EnvKind::PickPlace {
             bail!("--presets {p}: a bit-flip task, expected a PickPlace one");
+        }
+        // Runs live in <out>/<name>/: two configs of one name would clear each other's.
+        if let Some(q) = configs[..k].iter().position(|d| d.name == c.name) {
+            bail!(
+                "--presets {p}: its config is named {:?}, as that of {}; expected one name per \
+                 preset (set `name` in the TOML file)",
+                c.name,
+                args.presets[q]
+            );
         }
     }
     let mut rows = Vec::new();

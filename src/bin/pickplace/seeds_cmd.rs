@@ -135,7 +135,7 @@ pub fn seed_runs(config: &TrainConfig, seeds: &[u64], out: &Path) -> Result<Seed
 }
 
 /// Whether `root` holds a run of exactly `config`.
-fn same_config(root: &Path, config: &TrainConfig) -> bool {
+pub fn same_config(root: &Path, config: &TrainConfig) -> bool {
     std::fs::read_to_string(root.join("config.toml"))
         .ok()
         .and_then(|t| TrainConfig::from_toml(&t).ok())
