@@ -10,7 +10,7 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::HPos;
 
 use super::canvas::Canvas;
-use super::{FAMILY, Format, ReportError, RgbImage, draw_error, fonts, text_style};
+use super::{FAMILY, Format, ReportError, RgbImage, draw_error, fonts, series_colour, text_style};
 use crate::run::write_atomic;
 
 /// One point of a series: `y` at `x`, with its interval `lo..=hi` (equal to `y` when exact).
@@ -47,17 +47,6 @@ pub struct CurvePanel {
     /// Its lines.
     pub series: Vec<Series>,
 }
-
-const COLOURS: [RGBColor; 8] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(127, 127, 127),
-];
 
 const PANEL_W: u32 = 360;
 const PANEL_H: u32 = 300;
@@ -137,7 +126,7 @@ type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::Er
 impl Layout<'_> {
     fn colour(&self, label: &str) -> RGBColor {
         let k = self.labels.iter().position(|l| *l == label).unwrap_or(0);
-        COLOURS[k % COLOURS.len()]
+        series_colour(k)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {

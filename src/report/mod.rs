@@ -177,6 +177,25 @@ impl RgbImage {
 /// Largest picture side in pixels (GIF stores sizes as 16 bits).
 pub(crate) const MAX_SIDE: u32 = 30_000;
 
+/// Series colours (matplotlib's tab10), shared by the training plots and the curve figures.
+const SERIES_COLOURS: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
+/// The colour of the `k`-th series (tab10, cycling).
+pub(crate) fn series_colour(k: usize) -> RGBColor {
+    SERIES_COLOURS[k % SERIES_COLOURS.len()]
+}
+
 /// DejaVu Sans at `size` in `colour`, anchored at its vertical centre and at `h`.
 pub(crate) fn text_style(size: f64, colour: RGBColor, h: HPos) -> TextStyle<'static> {
     TextStyle {

@@ -17,7 +17,9 @@ use plotters::style::text_anchor::HPos;
 
 use super::canvas::Canvas;
 use super::reference::{Optimum, Reference, optimum};
-use super::{FAMILY, Format, ReportError, RgbImage, draw_error, fonts, text_style};
+use super::{
+    FAMILY, Format, ReportError, RgbImage, draw_error, fonts, series_colour as colour, text_style,
+};
 use crate::config::TrainConfig;
 use crate::records::{read_episodes, read_evaluations};
 use crate::run::write_atomic;
@@ -264,24 +266,6 @@ fn group(runs: &[Run], x_axis: XAxis) -> Vec<Group> {
             Group::new(name, g, x_axis)
         })
         .collect()
-}
-
-/// Series colours (matplotlib's tab10).
-const COLOURS: [RGBColor; 10] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(127, 127, 127),
-    RGBColor(188, 189, 34),
-    RGBColor(23, 190, 207),
-];
-
-fn colour(k: usize) -> RGBColor {
-    COLOURS[k % COLOURS.len()]
 }
 
 /// `c` a share `t` of the way to white: the light tint per-episode lines are drawn in.

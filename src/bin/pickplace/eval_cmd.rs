@@ -17,7 +17,7 @@ use pickplace_rl::optimum::{
     evaluate_against_optimum, evaluate_under_noise, seeded_starts, solve_exact_figures,
 };
 use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
-use pickplace_rl::policy::Greedy;
+use pickplace_rl::policy::{Greedy, Policy};
 use pickplace_rl::run::Agent;
 use pickplace_rl::stochastic::{PlanningPolicy, PolicyKind, SolveError, StochasticSolver, Tables};
 use serde_json::json;
@@ -356,64 +356,43 @@ fn eval_noisy(
         return print_exact(shown, env, &exact);
     }
     let tables = reference(env, starts, max_steps, gamma)?;
+    let table_ref = tables.as_ref().ok();
     let mut replans = None;
-    let timed_us;
-    let NoisyEvaluation {
-        summary: s,
-        optimum: opt,
-        starts: reports,
-    } = match (agent, args.policy) {
+    let (
+        NoisyEvaluation {
+            summary: s,
+            optimum: opt,
+            starts: reports,
+        },
+        timed_us,
+    ) = match (agent, args.policy) {
         (Some(a), _) => {
-            let mut policy = Timed::new(Greedy::new(&a.net, a.mask_invalid_actions()));
-            let critic = Some(Critic {
+            let critic = Critic {
                 net: &a.net,
                 mask_invalid: a.mask_invalid_actions(),
                 discount: a.discount(),
-            });
-            let e = evaluate_under_noise(
-                env,
-                &mut policy,
-                starts,
-                max_steps,
-                tables.as_ref().ok(),
-                critic,
-            );
-            timed_us = policy.us_per_decision();
-            e
+            };
+            let greedy = Greedy::new(&a.net, a.mask_invalid_actions());
+            let (e, us, _) =
+                timed_under_noise(env, greedy, starts, max_steps, table_ref, Some(critic));
+            (e, us)
         }
         (None, Some(kind)) => {
             let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
             let mut policy = PlanningPolicy::new(kind, solver, max_steps)?;
-            if let (PlanningPolicy::Optimal(p), Ok(t)) = (&mut policy, &tables) {
+            if let (PlanningPolicy::Optimal(p), Some(t)) = (&mut policy, table_ref) {
                 p.adopt(t.clone());
             }
-            let mut policy = Timed::new(policy);
-            let e = evaluate_under_noise(
-                env,
-                &mut policy,
-                starts,
-                max_steps,
-                tables.as_ref().ok(),
-                None,
-            );
-            timed_us = policy.us_per_decision();
+            let (e, us, policy) =
+                timed_under_noise(env, policy, starts, max_steps, table_ref, None);
             replans = Some(policy.inner.planning().replans as f64 / starts.len() as f64);
-            e
+            (e, us)
         }
         (None, None) => {
             let planner = Planner::new(env.task, env.reward);
-            let objective = args.objective.unwrap_or_default();
-            let mut policy = Timed::new(PlannerPolicy::new(planner, objective));
-            let e = evaluate_under_noise(
-                env,
-                &mut policy,
-                starts,
-                max_steps,
-                tables.as_ref().ok(),
-                None,
-            );
-            timed_us = policy.us_per_decision();
-            e
+            let policy = PlannerPolicy::new(planner, args.objective.unwrap_or_default());
+            let (e, us, _) = timed_under_noise(env, policy, starts, max_steps, table_ref, None);
+            (e, us)
         }
     };
     let mut out = std::io::stdout().lock();
@@ -512,6 +491,22 @@ fn eval_noisy(
 /// under noise often succeeds with 0.99999).
 fn percent2(rate: f64) -> String {
     format!("{:.2}", (rate * 10_000.0 + 1e-9).floor() / 100.0)
+}
+
+/// `policy` from every start under `env`'s noise, timed: the evaluation, the µs per decision
+/// and the policy afterwards (for its planning counts).
+fn timed_under_noise<P: Policy<PickPlace>>(
+    env: &mut PickPlace,
+    policy: P,
+    starts: &[Start],
+    max_steps: u32,
+    tables: Option<&Tables>,
+    critic: Option<Critic<'_>>,
+) -> (NoisyEvaluation, f64, Timed<P>) {
+    let mut policy = Timed::new(policy);
+    let e = evaluate_under_noise(env, &mut policy, starts, max_steps, tables, critic);
+    let us = policy.us_per_decision();
+    (e, us, policy)
 }
 
 /// The optimal policy's exact figures over every start.

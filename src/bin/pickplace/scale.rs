@@ -120,10 +120,10 @@ pub fn run(args: ScaleArgs) -> Result<(String, PathBuf)> {
         let dir = args.out.join(&config.name);
         let table = seed_runs(config, &seeds, &dir)?;
         let env = config.env.pick_place()?;
-        let mut starts = env.clone();
+        let mut resets = env.clone();
         let timing_starts: Vec<_> = holdout_seeds(None, args.timing_starts as usize)
             .into_iter()
-            .map(|s| starts.reset(Some(s)))
+            .map(|s| resets.reset(Some(s)))
             .collect();
         let planner = Planner::new(env.task, env.reward);
         let mut plan_us = Vec::with_capacity(timing_starts.len());

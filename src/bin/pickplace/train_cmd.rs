@@ -11,7 +11,9 @@ use clap::Args;
 use pickplace_rl::config::{TrainConfig, preset_names};
 use pickplace_rl::eval::HOLDOUT_SEED_BASE;
 use pickplace_rl::monitor::{LiveRun, Monitor, MonitorOptions};
-use pickplace_rl::session::{self, Progress, ProgressMode, RunOptions, RunReport, percent};
+use pickplace_rl::session::{
+    self, Observer, Progress, ProgressMode, RunOptions, RunReport, percent,
+};
 use pickplace_rl::train::{StopFlag, StopReason};
 
 #[derive(Args)]
@@ -138,24 +140,35 @@ pub fn run(args: TrainArgs) -> Result<()> {
         None => fresh_sibling(&PathBuf::from("runs").join(&config.name)),
     };
     let options = run_options(&args, root);
-    let mode = progress_mode(&args, &config);
-    stop_on_signals(&options.stop)?;
-    let mut progress = Progress::new(&config, mode);
-    let report = if args.monitor {
-        let monitor = Monitor::start(MonitorOptions {
-            port: args.port,
-            stop: options.stop.clone(),
-        })?;
-        eprintln!("monitor: {}", monitor.url());
-        let mut live = LiveRun::new(&monitor, &config, &options.root);
-        let report = session::run(&config, &options, &mut [&mut progress, &mut live]);
-        // Let an open page fetch the run's end before the server goes.
-        monitor.close(Duration::from_secs(2));
-        report?
-    } else {
-        session::run(&config, &options, &mut [&mut progress])?
-    };
+    let report = observed(&args, &config, &options, |observers| {
+        session::run(&config, &options, observers)
+    })?;
     finish(&report)
+}
+
+/// Runs `go` (a run or a resume) with the progress display and, with `--monitor`, the live
+/// monitor as its observers, after installing the signal handlers that raise its stop flag.
+fn observed(
+    args: &TrainArgs,
+    config: &TrainConfig,
+    options: &RunOptions,
+    go: impl FnOnce(&mut [&mut dyn Observer]) -> Result<RunReport>,
+) -> Result<RunReport> {
+    stop_on_signals(&options.stop)?;
+    let mut progress = Progress::new(config, progress_mode(args, config));
+    if !args.monitor {
+        return go(&mut [&mut progress]);
+    }
+    let monitor = Monitor::start(MonitorOptions {
+        port: args.port,
+        stop: options.stop.clone(),
+    })?;
+    eprintln!("monitor: {}", monitor.url());
+    let mut live = LiveRun::new(&monitor, config, &options.root);
+    let report = go(&mut [&mut progress, &mut live]);
+    // Let an open page fetch the run's end before the server goes.
+    monitor.close(Duration::from_secs(2));
+    report
 }
 
 /// The run options the flags ask for, into `root`.
@@ -186,21 +199,9 @@ fn resume(root: &Path, args: &TrainArgs) -> Result<()> {
         config.training.max_episodes
     );
     let options = run_options(args, root.to_path_buf());
-    stop_on_signals(&options.stop)?;
-    let mut progress = Progress::new(&config, progress_mode(args, &config));
-    let report = if args.monitor {
-        let monitor = Monitor::start(MonitorOptions {
-            port: args.port,
-            stop: options.stop.clone(),
-        })?;
-        eprintln!("monitor: {}", monitor.url());
-        let mut live = LiveRun::new(&monitor, &config, &options.root);
-        let report = session::resume(from, &options, &mut [&mut progress, &mut live]);
-        monitor.close(Duration::from_secs(2));
-        report?
-    } else {
-        session::resume(from, &options, &mut [&mut progress])?
-    };
+    let report = observed(args, &config, &options, |observers| {
+        session::resume(from, &options, observers)
+    })?;
     finish(&report)
 }
 
