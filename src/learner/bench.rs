@@ -22,7 +22,7 @@ const BUFFER: usize = 10_000;
 /// Batches an [`UpdateFixture`] cycles through.
 const BATCHES: usize = 64;
 /// Updates an [`UpdateFixture`] runs before it is timed, so Adam's moments (and the dead units
-/// the subnormal flushing is for) are in their steady state.
+/// whose tiny weights `Adam`'s square floor is for) are in their steady state.
 const WARM_UP: usize = 2_000;
 
 /// A full buffer of 10,000 random transitions (replay stream of seed 9): every observation

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::qnet::{Adam, FlushSubnormals, Mlp, Segment, Workspace, regularized_sq_norm};
+use super::qnet::{Adam, Mlp, Segment, Workspace, regularized_sq_norm};
 use crate::replay::Batch;
 use crate::seed;
 
@@ -152,7 +152,6 @@ impl Dqn {
     /// its size or the critic (observation rows, actions, rewards, flags, masks), or an
     /// action is out of range.
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
-        let _flush = FlushSubnormals::new();
         self.check_batch(batch);
         let b = batch.size;
         let a = self.num_actions();

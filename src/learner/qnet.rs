@@ -530,47 +530,6 @@ unsafe fn gemm(
     }
 }
 
-/// While alive, the current thread flushes subnormal floats to zero (x86's FTZ and DAZ bits of
-/// MXCSR); dropping it restores the previous mode. Near-zero activations, gradients and Adam
-/// moments of dead ReLU units otherwise turn subnormal a few hundred updates into training and
-/// slow every product that touches them: measured 280 → 490 µs per 256-wide update. The result
-/// stays deterministic: every update of a run runs in the same mode.
-pub struct FlushSubnormals {
-    #[cfg(target_arch = "x86_64")]
-    saved: u32,
-}
-
-impl FlushSubnormals {
-    /// Turns flushing on for this thread.
-    #[allow(clippy::new_without_default)]
-    pub fn new() -> FlushSubnormals {
-        #[cfg(target_arch = "x86_64")]
-        {
-            let mut saved: u32 = 0;
-            // SAFETY: stmxcsr/ldmxcsr read and write the SSE control register of this thread
-            // only; FTZ (bit 15) and DAZ (bit 6) change no other behaviour.
-            unsafe {
-                std::arch::asm!("stmxcsr [{}]", in(reg) &mut saved, options(nostack));
-                let flushing = saved | 0x8040;
-                std::arch::asm!("ldmxcsr [{}]", in(reg) &flushing, options(nostack));
-            }
-            FlushSubnormals { saved }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        FlushSubnormals {}
-    }
-}
-
-impl Drop for FlushSubnormals {
-    fn drop(&mut self) {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: restores the value read in `new`.
-        unsafe {
-            std::arch::asm!("ldmxcsr [{}]", in(reg) &self.saved, options(nostack));
-        }
-    }
-}
-
 /// Buffers for forward and backward passes of up to `max_batch` rows, allocated once.
 #[derive(Clone, Debug)]
 pub struct Workspace {
@@ -668,6 +627,20 @@ struct AdamStep {
     l2: f32,
     scale: f32,
     tau: f32,
+    /// √(f32::MIN_POSITIVE / (1 − β2)): below it (1 − β2) · g · g is not a normal f32.
+    ///
+    /// Updates used to run with x86's flush-to-zero mode switched on around them (an MXCSR
+    /// guard, removed: Rust code may not run under a floating-point mode it did not set), which
+    /// turned such products into 0. They are common: the L2 term shrinks the weights of dead
+    /// units to 1e-25…1e-30, and g = l2 · p then squares far below f32's range (14,000 of the
+    /// 70,000 parameters of the 256-wide bench fixture after 10,000 updates). As subnormal
+    /// arithmetic each costs a microcode assist: measured on this Zen 5, the 256-wide Adam step
+    /// took 57 µs instead of 18 µs and a whole update 261 µs instead of 226 µs (the fixture,
+    /// flush-to-zero on and off in alternating blocks in one process). Giving those g a square
+    /// of 0 here is the same arithmetic as the flush, without the mode: the update then costs
+    /// the same with the mode on or off. No other product of an update was found to leave the
+    /// normal range (activations, deltas, gradients and moments hold no subnormal value).
+    square_floor: f32,
 }
 
 impl Adam {
@@ -725,6 +698,7 @@ impl Adam {
             l2: 0.0,
             scale: 1.0,
             tau: target.as_ref().map_or(0.0, |t| t.1),
+            square_floor: (f32::MIN_POSITIVE / (1.0 - self.beta2)).sqrt(),
         };
         for seg in segments {
             let r = seg.range.clone();
@@ -759,7 +733,9 @@ impl Adam {
 fn adam_one(p: f32, g: f32, m: &mut f32, v: &mut f32, k: AdamStep) -> f32 {
     let g = k.scale * (g + k.l2 * p);
     let mut mi = k.beta1 * *m + (1.0 - k.beta1) * g;
-    let mut vi = k.beta2 * *v + (1.0 - k.beta2) * g * g;
+    // See `AdamStep::square_floor`: g below it adds exactly what flush-to-zero mode added, 0.
+    let gs = if g.abs() < k.square_floor { 0.0 } else { g };
+    let mut vi = k.beta2 * *v + (1.0 - k.beta2) * gs * gs;
     if mi.abs() < MOMENT_FLOOR {
         mi = 0.0;
     }
@@ -1071,6 +1047,7 @@ mod tests {
             l2: 1e-3,
             scale: 0.7,
             tau: 0.05,
+            square_floor: (f32::MIN_POSITIVE / (1.0 - b2)).sqrt(),
         };
         let (m0, v0) = (draw(n, -0.1, 0.1), draw(n, 0.0, 0.01));
         let t0 = draw(n, -1.0, 1.0);
@@ -1341,6 +1318,57 @@ mod tests {
         adam.step_all(&mut p, &[-1.0], Some((&mut target, 0.5)));
         assert!((p[0] - 0.873366).abs() < 1e-5, "{}", p[0]);
         assert!((target[0] - 0.661683).abs() < 1e-5, "{}", target[0]);
+    }
+
+    /// The square floor is the exact edge of f32's normal range for (1 − β2)·g·g: over a sweep
+    /// of |g| from 1e-45 to 1e-5 (eight points per binade), every g at or above it squares to a
+    /// normal f32 and every g below it to 0 or a subnormal — what flush-to-zero mode turned
+    /// into 0. Checked for three β2, MATLAB's 0.999 among them.
+    #[test]
+    fn the_square_floor_is_where_the_second_moment_term_leaves_the_normal_range() {
+        for beta2 in [0.9f32, 0.999, 0.99999] {
+            let floor = (f32::MIN_POSITIVE / (1.0 - beta2)).sqrt();
+            let term = |g: f32| (1.0 - beta2) * g * g;
+            let mut checked = 0;
+            for e in -150 * 8..-17 * 8 {
+                let g = 2f32.powf(e as f32 / 8.0);
+                if g == 0.0 {
+                    continue;
+                }
+                for g in [g, -g] {
+                    if g.abs() >= floor {
+                        assert!(term(g).is_normal(), "β2 {beta2}, g {g:e}: {:e}", term(g));
+                    } else {
+                        assert!(!term(g).is_normal(), "β2 {beta2}, g {g:e}: {:e}", term(g));
+                    }
+                    checked += 1;
+                }
+            }
+            assert!(checked > 2000);
+        }
+    }
+
+    /// A gradient below the square floor leaves the second moment at exactly β2·v (the term
+    /// is 0, as under flush-to-zero), while its first moment still moves; one just above it
+    /// adds its (normal) square.
+    #[test]
+    fn a_gradient_below_the_square_floor_adds_nothing_to_the_second_moment() {
+        let (b1, b2) = (0.9f32, 0.999f32);
+        let floor = (f32::MIN_POSITIVE / (1.0 - b2)).sqrt();
+        for (g, adds) in [(floor * 0.75, false), (floor * 1.25, true)] {
+            let mut adam = Adam::new(1, 1e-3, b1, b2, 1e-8);
+            adam.m[0] = 1e-12;
+            adam.v[0] = 1e-12;
+            let mut p = [0.5f32];
+            adam.step_all(&mut p, &[g], None);
+            let expected_v = if adds {
+                b2 * 1e-12 + (1.0 - b2) * g * g
+            } else {
+                b2 * 1e-12
+            };
+            assert_eq!(adam.v[0].to_bits(), expected_v.to_bits(), "g {g:e}");
+            assert_eq!(adam.m[0], b1 * 1e-12 + (1.0 - b1) * g);
+        }
     }
 
     #[test]
