@@ -26,11 +26,14 @@
 //! # Ok::<(), pickplace_rl::error::EnvError>(())
 //! ```
 
+#![deny(unsafe_code)]
+
 pub mod aggregate;
 pub mod config;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod kernels;
 pub mod learner;
 pub mod monitor;
 pub mod optimum;

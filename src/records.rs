@@ -266,7 +266,7 @@ mod tests {
             episode: k,
             reward: -12.010000000000002,
             steps: 7,
-            success: k % 2 == 0,
+            success: k.is_multiple_of(2),
             average_reward: 0.1 + 0.2,
             average_steps: 7.5,
             total_steps: 100 * k,

@@ -827,7 +827,7 @@ impl Observer for Progress {
             Event::Evaluation { record: r, .. } => {
                 self.evaluations += 1;
                 self.last_eval = format!(" | eval success {} %", percent(r.success_rate));
-                if self.mode != ProgressMode::Quiet && self.evaluations % self.every == 0 {
+                if self.mode != ProgressMode::Quiet && self.evaluations.is_multiple_of(self.every) {
                     let line = format!(
                         "Evaluation after episode {}: statistic {:.3}, success {} %, mean steps {:.2}",
                         r.episode,

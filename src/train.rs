@@ -513,7 +513,7 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
             // SB3's train_freq / gradient_steps: learn after every `learning_frequency`-th step,
             // `gradient_steps` mini-batches each time (1 and 1: MATLAB's one update per step).
             let learns = s.memory.replay.len() >= batch_size
-                && (s.total_steps + 1) % agent.learning_frequency == 0;
+                && (s.total_steps + 1).is_multiple_of(agent.learning_frequency);
             for _ in 0..if learns { agent.gradient_steps } else { 0 } {
                 s.memory
                     .replay

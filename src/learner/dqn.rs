@@ -4,7 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::qnet::{Adam, Mlp, Segment, Workspace, regularized_sq_norm};
+use super::qnet::{Adam, Mlp, Segment, Workspace};
+use crate::kernels::regularized_sq_norm;
 use crate::replay::Batch;
 use crate::seed;
 
@@ -215,7 +216,9 @@ impl Dqn {
         clip_segments(&self.online, &self.grads, s, &mut self.segments);
 
         self.updates += 1;
-        let move_target = self.updates % s.target_update_frequency.max(1) == 0;
+        let move_target = self
+            .updates
+            .is_multiple_of(s.target_update_frequency.max(1));
         let tau = s.target_smooth_factor;
         let target = move_target.then_some((&mut self.target.params[..], tau));
         self.adam

@@ -11,132 +11,15 @@
 //! PyTorch's `nn.Linear.weight`, so a batch-1 forward pass is a run of contiguous `axpy`s)
 //! followed by its bias `b_l` of length `out_l`.
 
-#![deny(clippy::undocumented_unsafe_blocks)]
-
 use std::ops::Range;
 
 use rand::Rng as _;
 
+use crate::kernels::{
+    AdamStep, Strided, adam_plain, adam_with_target, axpy_layer, column_sums, gemm, relu,
+    relu_backward,
+};
 use crate::seed;
-
-/// A version of the hand-written hot loops (see [`force_simd`]). The matrix products are not
-/// affected: matrixmultiply picks its own kernels.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Simd {
-    /// Compiled for AVX-512F (x86-64).
-    Avx512,
-    /// Compiled for AVX2 + FMA (x86-64).
-    Avx2,
-    /// Compiled for the baseline target (SSE2 on x86-64); runs on every CPU.
-    Generic,
-}
-
-impl Simd {
-    /// Every version, best first.
-    pub const ALL: [Simd; 3] = [Simd::Avx512, Simd::Avx2, Simd::Generic];
-
-    /// Whether this CPU can run this version.
-    #[inline]
-    pub fn is_available(self) -> bool {
-        match self {
-            #[cfg(target_arch = "x86_64")]
-            Simd::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
-            #[cfg(target_arch = "x86_64")]
-            Simd::Avx2 => {
-                std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-            }
-            #[cfg(not(target_arch = "x86_64"))]
-            Simd::Avx512 | Simd::Avx2 => false,
-            Simd::Generic => true,
-        }
-    }
-
-    /// The best version this CPU has: what the loops run unless [`force_simd`] says otherwise.
-    #[inline]
-    pub fn detected() -> Simd {
-        if Simd::Avx512.is_available() {
-            Simd::Avx512
-        } else if Simd::Avx2.is_available() {
-            Simd::Avx2
-        } else {
-            Simd::Generic
-        }
-    }
-}
-
-/// A forced version the CPU cannot run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
-#[error(
-    "this CPU cannot run the {0:?} version of the hot loops (it has {detected:?} at best)",
-    detected = Simd::detected()
-)]
-pub struct SimdUnavailable(pub Simd);
-
-thread_local! {
-    /// The calling thread's override of the detected version; `None`: detect.
-    static FORCED_SIMD: std::cell::Cell<Option<Simd>> = const { std::cell::Cell::new(None) };
-}
-
-/// Overrides, for the calling thread only, which version of the hand-written loops runs:
-/// `Some(version)` forces it, `None` returns to [`Simd::detected`]. For tests and benchmarks,
-/// so every version can be checked and timed on one machine (`pickplace bench --simd`); a
-/// version the CPU lacks is refused (running it would be undefined behaviour) and the setting
-/// stays as it was. Other threads, and runs that never call this, keep the detected version.
-pub fn force_simd(choice: Option<Simd>) -> Result<(), SimdUnavailable> {
-    if let Some(simd) = choice.filter(|s| !s.is_available()) {
-        return Err(SimdUnavailable(simd));
-    }
-    FORCED_SIMD.with(|f| f.set(choice));
-    Ok(())
-}
-
-/// The version the calling thread's hand-written loops run now: forced, else detected. Only
-/// ever a version [`Simd::is_available`] accepts.
-#[inline]
-pub fn active_simd() -> Simd {
-    FORCED_SIMD
-        .with(std::cell::Cell::get)
-        .unwrap_or_else(Simd::detected)
-}
-
-/// Compiles `$generic` (an `#[inline(always)]` loop) for the baseline target and for AVX-512 and
-/// AVX2 + FMA, and runs the version [`active_simd`] names: by default the best the CPU has.
-/// For the hand-written hot loops only (the matrix products are matrixmultiply's, which
-/// dispatches by itself). Rust never fuses a multiply and an add into an FMA on its own, and
-/// `sqrt` and `/` are exact in every width, so every version gives bit-identical results (the
-/// tests check each against a scalar reference, and against each other).
-macro_rules! simd_dispatch {
-    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $generic:ident) => {
-        simd_dispatch! { $(#[$meta])* $vis fn $name($($arg: $ty),*) -> () => $generic }
-    };
-    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty => $generic:ident) => {
-        $(#[$meta])*
-        $vis fn $name($($arg: $ty),*) -> $ret {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f")]
-                fn avx512($($arg: $ty),*) -> $ret {
-                    $generic($($arg),*)
-                }
-                #[target_feature(enable = "avx2,fma")]
-                fn avx2($($arg: $ty),*) -> $ret {
-                    $generic($($arg),*)
-                }
-                match active_simd() {
-                    // SAFETY: `active_simd` names only versions the CPU has (detected, or
-                    // forced after `Simd::is_available` accepted it), and this one is compiled
-                    // for exactly the features `Simd::Avx512.is_available` checks.
-                    Simd::Avx512 => return unsafe { avx512($($arg),*) },
-                    // SAFETY: as above, for avx2 and fma.
-                    Simd::Avx2 => return unsafe { avx2($($arg),*) },
-                    Simd::Generic => {}
-                }
-            }
-            $generic($($arg),*)
-        }
-    };
-}
 
 /// Where one layer's parameters sit in the flat buffer.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -291,23 +174,24 @@ impl Mlp {
             };
             // dW = inputᵀ · delta   (fan_in × fan_out)
             let dw = &mut grads[layer.weight.clone()];
-            // SAFETY: A = inputᵀ (fan_in × batch, strides 1 and fan_in) lies in `input`, exactly
-            // batch · fan_in values (x by the check above, else sliced so): its last element is
-            // at (fan_in − 1) + (batch − 1) · fan_in. B = delta (batch × fan_out, strides
-            // fan_out and 1) is exactly batch · fan_out values (sliced above; d_out checked).
-            // C = dW (fan_in × fan_out, row-major) is the weight range, fan_in · fan_out values
-            // by `Mlp::zeros`. C is a `&mut` borrow, so it overlaps neither A nor B.
-            unsafe {
-                gemm(
-                    layer.fan_in,
-                    batch,
-                    layer.fan_out,
-                    (input.as_ptr(), 1, layer.fan_in as isize),
-                    (delta.as_ptr(), layer.fan_out as isize, 1),
-                    0.0,
-                    (dw.as_mut_ptr(), layer.fan_out as isize, 1),
-                );
-            }
+            gemm(
+                Strided {
+                    data: input,
+                    rows: layer.fan_in,
+                    cols: batch,
+                    row_stride: 1,
+                    col_stride: layer.fan_in,
+                },
+                Strided {
+                    data: delta,
+                    rows: batch,
+                    cols: layer.fan_out,
+                    row_stride: layer.fan_out,
+                    col_stride: 1,
+                },
+                0.0,
+                dw,
+            );
             // db = column sums of delta
             column_sums(delta, &mut grads[layer.bias.clone()]);
             if l == 0 {
@@ -316,28 +200,31 @@ impl Mlp {
             // d(input) = delta · Wᵀ, then through the ReLU of the layer below.
             let next = &mut lower[l - 1][..batch * layer.fan_in];
             let w = &self.params[layer.weight.clone()];
-            // SAFETY: A = delta (batch × fan_out, row-major) is exactly batch · fan_out values.
-            // B = Wᵀ (fan_out × fan_in, strides 1 and fan_out) lies in `w`, fan_in · fan_out
-            // values by `Mlp::zeros`: its last element is at (fan_out − 1) + (fan_in − 1) ·
-            // fan_out. C = next (batch × fan_in, row-major) is exactly batch · fan_in values and
-            // a `&mut` borrow, so it overlaps neither A nor B.
-            unsafe {
-                gemm(
-                    batch,
-                    layer.fan_out,
-                    layer.fan_in,
-                    (delta.as_ptr(), layer.fan_out as isize, 1),
-                    (w.as_ptr(), 1, layer.fan_out as isize),
-                    0.0,
-                    (next.as_mut_ptr(), layer.fan_in as isize, 1),
-                );
-            }
+            gemm(
+                Strided {
+                    data: delta,
+                    rows: batch,
+                    cols: layer.fan_out,
+                    row_stride: layer.fan_out,
+                    col_stride: 1,
+                },
+                Strided {
+                    data: w,
+                    rows: layer.fan_out,
+                    cols: layer.fan_in,
+                    row_stride: 1,
+                    col_stride: layer.fan_out,
+                },
+                0.0,
+                next,
+            );
             relu_backward(next, input);
         }
     }
 
     /// Q-values of one observation into `out` (length `outputs`) without a workspace: the
-    /// greedy-action path. Faster than sgemm's packing at batch 1; see [`axpy_layer`].
+    /// greedy-action path. Faster than sgemm's packing at batch 1 (the kernels' batch-1 layer: a run of
+    /// contiguous `axpy`s over the rows of W, skipping the zeros ReLU leaves).
     ///
     /// # Panics
     /// If `x` is not `inputs` long or `out` not `outputs`.
@@ -389,89 +276,6 @@ impl Mlp {
     }
 }
 
-simd_dispatch! {
-    /// y += x · W for one row x, as a run of `y += x[k] · W[k, :]` over contiguous rows of W,
-    /// skipping the zeros ReLU leaves.
-    fn axpy_layer(w: &[f32], x: &[f32], y: &mut [f32]) => axpy_layer_generic
-}
-
-#[inline(always)]
-fn axpy_layer_generic(w: &[f32], x: &[f32], y: &mut [f32]) {
-    for (row, &xk) in w.chunks_exact(y.len()).zip(x) {
-        if xk != 0.0 {
-            for (yj, &wj) in y.iter_mut().zip(row) {
-                *yj += xk * wj;
-            }
-        }
-    }
-}
-
-simd_dispatch! {
-    /// x ← max(x, 0).
-    fn relu(x: &mut [f32]) => relu_generic
-}
-
-#[inline(always)]
-fn relu_generic(x: &mut [f32]) {
-    for v in x {
-        *v = v.max(0.0);
-    }
-}
-
-simd_dispatch! {
-    /// d ← d where the ReLU's output `a` is positive, else 0 (a branch-free select, so it
-    /// vectorises).
-    fn relu_backward(d: &mut [f32], a: &[f32]) => relu_backward_generic
-}
-
-#[inline(always)]
-fn relu_backward_generic(d: &mut [f32], a: &[f32]) {
-    for (d, &a) in d.iter_mut().zip(a) {
-        *d = if a > 0.0 { *d } else { 0.0 };
-    }
-}
-
-simd_dispatch! {
-    /// sums ← column sums of the rows of `m` (row length `sums.len()`).
-    fn column_sums(m: &[f32], sums: &mut [f32]) => column_sums_generic
-}
-
-#[inline(always)]
-fn column_sums_generic(m: &[f32], sums: &mut [f32]) {
-    sums.fill(0.0);
-    for row in m.chunks_exact(sums.len()) {
-        for (s, &x) in sums.iter_mut().zip(row) {
-            *s += x;
-        }
-    }
-}
-
-simd_dispatch! {
-    /// Σ (g + l2 · p)², the squared norm of a regularised gradient.
-    pub(crate) fn regularized_sq_norm(g: &[f32], p: &[f32], l2: f32) -> f32 => regularized_sq_norm_generic
-}
-
-/// Sixteen independent partial sums, so the reduction vectorises (a single running sum is one
-/// long chain of dependent adds, which measured ~100 µs for the 256-wide critic).
-#[inline(always)]
-fn regularized_sq_norm_generic(g: &[f32], p: &[f32], l2: f32) -> f32 {
-    let mut acc = [0.0f32; 16];
-    let (gc, pc) = (g.chunks_exact(16), p.chunks_exact(16));
-    let (gr, pr) = (gc.remainder(), pc.remainder());
-    for (g, p) in gc.zip(pc) {
-        for i in 0..16 {
-            let x = g[i] + l2 * p[i];
-            acc[i] += x * x;
-        }
-    }
-    let mut total = 0.0;
-    for (g, p) in gr.iter().zip(pr) {
-        let x = g + l2 * p;
-        total += x * x;
-    }
-    total + acc.iter().sum::<f32>()
-}
-
 /// out = input · W + b for the first `batch` rows of `input` into the first `batch` rows of
 /// `out`.
 fn affine(params: &[f32], layer: &Layer, input: &[f32], batch: usize, out: &mut [f32]) {
@@ -482,52 +286,24 @@ fn affine(params: &[f32], layer: &Layer, input: &[f32], batch: usize, out: &mut 
     for row in out.chunks_exact_mut(layer.fan_out) {
         row.copy_from_slice(bias);
     }
-    // SAFETY: A = input (batch × fan_in, row-major) and C = out (batch × fan_out, row-major)
-    // are sliced to exactly those sizes just above; B = W (fan_in × fan_out, row-major) is the
-    // weight range, fan_in · fan_out values by `Mlp::zeros`. C is a `&mut` borrow, so it
-    // overlaps neither A nor B.
-    unsafe {
-        gemm(
-            batch,
-            layer.fan_in,
-            layer.fan_out,
-            (input.as_ptr(), layer.fan_in as isize, 1),
-            (w.as_ptr(), layer.fan_out as isize, 1),
-            1.0,
-            (out.as_mut_ptr(), layer.fan_out as isize, 1),
-        );
-    }
-}
-
-/// C (m × n) = A (m × k) · B (k × n) + beta · C, each matrix given as (pointer, row stride,
-/// column stride): matrixmultiply's `sgemm` with α = 1.
-///
-/// # Safety
-/// - For every i < m and p < k, `a.0 + i·a.1 + p·a.2` points to an initialised `f32` that
-///   may be read during the call; likewise `b.0 + p·b.1 + j·b.2` for p < k, j < n.
-/// - For every i < m and j < n, `c.0 + i·c.1 + j·c.2` points to an `f32` that may be read
-///   and written during the call (initialised unless `beta` is 0), and no two such (i, j)
-///   share an element.
-/// - C overlaps neither A nor B.
-///
-/// With non-negative strides, a slice covers a rows × cols matrix when its length is at least
-/// (rows − 1) · row stride + (cols − 1) · column stride + 1 (and rows, cols > 0).
-unsafe fn gemm(
-    m: usize,
-    k: usize,
-    n: usize,
-    a: (*const f32, isize, isize),
-    b: (*const f32, isize, isize),
-    beta: f32,
-    c: (*mut f32, isize, isize),
-) {
-    // SAFETY: sgemm reads A and B and writes C exactly at the offsets this function's
-    // caller vouches for (see `# Safety`).
-    unsafe {
-        matrixmultiply::sgemm(
-            m, k, n, 1.0, a.0, a.1, a.2, b.0, b.1, b.2, beta, c.0, c.1, c.2,
-        );
-    }
+    gemm(
+        Strided {
+            data: input,
+            rows: batch,
+            cols: layer.fan_in,
+            row_stride: layer.fan_in,
+            col_stride: 1,
+        },
+        Strided {
+            data: w,
+            rows: layer.fan_in,
+            cols: layer.fan_out,
+            row_stride: layer.fan_out,
+            col_stride: 1,
+        },
+        1.0,
+        out,
+    );
 }
 
 /// Buffers for forward and backward passes of up to `max_batch` rows, allocated once.
@@ -605,42 +381,6 @@ pub struct Segment {
     pub l2: f32,
     /// Gradient scale (clipping).
     pub scale: f32,
-}
-
-/// Moments smaller than this are set to 0. With dead ReLU units Adam's moments decay
-/// geometrically and would otherwise become subnormal floats within ~1,000 steps, which cost
-/// 15–22 % of an update on x86 (measured); 1e-30 is far above f32's subnormal range (1.2e-38)
-/// and far below any moment that moves a parameter.
-const MOMENT_FLOOR: f32 = 1e-30;
-
-/// The per-step constants of the Adam loop.
-#[derive(Clone, Copy)]
-struct AdamStep {
-    beta1: f32,
-    beta2: f32,
-    /// 1 / (1 − β1ᵗ)
-    c1: f32,
-    /// 1 / (1 − β2ᵗ)
-    c2: f32,
-    learn_rate: f32,
-    epsilon: f32,
-    l2: f32,
-    scale: f32,
-    tau: f32,
-    /// √(f32::MIN_POSITIVE / (1 − β2)): below it (1 − β2) · g · g is not a normal f32.
-    ///
-    /// Updates used to run with x86's flush-to-zero mode switched on around them (an MXCSR
-    /// guard, removed: Rust code may not run under a floating-point mode it did not set), which
-    /// turned such products into 0. They are common: the L2 term shrinks the weights of dead
-    /// units to 1e-25…1e-30, and g = l2 · p then squares far below f32's range (14,000 of the
-    /// 70,000 parameters of the 256-wide bench fixture after 10,000 updates). As subnormal
-    /// arithmetic each costs a microcode assist: measured on this Zen 5, the 256-wide Adam step
-    /// took 57 µs instead of 18 µs and a whole update 261 µs instead of 226 µs (the fixture,
-    /// flush-to-zero on and off in alternating blocks in one process). Giving those g a square
-    /// of 0 here is the same arithmetic as the flush, without the mode: the update then costs
-    /// the same with the mode on or off. No other product of an update was found to leave the
-    /// normal range (activations, deltas, gradients and moments hold no subnormal value).
-    square_floor: f32,
 }
 
 impl Adam {
@@ -728,61 +468,10 @@ impl Adam {
     }
 }
 
-/// One parameter's Adam update; returns the new parameter.
-#[inline(always)]
-fn adam_one(p: f32, g: f32, m: &mut f32, v: &mut f32, k: AdamStep) -> f32 {
-    let g = k.scale * (g + k.l2 * p);
-    let mut mi = k.beta1 * *m + (1.0 - k.beta1) * g;
-    // See `AdamStep::square_floor`: g below it adds exactly what flush-to-zero mode added, 0.
-    let gs = if g.abs() < k.square_floor { 0.0 } else { g };
-    let mut vi = k.beta2 * *v + (1.0 - k.beta2) * gs * gs;
-    if mi.abs() < MOMENT_FLOOR {
-        mi = 0.0;
-    }
-    if vi < MOMENT_FLOOR {
-        vi = 0.0;
-    }
-    *m = mi;
-    *v = vi;
-    p - k.learn_rate * (mi * k.c1) / ((vi * k.c2).sqrt() + k.epsilon)
-}
-
-simd_dispatch! {
-    fn adam_plain(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: AdamStep) => adam_plain_generic
-}
-
-#[inline(always)]
-fn adam_plain_generic(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: AdamStep) {
-    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-        *p = adam_one(*p, g, m, v, k);
-    }
-}
-
-simd_dispatch! {
-    fn adam_with_target(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], t: &mut [f32], k: AdamStep) => adam_with_target_generic
-}
-
-#[inline(always)]
-fn adam_with_target_generic(
-    p: &mut [f32],
-    g: &[f32],
-    m: &mut [f32],
-    v: &mut [f32],
-    t: &mut [f32],
-    k: AdamStep,
-) {
-    let n = p.len();
-    let (g, m, v, t) = (&g[..n], &mut m[..n], &mut v[..n], &mut t[..n]);
-    for i in 0..n {
-        let new = adam_one(p[i], g[i], &mut m[i], &mut v[i], k);
-        p[i] = new;
-        t[i] = k.tau * new + (1.0 - k.tau) * t[i];
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::{Simd, active_simd, force_simd};
     use proptest::prelude::*;
 
     /// The network in f64 with plain loops: the reference the fast path is checked against.
@@ -944,153 +633,6 @@ mod tests {
         Ok(seen)
     }
 
-    /// `got` is within `tol` of `want`, or an error naming `what` and where.
-    fn close(what: &str, i: usize, got: f32, want: f64, tol: f64) -> Result<(), String> {
-        if (got as f64 - want).abs() <= tol {
-            Ok(())
-        } else {
-            Err(format!(
-                "{what}[{i}]: {got} vs reference {want} (tolerance {tol:e})"
-            ))
-        }
-    }
-
-    /// Each hand-written loop on random data of length `n` against a plain scalar reference
-    /// (f64 where it rounds), with these tolerances:
-    /// - `relu`, `relu_backward`: exact (a max and a select do not round);
-    /// - `axpy_layer` (x · W over 5 rows) and `column_sums` (over 7 rows): 1e-5 · (1 + Σ|terms|),
-    ///   some f32 ulps of the sum's magnitude;
-    /// - `regularized_sq_norm`: relative 1e-5 (n ≤ ~1,000 squares, all positive);
-    /// - Adam with and without the target: 1e-6 · (1 + |value|) for parameters, moments and
-    ///   target (a few ulps of values of order 1; the step itself is lr-small).
-    ///
-    /// Returns every output, for comparing versions bit for bit.
-    fn check_loops(seed: u64, n: usize) -> Result<Vec<f32>, String> {
-        let mut rng = seed::stream(seed, seed::Stream::Init);
-        let mut draw = |len: usize, lo: f32, hi: f32| -> Vec<f32> {
-            (0..len)
-                .map(|i| match i % 11 {
-                    3 => 0.0, // exact zeros: ReLU's dead units, axpy's skipped rows
-                    _ => rng.random_range(lo..hi),
-                })
-                .collect()
-        };
-        let mut seen = Vec::new();
-
-        let mut x = draw(n, -2.0, 2.0);
-        let orig = x.clone();
-        relu(&mut x);
-        for (i, (&got, &o)) in x.iter().zip(&orig).enumerate() {
-            let want = if o > 0.0 { o } else { 0.0 };
-            if got != want {
-                return Err(format!("relu[{i}] of {o}: {got}, expected {want}"));
-            }
-        }
-        seen.extend_from_slice(&x);
-
-        let (mut d, a) = (draw(n, -1.0, 1.0), draw(n, -1.0, 1.0));
-        let d0 = d.clone();
-        relu_backward(&mut d, &a);
-        for i in 0..n {
-            let want = if a[i] > 0.0 { d0[i] } else { 0.0 };
-            if d[i] != want {
-                return Err(format!("relu_backward[{i}]: {}, expected {want}", d[i]));
-            }
-        }
-        seen.extend_from_slice(&d);
-
-        let rows = 5;
-        let (w, xin, mut y) = (
-            draw(rows * n, -1.0, 1.0),
-            draw(rows, -2.0, 2.0),
-            draw(n, -1.0, 1.0),
-        );
-        let y0 = y.clone();
-        axpy_layer(&w, &xin, &mut y);
-        for j in 0..n {
-            let terms = (0..rows).map(|k| xin[k] as f64 * w[k * n + j] as f64);
-            let want = y0[j] as f64 + terms.clone().sum::<f64>();
-            let mag = y0[j].abs() as f64 + terms.map(f64::abs).sum::<f64>();
-            close("axpy_layer", j, y[j], want, 1e-5 * (1.0 + mag))?;
-        }
-        seen.extend_from_slice(&y);
-
-        let rows = 7;
-        let m = draw(rows * n, -3.0, 3.0);
-        let mut sums = vec![f32::NAN; n];
-        column_sums(&m, &mut sums);
-        for j in 0..n {
-            let col = (0..rows).map(|r| m[r * n + j] as f64);
-            let mag = col.clone().map(f64::abs).sum::<f64>();
-            close("column_sums", j, sums[j], col.sum(), 1e-5 * (1.0 + mag))?;
-        }
-        seen.extend_from_slice(&sums);
-
-        let (g, p) = (draw(n, -1.0, 1.0), draw(n, -1.0, 1.0));
-        let l2 = 0.01f32;
-        let got = regularized_sq_norm(&g, &p, l2);
-        let want: f64 = (0..n)
-            .map(|i| (g[i] as f64 + l2 as f64 * p[i] as f64).powi(2))
-            .sum();
-        close("regularized_sq_norm", 0, got, want, 1e-5 * want)?;
-        seen.push(got);
-
-        // Adam at step 3 with clipping and L2, moments of the size a few steps leave.
-        let (b1, b2) = (0.9f32, 0.999f32);
-        let k = AdamStep {
-            beta1: b1,
-            beta2: b2,
-            c1: 1.0 / (1.0 - b1.powi(3)),
-            c2: 1.0 / (1.0 - b2.powi(3)),
-            learn_rate: 1e-2,
-            epsilon: 1e-8,
-            l2: 1e-3,
-            scale: 0.7,
-            tau: 0.05,
-            square_floor: (f32::MIN_POSITIVE / (1.0 - b2)).sqrt(),
-        };
-        let (m0, v0) = (draw(n, -0.1, 0.1), draw(n, 0.0, 0.01));
-        let t0 = draw(n, -1.0, 1.0);
-        let reference = |i: usize| -> (f64, f64, f64, f64) {
-            let f = |v: f32| v as f64;
-            let gi = f(k.scale) * (f(g[i]) + f(k.l2) * f(p[i]));
-            let mut mi = f(b1) * f(m0[i]) + (1.0 - f(b1)) * gi;
-            let mut vi = f(b2) * f(v0[i]) + (1.0 - f(b2)) * gi * gi;
-            if mi.abs() < MOMENT_FLOOR as f64 {
-                mi = 0.0;
-            }
-            if vi < MOMENT_FLOOR as f64 {
-                vi = 0.0;
-            }
-            let pi =
-                f(p[i]) - f(k.learn_rate) * (mi * f(k.c1)) / ((vi * f(k.c2)).sqrt() + f(k.epsilon));
-            let ti = f(k.tau) * pi + (1.0 - f(k.tau)) * f(t0[i]);
-            (pi, mi, vi, ti)
-        };
-        let tol = |v: f64| 1e-6 * (1.0 + v.abs());
-        for with_target in [false, true] {
-            let (mut p1, mut m1, mut v1, mut t1) = (p.clone(), m0.clone(), v0.clone(), t0.clone());
-            if with_target {
-                adam_with_target(&mut p1, &g, &mut m1, &mut v1, &mut t1, k);
-            } else {
-                adam_plain(&mut p1, &g, &mut m1, &mut v1, k);
-            }
-            for i in 0..n {
-                let (pi, mi, vi, ti) = reference(i);
-                close("adam p", i, p1[i], pi, tol(pi))?;
-                close("adam m", i, m1[i], mi, tol(mi))?;
-                close("adam v", i, v1[i], vi, tol(vi))?;
-                if with_target {
-                    close("adam target", i, t1[i], ti, tol(ti))?;
-                } else if t1 != t0 {
-                    return Err("adam_plain moved the target".into());
-                }
-            }
-            seen.extend(p1.iter().chain(&m1).chain(&v1).chain(&t1));
-        }
-        Ok(seen)
-    }
-
     proptest! {
         /// See [`check_gradients`]; under the detected SIMD version.
         #[test]
@@ -1110,11 +652,6 @@ mod tests {
             check_forward_paths(seed, &[5, 16, 9, 4], batch).map_err(TestCaseError::fail)?;
         }
 
-        /// See [`check_loops`]; under the detected SIMD version.
-        #[test]
-        fn loops_match_the_scalar_reference(seed in any::<u64>(), n in 1usize..300) {
-            check_loops(seed, n).map_err(TestCaseError::fail)?;
-        }
     }
 
     /// The draw proptest once found failing (`gradients_match_finite_differences` on the code
@@ -1134,14 +671,13 @@ mod tests {
         );
     }
 
-    /// Every version of the hand-written loops (AVX-512, AVX2 + FMA, generic), forced in turn
-    /// on this thread, passes the numeric checks — forward passes, gradients against finite
-    /// differences, and each loop against its scalar reference, with the tolerances stated at
-    /// each check — on sizes that exercise full vectors and remainders. A version the CPU lacks
-    /// is skipped with a message. The versions also agree with each other bit for bit, as the
-    /// module doc claims (no FMA contraction, exact sqrt and division).
+    /// Under every version of the hand-written loops (AVX-512, AVX2 + FMA, generic), forced in
+    /// turn on this thread, the network passes its numeric checks — forward passes and
+    /// gradients against finite differences, with the tolerances stated at each check — and the
+    /// versions agree bit for bit (the loops themselves are checked in `kernels`). A version
+    /// the CPU lacks is skipped with a message.
     #[test]
-    fn every_simd_version_passes_the_numeric_checks() {
+    fn the_network_passes_its_checks_under_every_simd_version() {
         let mut results: Vec<(Simd, Vec<u32>)> = Vec::new();
         for simd in Simd::ALL {
             if let Err(e) = force_simd(Some(simd)) {
@@ -1151,12 +687,6 @@ mod tests {
             }
             assert_eq!(active_simd(), simd);
             let mut seen = Vec::new();
-            for n in [1, 7, 8, 15, 16, 17, 31, 33, 64, 100, 1031] {
-                for seed in 0..3 {
-                    let out = check_loops(seed, n).unwrap_or_else(|e| panic!("{simd:?}: {e}"));
-                    seen.extend(out);
-                }
-            }
             for (sizes, batch) in [
                 (&[5, 16, 9, 4][..], 3),
                 (&[6, 64, 64, 8][..], 5),
@@ -1187,21 +717,6 @@ mod tests {
                 "{simd:?} differs from the generic version in some bits"
             );
         }
-    }
-
-    #[test]
-    fn forcing_a_version_is_per_thread_and_refuses_what_the_cpu_lacks() {
-        force_simd(Some(Simd::Generic)).unwrap();
-        assert_eq!(active_simd(), Simd::Generic);
-        std::thread::spawn(|| assert_eq!(active_simd(), Simd::detected()))
-            .join()
-            .unwrap();
-        for simd in Simd::ALL {
-            assert_eq!(force_simd(Some(simd)).is_ok(), simd.is_available());
-        }
-        force_simd(None).unwrap();
-        assert_eq!(active_simd(), Simd::detected());
-        assert!(Simd::Generic.is_available() && Simd::detected().is_available());
     }
 
     fn small_net() -> (Mlp, Workspace) {

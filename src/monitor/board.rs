@@ -38,7 +38,7 @@ impl<T: Clone> Series<T> {
     pub(crate) fn push(&mut self, seq: u64, item: T) {
         let index = self.pushed;
         self.pushed += 1;
-        if index % self.stride != 0 {
+        if !index.is_multiple_of(self.stride) {
             return;
         }
         self.items.push((seq, item));

@@ -156,7 +156,7 @@ mod tests {
             // The lesson's −0.01 − 2 (printed −2.0099999999999998): it must round-trip exactly.
             reward: -0.01 - 2.0,
             steps: 4,
-            success: k % 2 == 0,
+            success: k.is_multiple_of(2),
             average_reward: -1.25,
             average_steps: 4.5,
             total_steps: 4 * k,

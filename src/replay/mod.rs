@@ -311,8 +311,8 @@ mod tests {
                 assert_eq!(&batch.obs()[2 * j..2 * j + 2], &[k, -k]);
                 assert_eq!(&batch.next_obs()[2 * j..2 * j + 2], &[k + 0.5, 0.0]);
                 assert_eq!(batch.actions[j], k as usize % 3);
-                assert_eq!(batch.terminated[j], k as usize % 5 == 0);
-                assert_eq!(batch.next_valid[3 * j], k as usize % 2 == 0);
+                assert_eq!(batch.terminated[j], (k as usize).is_multiple_of(5));
+                assert_eq!(batch.next_valid[3 * j], (k as usize).is_multiple_of(2));
             }
         }
         assert_eq!(seen.into_iter().collect::<Vec<_>>(), [0, 1, 2, 3, 4]);

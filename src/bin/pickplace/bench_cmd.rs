@@ -14,8 +14,9 @@ use clap::{Args, ValueEnum};
 use pickplace_rl::config::TrainConfig;
 use pickplace_rl::env::{Encoding, Env, Noise, PickPlace, RewardKind, State, Task};
 use pickplace_rl::eval::{Timed, holdout_seeds, run_episode};
+use pickplace_rl::kernels::{self, Simd};
 use pickplace_rl::learner::bench::{ACTIONS, GREEDY_OBS, OBS, UpdateFixture};
-use pickplace_rl::learner::qnet::{self, Mlp, Simd};
+use pickplace_rl::learner::qnet::Mlp;
 use pickplace_rl::policy::{Greedy, Policy};
 use pickplace_rl::seed;
 use pickplace_rl::stochastic::{OptimalPolicy, Replan, SolveError, StochasticSolver};
@@ -209,9 +210,9 @@ fn median_per_item(repeats: u32, items: usize, mut block: impl FnMut()) -> f64 {
 
 pub fn run(args: BenchArgs) -> Result<()> {
     let r = args.repeats;
-    qnet::force_simd(args.simd.map(Simd::from))?;
+    kernels::force_simd(args.simd.map(Simd::from))?;
     let mut figures = Figures {
-        simd: format!("{:?}", qnet::active_simd()),
+        simd: format!("{:?}", kernels::active_simd()),
         env_steps_per_second: Vec::new(),
         update_us_batch32: Vec::new(),
         greedy_action_us: Vec::new(),

@@ -55,7 +55,7 @@ pub enum ExperimentCommand {
         /// --set agent.optimizer.learn_rate=5e-4.
         #[arg(long = "set", value_parser = seeds_cmd::parse_override)]
         overrides: Vec<(String, String)>,
-        /// Folder for the runs and results.md (default runs/experiments/seeds-<name>).
+        /// Folder for the runs and results.md (default runs/experiments/seeds-NAME).
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -71,7 +71,7 @@ pub enum ExperimentCommand {
         /// A variant, LABEL:KEY=VALUE;KEY=VALUE (repeatable; `base` alone: the config as is).
         #[arg(long = "variant", required = true)]
         variants: Vec<Variant>,
-        /// Folder for the runs and results.md (default runs/experiments/ablation-<name>).
+        /// Folder for the runs and results.md (default runs/experiments/ablation-NAME).
         #[arg(long)]
         out: Option<PathBuf>,
     },

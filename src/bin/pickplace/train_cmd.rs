@@ -19,7 +19,7 @@ use pickplace_rl::train::{StopFlag, StopReason};
 #[derive(Args)]
 #[command(group(clap::ArgGroup::new("source").required(true).args(["preset", "config", "resume"])))]
 pub struct TrainArgs {
-    /// A named preset (configs/presets/<name>.toml, built in).
+    /// A named preset (configs/presets/NAME.toml, built in).
     #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(preset_names()))]
     preset: Option<String>,
     /// A TOML config file (configs/reference.toml documents every field); its runs are named
@@ -50,7 +50,7 @@ pub struct TrainArgs {
     /// after the last write, with the same throttle).
     #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
     state_every_episodes: Option<u64>,
-    /// Run folder [default: runs/<name>, or runs/<name>-2, -3, … when that exists]. A folder
+    /// Run folder [default: runs/NAME, or runs/NAME-2, -3, … when that exists]. A folder
     /// that already holds a run is refused unless --force.
     #[arg(long)]
     out: Option<PathBuf>,
