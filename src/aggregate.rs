@@ -254,9 +254,23 @@ fn fixed(x: f64, digits: usize) -> String {
     format!("{x:.digits$}")
 }
 
+/// A rate as a percentage with one decimal, rounded down, so that it never shows 100 % for
+/// less than 100 % (0.9995 is "99.9", not "100.0").
+pub fn percent(rate: f64) -> String {
+    format!("{:.1}", (rate * 1000.0).floor() / 10.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn percentages_never_round_up_to_a_whole() {
+        assert_eq!(percent(0.9995), "99.9");
+        assert_eq!(percent(0.995), "99.5");
+        assert_eq!(percent(1.0), "100.0");
+        assert_eq!(percent(0.0), "0.0");
+    }
 
     fn summary(seed: u64, success: f64, gap: Option<f64>) -> Value {
         let mut holdout = serde_json::json!({ "success_rate": success, "mean_steps": 8.25 });

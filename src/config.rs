@@ -477,6 +477,15 @@ impl EnvConfig {
             EnvKind::BitFlip => 2 * self.bits as usize,
         })
     }
+
+    /// Number of actions of this task (the critic's outputs): M + 2 for PickPlace, one per bit
+    /// for bit-flip.
+    pub fn num_actions(&self) -> Result<usize, ConfigError> {
+        Ok(match self.kind {
+            EnvKind::PickPlace => Task::new(self.objects, self.locations)?.num_actions(),
+            EnvKind::BitFlip => self.bits as usize,
+        })
+    }
 }
 
 impl AgentConfig {
@@ -718,6 +727,14 @@ impl TrainConfig {
     /// The task this config describes.
     pub fn task(&self) -> Result<Task, ConfigError> {
         Ok(Task::new(self.env.objects, self.env.locations)?)
+    }
+
+    /// The critic's layer widths: the observation length, the hidden widths, the actions.
+    pub fn critic_sizes(&self) -> Result<Vec<usize>, ConfigError> {
+        let mut sizes = vec![self.env.obs_len()?];
+        sizes.extend(&self.agent.hidden);
+        sizes.push(self.env.num_actions()?);
+        Ok(sizes)
     }
 
     /// Checks every field; the error names the field, the value and what was expected. An

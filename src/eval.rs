@@ -5,7 +5,7 @@
 
 use std::time::{Duration, Instant};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::config::Statistic;
 use crate::env::policy::Policy;
@@ -124,26 +124,34 @@ pub fn run_episode_with<E: Env, P: Policy<E>>(
 /// weighted by the episodes' weights (1 each, or the reset probabilities of an exhaustive
 /// evaluation); the optimality gap, which needs the planner, is built on `mean_steps` in
 /// `optimum`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalSummary {
     /// Number of episodes.
     pub episodes: usize,
     /// Share of episodes that reached the goal.
+    #[serde(deserialize_with = "crate::records::f64_or_nan")]
     pub success_rate: f64,
     /// Mean episode reward (return).
+    #[serde(deserialize_with = "crate::records::f64_or_nan")]
     pub mean_return: f64,
     /// Median episode reward.
+    #[serde(deserialize_with = "crate::records::f64_or_nan")]
     pub median_return: f64,
     /// Smallest episode reward.
+    #[serde(deserialize_with = "crate::records::f64_or_nan")]
     pub min_return: f64,
     /// Largest episode reward.
+    #[serde(deserialize_with = "crate::records::f64_or_nan")]
     pub max_return: f64,
     /// Mean steps over all episodes, a failed one counted at the step limit T (the length
     /// [`run_episode`] runs it to).
+    #[serde(deserialize_with = "crate::records::f64_or_nan")]
     pub mean_steps: f64,
     /// Mean steps over the successful episodes (NaN if none).
+    #[serde(deserialize_with = "crate::records::f64_or_nan")]
     pub mean_steps_success: f64,
     /// Share of actions that were invalid where taken.
+    #[serde(deserialize_with = "crate::records::f64_or_nan")]
     pub invalid_action_rate: f64,
     /// Each episode.
     #[serde(skip)]

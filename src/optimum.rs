@@ -488,11 +488,12 @@ fn figures_of(reports: Vec<ExactStartReport>, upper_bound: bool) -> Option<Exact
 }
 
 /// The best value a stop criterion could reach, for the unreachable-goal warning.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct StopBound {
     /// The criterion.
     pub criterion: Criterion,
     /// The best achievable value (or an upper bound on it).
+    #[serde(deserialize_with = "crate::records::f64_or_nan")]
     pub best: f64,
     /// `best` is exactly achievable, not only an upper bound.
     pub exact: bool,

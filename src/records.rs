@@ -140,6 +140,12 @@ pub fn read<R: Record>(path: &Path) -> Result<Vec<R>, RecordError> {
 }
 
 /// Reads the rows of `R` from `input`; `shown` names it in errors.
+/// Deserializes an f64 written by serde_json, where a NaN becomes `null`: `null` reads as NaN
+/// (for `#[serde(deserialize_with = "f64_or_nan")]` on the figures of `summary.json`).
+pub fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(<Option<f64> as serde::Deserialize>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
 pub fn read_from<R: Record>(input: impl io::Read, shown: &str) -> Result<Vec<R>, RecordError> {
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(false)

@@ -150,6 +150,19 @@ pub enum StopReason {
     },
 }
 
+impl StopReason {
+    /// Its `kind`, as `summary.json` writes it: `max-episodes`, `interrupted`, `diverged` or
+    /// `criterion`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            StopReason::MaxEpisodes => "max-episodes",
+            StopReason::Interrupted => "interrupted",
+            StopReason::Diverged { .. } => "diverged",
+            StopReason::Criterion { .. } => "criterion",
+        }
+    }
+}
+
 /// The result of a training run.
 #[derive(Clone, Debug)]
 pub struct TrainOutcome {

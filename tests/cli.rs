@@ -503,7 +503,8 @@ fn a_second_run_goes_to_a_fresh_folder_or_is_refused() {
     args.extend_from_slice(&["--out", other.to_str().unwrap(), "--force"]);
     let o = run_here(&args);
     assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("holds no run"));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("not a run") && e.contains("todo.txt"), "{e}");
     assert_eq!(
         fs::read_to_string(other.join("todo.txt")).unwrap(),
         "keep me"

@@ -155,7 +155,11 @@ fn a_run_killed_at_random_moments_and_resumed_ends_as_the_uninterrupted_run() {
             "{name} differs after {kills} kills, resumed from {resumed_from:?}"
         );
     }
-    assert!(!killed.join(".lock").exists(), "the lock was left behind");
+    // The lock file stays (it is never deleted while its folder exists), free.
+    assert!(
+        pickplace_rl::run::RunLock::acquire(&killed).is_ok(),
+        "the lock was left held"
+    );
     fs::remove_dir_all(dir).unwrap();
 }
 

@@ -13,7 +13,8 @@ use serde::Deserialize as _;
 
 use pickplace_rl::aggregate::SeedTable;
 use pickplace_rl::config::{TrainConfig, preset_names};
-use pickplace_rl::session::{self, Observer, RunOptions};
+use pickplace_rl::report::RunPlots;
+use pickplace_rl::session::{self, Note, Observer, RunOptions};
 use pickplace_rl::train::{Event, StopFlag};
 
 use crate::convert::{from_json, from_toml, run_error, table, value_error};
@@ -166,6 +167,11 @@ impl Observer for PythonWatch {
         }
         Ok(())
     }
+
+    /// The session's notes and warnings go to stderr, as `pickplace train` prints them.
+    fn on_note(&mut self, note: &Note) {
+        eprintln!("{note}");
+    }
 }
 
 /// Trains the resolved config into the run folder `out` (prepared by the caller: new or
@@ -206,6 +212,7 @@ pub fn train<'py>(
     let options = RunOptions {
         holdout: holdout as usize,
         keep_state: true,
+        replace: false,
         ..RunOptions::new(out)
     };
     let mut watch = PythonWatch {
@@ -214,7 +221,12 @@ pub fn train<'py>(
         error: None,
         last_check: Instant::now(),
     };
-    let report = py.detach(|| session::run(&config, &options, &mut [&mut watch]));
+    // The run folder gets its training-progress plots, as `pickplace train`'s does.
+    let mut plots = RunPlots::new();
+    let report = py.detach(|| session::run(&config, &options, &mut [&mut watch, &mut plots]));
+    for warning in plots.take_warnings() {
+        eprintln!("warning: {warning}");
+    }
     if let Some(e) = watch.error {
         return Err(e);
     }

@@ -47,7 +47,7 @@ pub fn read_run(dir: &Path) -> Result<FinishedRun, MonitorError> {
     if !dir.is_dir() {
         return Err(run_error(dir, "not a folder: expected a run folder"));
     }
-    crate::run::run_format(dir).map_err(|detail| run_error(dir, detail))?;
+    crate::run::RunFolder::open(dir).map_err(|e| run_error(dir, e.to_string()))?;
     let config_path = dir.join("config.toml");
     let config_text = fs::read_to_string(&config_path)
         .map_err(|e| run_error(&config_path, format!("cannot read: {e}")))?;

@@ -24,7 +24,7 @@ use crate::records::RecordError;
 
 pub use frame::{draw_frame, frame_size, frame_svg, render_captioned_frame, render_frame};
 pub use gif::{episode_captions, write_captioned_gif, write_episode_gif};
-pub use plot::{XAxis, plot_runs, write_run_plots};
+pub use plot::{RunPlots, XAxis, plot_runs, write_run_plots};
 
 /// Why a picture could not be made.
 #[derive(Debug, thiserror::Error)]

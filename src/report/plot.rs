@@ -68,7 +68,9 @@ fn read_run(dir: &Path) -> Result<Run, ReportError> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| dir.display().to_string());
-    crate::run::run_format(dir).map_err(|detail| ReportError::RunFormat { detail })?;
+    crate::run::RunFolder::open(dir).map_err(|e| ReportError::RunFormat {
+        detail: e.to_string(),
+    })?;
     let episodes = read_episodes(&dir.join("episodes.csv"))?;
     let evaluations = read_evaluations(&dir.join("evaluations.csv"))?;
     let path = dir.join("config.toml");
@@ -1034,6 +1036,54 @@ pub fn write_run_plots(run_dir: &Path) -> Result<(), ReportError> {
     Ok(())
 }
 
+/// Refreshes per redraw of the training-progress plots while training.
+const PLOT_EVERY: u64 = 4;
+
+/// The training-progress plots of a run as an observer of its session: redrawn at every fourth
+/// refresh of the run folder's files (the first included), so a user can open them mid-run,
+/// and once more when training has ended, before `summary.json` is written (a process killed
+/// after its summary leaves its pictures complete). A plot that cannot be drawn is a warning, kept for the
+/// caller to show ([`RunPlots::take_warnings`]), never the end of a run.
+#[derive(Debug, Default)]
+pub struct RunPlots {
+    warnings: Vec<String>,
+}
+
+impl RunPlots {
+    /// The observer.
+    pub fn new() -> RunPlots {
+        RunPlots::default()
+    }
+
+    /// The warnings of plots that could not be drawn since the last call.
+    pub fn take_warnings(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.warnings)
+    }
+
+    fn draw(&mut self, root: &Path) {
+        if let Err(e) = write_run_plots(root) {
+            let warning = format!("training-progress plot not written: {e}");
+            if !self.warnings.contains(&warning) {
+                self.warnings.push(warning);
+            }
+        }
+    }
+}
+
+impl crate::session::Observer for RunPlots {
+    fn on_event(&mut self, _event: &crate::train::Event<'_>) -> anyhow::Result<()> {
+        Ok(())
+    }
+
+    fn on_refresh(&mut self, root: &Path, refresh: crate::session::Refresh) -> anyhow::Result<()> {
+        match refresh {
+            crate::session::Refresh::During(n) if n % PLOT_EVERY != 1 => {}
+            _ => self.draw(root),
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1380,7 +1430,7 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            e.contains("cannot read") && e.contains("episodes.csv"),
+            e.contains("is not a run folder") && e.contains("episodes.csv"),
             "{e}"
         );
         let dir = run(&root, "r", 0, 3, true);

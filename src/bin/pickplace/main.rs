@@ -8,6 +8,7 @@ mod eval_cmd;
 mod experiment_cmd;
 mod monitor_cmd;
 mod plan_cmd;
+mod progress;
 mod report_cmd;
 mod robustness;
 mod scale;

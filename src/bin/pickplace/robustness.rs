@@ -311,11 +311,6 @@ fn agents(
         // its encoding, makes the old run another experiment's).
         let reusable = summary.is_file() && crate::seeds_cmd::same_config(&dir, &config);
         if !reusable {
-            if dir.join("run.json").is_file() {
-                // An unfinished run (interrupted) or another config's: nothing of it is kept.
-                std::fs::remove_dir_all(&dir)
-                    .with_context(|| format!("clearing the run {}", dir.display()))?;
-            }
             eprintln!("training {} seed {seed} ({})", config.name, setting.model);
             session::run(&config, &RunOptions::new(&dir), &mut [])?;
         }

@@ -10,7 +10,7 @@ use std::str::FromStr;
 use anyhow::{Context as _, Result, bail};
 use pickplace_rl::aggregate::{RunRow, SeedTable};
 use pickplace_rl::config::TrainConfig;
-use pickplace_rl::run::{STATE_FILE, run_format};
+use pickplace_rl::run::STATE_FILE;
 use pickplace_rl::session::{self, RunOptions};
 use serde_json::Value;
 
@@ -113,17 +113,6 @@ pub fn seed_runs(config: &TrainConfig, seeds: &[u64], out: &Path) -> Result<Seed
                 serde_json::to_value(&report.summary)?
             }
             None => {
-                if root.exists() {
-                    // An unfinished run without a training state, or a run of another config:
-                    // only a run folder is ever cleared.
-                    run_format(&root)
-                        .map_err(anyhow::Error::msg)
-                        .with_context(|| {
-                            format!("{} is in the way and is not a run folder", root.display())
-                        })?;
-                    std::fs::remove_dir_all(&root)
-                        .with_context(|| format!("cannot clear {}", root.display()))?;
-                }
                 eprintln!("{}: training seed {seed}", root.display());
                 let report = session::run(&config, &RunOptions::new(&root), &mut [])?;
                 serde_json::to_value(&report.summary)?

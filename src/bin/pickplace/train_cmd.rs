@@ -8,12 +8,15 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use pickplace_rl::aggregate::percent;
 use pickplace_rl::config::{TrainConfig, preset_names};
 use pickplace_rl::eval::HOLDOUT_SEED_BASE;
 use pickplace_rl::monitor::{LiveRun, Monitor, MonitorOptions};
-use pickplace_rl::session::{
-    self, Observer, Progress, ProgressMode, RunOptions, RunReport, percent,
-};
+use pickplace_rl::report::RunPlots;
+use pickplace_rl::run::{FolderContents, RunFolder};
+use pickplace_rl::session::{self, Observer, RunOptions, RunReport};
+
+use crate::progress::{Progress, ProgressMode};
 use pickplace_rl::train::{StopFlag, StopReason};
 
 #[derive(Args)]
@@ -146,8 +149,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
     finish(&report)
 }
 
-/// Runs `go` (a run or a resume) with the progress display and, with `--monitor`, the live
-/// monitor as its observers, after installing the signal handlers that raise its stop flag.
+/// Runs `go` (a run or a resume) with the progress display, the training-progress plots and,
+/// with `--monitor`, the live monitor as its observers, after installing the signal handlers
+/// that raise its stop flag.
 fn observed(
     args: &TrainArgs,
     config: &TrainConfig,
@@ -156,18 +160,24 @@ fn observed(
 ) -> Result<RunReport> {
     stop_on_signals(&options.stop)?;
     let mut progress = Progress::new(config, progress_mode(args, config));
-    if !args.monitor {
-        return go(&mut [&mut progress]);
+    let mut plots = RunPlots::new();
+    let report = if args.monitor {
+        let monitor = Monitor::start(MonitorOptions {
+            port: args.port,
+            stop: options.stop.clone(),
+        })?;
+        eprintln!("monitor: {}", monitor.url());
+        let mut live = LiveRun::new(&monitor, config, &options.root);
+        let report = go(&mut [&mut progress, &mut plots, &mut live]);
+        // Let an open page fetch the run's end before the server goes.
+        monitor.close(Duration::from_secs(2));
+        report
+    } else {
+        go(&mut [&mut progress, &mut plots])
+    };
+    for warning in plots.take_warnings() {
+        eprintln!("warning: {warning}");
     }
-    let monitor = Monitor::start(MonitorOptions {
-        port: args.port,
-        stop: options.stop.clone(),
-    })?;
-    eprintln!("monitor: {}", monitor.url());
-    let mut live = LiveRun::new(&monitor, config, &options.root);
-    let report = go(&mut [&mut progress, &mut live]);
-    // Let an open page fetch the run's end before the server goes.
-    monitor.close(Duration::from_secs(2));
     report
 }
 
@@ -178,6 +188,7 @@ fn run_options(args: &TrainArgs, root: PathBuf) -> RunOptions {
         state_every: Duration::from_secs_f64(args.state_every),
         state_every_episodes: args.state_every_episodes,
         keep_state: true,
+        replace: args.force,
         ..RunOptions::new(root)
     }
 }
@@ -255,45 +266,38 @@ fn fresh_sibling(base: &Path) -> PathBuf {
         .expect("some number is free")
 }
 
-/// Whether `dir` holds a run (its resolved config and episode records).
-fn holds_run(dir: &Path) -> bool {
-    dir.join("config.toml").is_file() && dir.join("episodes.csv").is_file()
-}
-
 /// Checks an explicit `--out`: a new or empty folder is used as it is; one that holds a run is
-/// refused unless `force`, which clears it (never a folder that is not a run, nor one holding
-/// the config file being trained from).
+/// refused unless `force`, which clears it (never a folder that is not a run, nor a run of an
+/// older build, nor one holding the config file being trained from). The session checks again
+/// under the folder's lock, and clears it there.
 fn prepare_out(out: &Path, force: bool, config: Option<&Path>) -> Result<PathBuf> {
-    let empty = fs::read_dir(out).map_or(true, |mut d| d.next().is_none());
-    if empty {
-        return Ok(out.to_path_buf());
-    }
-    if !holds_run(out) {
-        bail!(
-            "--out {}: the folder is not empty and holds no run; give a new or empty folder",
-            out.display()
-        );
-    }
-    if !force {
-        bail!(
-            "--out {} already holds a run; give another folder, or --force to clear it and train \
-             anew",
-            out.display()
-        );
-    }
-    if let Some(config) = config {
-        let (config, out_abs) = (fs::canonicalize(config)?, fs::canonicalize(out)?);
-        if config.starts_with(&out_abs) {
-            bail!(
-                "--force would delete the config file {} being trained from: copy it elsewhere \
-                 first",
-                config.display()
-            );
+    let shown = out.display();
+    match RunFolder::inspect(out)? {
+        FolderContents::Missing | FolderContents::Empty => {}
+        FolderContents::Other(what) => {
+            bail!("--out {shown} holds {what}; give a new or empty folder")
+        }
+        FolderContents::Run(run) if run.format() == 0 => bail!(
+            "--out {shown} holds a run folder of an older build (no run.json), which is never \
+             cleared; give another folder"
+        ),
+        FolderContents::Run(_) if !force => bail!(
+            "--out {shown} already holds a run; give another folder, or --force to clear it and \
+             train anew"
+        ),
+        FolderContents::Run(_) => {
+            if let Some(config) = config {
+                let (config, out_abs) = (fs::canonicalize(config)?, fs::canonicalize(out)?);
+                if config.starts_with(&out_abs) {
+                    bail!(
+                        "--force would delete the config file {} being trained from: copy it \
+                         elsewhere first",
+                        config.display()
+                    );
+                }
+            }
         }
     }
-    // Never clear a folder another process is writing.
-    let _lock = pickplace_rl::run::RunLock::acquire(out)?;
-    fs::remove_dir_all(out).with_context(|| format!("clearing {}", out.display()))?;
     Ok(out.to_path_buf())
 }
 
