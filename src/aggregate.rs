@@ -1,5 +1,5 @@
-//! aggregate: many runs in one table, read from their `summary.json` — after session in the
-//! flow (session → aggregate → cli / python). `pickplace experiment seeds` and the Python Ray
+//! aggregate: many runs in one table, from their `summary.json` (typed: `run::RunSummary`) —
+//! after session in the flow (session → aggregate → experiment, python). `pickplace experiment seeds` and the Python Ray
 //! sweep both end with [`SeedTable::markdown`], so their tables come from the same code: a row
 //! per run, then mean, IQM with its 95 % bootstrap interval, min and max over the runs
 //! (`stats`).
@@ -7,8 +7,8 @@
 use std::fmt::Write as _;
 
 use serde::Serialize;
-use serde_json::Value;
 
+use crate::run::RunSummary;
 use crate::stats::Aggregate;
 
 /// One run's figures, as its `summary.json` holds them.
@@ -35,47 +35,22 @@ pub struct RunRow {
 }
 
 impl RunRow {
-    /// Reads the row from a parsed `summary.json`; the error names the missing field.
-    pub fn from_summary(summary: &Value) -> Result<RunRow, String> {
-        let num = |v: &Value, key: &str| -> Result<f64, String> {
-            v.get(key)
-                .and_then(Value::as_f64)
-                .ok_or_else(|| format!("summary.json has no number `{key}`"))
-        };
-        let int = |key: &str| -> Result<u64, String> {
-            summary
-                .get(key)
-                .and_then(Value::as_u64)
-                .ok_or_else(|| format!("summary.json has no integer `{key}`"))
-        };
-        let holdout = summary.get("holdout").filter(|h| !h.is_null());
-        let held = |key: &str| match holdout {
-            Some(h) => num(h, key),
-            None => Ok(f64::NAN),
-        };
-        Ok(RunRow {
-            name: summary
-                .get("name")
-                .and_then(Value::as_str)
-                .ok_or("summary.json has no string `name`")?
-                .to_string(),
-            seed: int("seed")?,
-            success_rate: held("success_rate")?,
-            mean_steps: held("mean_steps")?,
+    /// The row of a run's `summary.json`.
+    pub fn from_summary(summary: &RunSummary) -> RunRow {
+        let holdout = summary.holdout.as_ref();
+        RunRow {
+            name: summary.name.clone(),
+            seed: summary.seed,
+            success_rate: holdout.map_or(f64::NAN, |h| h.summary.success_rate),
+            mean_steps: holdout.map_or(f64::NAN, |h| h.summary.mean_steps),
             optimality_gap: holdout
-                .and_then(|h| h.get("optimality_gap"))
-                .and_then(Value::as_f64)
-                .unwrap_or(f64::NAN),
-            env_steps: int("total_steps")?,
-            episodes: int("episodes")?,
-            wall_seconds: num(summary, "wall_seconds")?,
-            stop: summary
-                .get("stop")
-                .and_then(|s| s.get("kind"))
-                .and_then(Value::as_str)
-                .unwrap_or("?")
-                .to_string(),
-        })
+                .and_then(|h| h.optimum)
+                .map_or(f64::NAN, |o| o.optimality_gap),
+            env_steps: summary.total_steps,
+            episodes: summary.episodes,
+            wall_seconds: summary.wall_seconds,
+            stop: summary.stop.kind().to_string(),
+        }
     }
 }
 
@@ -191,13 +166,9 @@ impl SeedTable {
         SeedTable { rows, aggregates }
     }
 
-    /// The table from parsed `summary.json` values.
-    pub fn from_summaries(summaries: &[Value]) -> Result<SeedTable, String> {
-        let rows = summaries
-            .iter()
-            .map(RunRow::from_summary)
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok(SeedTable::new(rows))
+    /// The table of runs' `summary.json`s.
+    pub fn from_summaries(summaries: &[RunSummary]) -> SeedTable {
+        SeedTable::new(summaries.iter().map(RunRow::from_summary).collect())
     }
 
     /// Markdown: the runs, then the aggregates over them.
@@ -272,22 +243,37 @@ mod tests {
         assert_eq!(percent(0.0), "0.0");
     }
 
-    fn summary(seed: u64, success: f64, gap: Option<f64>) -> Value {
-        let mut holdout = serde_json::json!({ "success_rate": success, "mean_steps": 8.25 });
+    /// The JSON of a run summary with these held-out figures.
+    fn summary_json(seed: u64, success: f64, gap: Option<f64>) -> serde_json::Value {
+        let mut holdout = serde_json::json!({
+            "first_seed": 1000000000u64, "max_steps": 30, "episodes": 1000,
+            "success_rate": success, "mean_return": -9.0, "median_return": -9.0,
+            "min_return": -9.0, "max_return": -9.0, "mean_steps": 8.25,
+            "mean_steps_success": 8.25, "invalid_action_rate": 0.0,
+        });
         if let Some(g) = gap {
+            holdout["optimal_mean_steps"] = 8.16.into();
             holdout["optimality_gap"] = g.into();
         }
         serde_json::json!({
             "name": "fast-2obj", "seed": seed, "episodes": 900, "total_steps": 40_000,
-            "wall_seconds": 9.5, "stop": { "kind": "criterion" }, "holdout": holdout,
+            "updates": 80_000, "stop": { "kind": "criterion", "criterion": "success-rate",
+            "value": 1.0 }, "wall_seconds": 9.5, "update_seconds": 8.0, "mean_update_us": 100.0,
+            "env_steps_per_second": 4000.0, "wall_over_update_time": 1.2,
+            "last_evaluation": null, "stop_bound": null, "warning": null,
+            "agent": { "kind": "best", "episode": 900, "success_rate": 1.0, "statistic": -9.0 },
+            "holdout": holdout,
         })
+    }
+
+    fn summary(seed: u64, success: f64, gap: Option<f64>) -> RunSummary {
+        serde_json::from_value(summary_json(seed, success, gap)).unwrap()
     }
 
     #[test]
     fn rows_come_from_summaries_and_aggregates_skip_missing_figures() {
         let table =
-            SeedTable::from_summaries(&[summary(3, 0.995, Some(1.01)), summary(1, 1.0, None)])
-                .unwrap();
+            SeedTable::from_summaries(&[summary(3, 0.995, Some(1.01)), summary(1, 1.0, None)]);
         assert_eq!(table.rows[0].seed, 1, "sorted by seed");
         assert!(table.rows[0].optimality_gap.is_nan());
         let gap = table
@@ -303,15 +289,17 @@ mod tests {
         assert!(md.contains("| 1 | 100.0 % | 8.250 | — |"), "{md}");
         // Mean 0.9975 shows rounded down: 99.7, not 99.8.
         assert!(md.contains("| held-out success (%) | 99.7 |"), "{md}");
-        let nearly = SeedTable::from_summaries(&[summary(0, 0.9999, None)]).unwrap();
+        let nearly = SeedTable::from_summaries(&[summary(0, 0.9999, None)]);
         assert!(nearly.markdown().contains("| 0 | 99.9 % |"));
     }
 
     #[test]
     fn a_summary_without_a_field_is_refused_by_name() {
-        let mut s = summary(0, 1.0, None);
+        let mut s = summary_json(0, 1.0, None);
         s.as_object_mut().unwrap().remove("total_steps");
-        let err = SeedTable::from_summaries(&[s]).unwrap_err();
+        let err = serde_json::from_value::<RunSummary>(s)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("total_steps"), "{err}");
     }
 }

@@ -819,8 +819,17 @@ impl TrainConfig {
     ) -> Result<TrainConfig, ConfigError> {
         let mut root = toml::Table::try_from(self).expect("a config always serialises");
         for (key, text) in overrides {
+            // One value on one line: a newline would smuggle further keys past the override
+            // (`5⏎seed = 77`), which TOML would read and this would silently drop.
+            if let Some(c) = key.chars().chain(text.chars()).find(|c| c.is_control()) {
+                return Err(ConfigError::Parse(format!(
+                    "override {key:?} = {text:?}: contains the control character {c:?}; \
+                     expected one value on one line"
+                )));
+            }
             let value = toml::from_str::<toml::Table>(&format!("v = {text}"))
                 .ok()
+                .filter(|t| t.len() == 1)
                 .and_then(|mut t| t.remove("v"))
                 .unwrap_or_else(|| toml::Value::String(text.clone()));
             let parts: Vec<&str> = key.split('.').collect();
@@ -953,6 +962,16 @@ mod tests {
         assert!(err(&[("agent.optimizer.learn_rate", "-1")]).contains("learn_rate"));
         assert!(err(&[("agent..x", "1")]).contains("dotted key"));
         assert!(err(&[("seed.x", "1")]).contains("seed is not a table"));
+        // A newline would smuggle a second key past the override: refused, naming the value.
+        let e = err(&[("training.max_episodes", "5\nseed = 77")]);
+        assert!(
+            e.contains("control character '\\n'") && e.contains("seed = 77"),
+            "{e}"
+        );
+        assert!(err(&[("name", "a\rb")]).contains("control character"));
+        // A value that reads as more than one TOML key is taken as the string it is.
+        let c = set(&[("name", "x; y = 1")]).unwrap_err().to_string();
+        assert!(c.contains("name"), "{c}");
     }
 
     #[test]

@@ -33,8 +33,10 @@ pub mod config;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod experiment;
 pub mod kernels;
 pub mod learner;
+#[cfg(feature = "monitor")]
 pub mod monitor;
 pub mod optimum;
 pub mod plan;
@@ -42,6 +44,7 @@ pub mod policy;
 pub mod protocol;
 pub mod records;
 pub mod replay;
+#[cfg(feature = "report")]
 pub mod report;
 pub mod run;
 pub mod seed;

@@ -17,7 +17,7 @@ use crate::env::policy::Policy;
 use crate::env::{PickPlace, RewardKind};
 
 /// What a plan optimises.
-#[derive(Clone, Copy, Debug, Default, PartialEq, clap::ValueEnum, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Objective {
     /// Fewest steps.
@@ -25,6 +25,11 @@ pub enum Objective {
     Steps,
     /// Largest undiscounted return.
     Return,
+}
+
+impl Objective {
+    /// The names [`Objective`] parses from, in order.
+    pub const NAMES: [&'static str; 2] = ["steps", "return"];
 }
 
 impl std::str::FromStr for Objective {

@@ -119,9 +119,112 @@ impl Aggregate {
     }
 }
 
+/// A mean and its 95 % interval, as an experiment's table shows a figure: sampled (the mean
+/// of values and its bootstrap interval), exact (no interval: the figure itself), or plain (one
+/// value, no interval). `lo` and `hi` are NaN when there is no interval and equal to the mean
+/// when `exact`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Estimate {
+    /// The mean (or the exact figure).
+    pub mean: f64,
+    /// Lower end of the 95 % interval.
+    pub lo: f64,
+    /// Upper end of the 95 % interval.
+    pub hi: f64,
+    /// The figure is exact: computed, not sampled.
+    pub exact: bool,
+}
+
+impl Estimate {
+    /// An exact figure.
+    pub fn exact(v: f64) -> Estimate {
+        Estimate {
+            mean: v,
+            lo: v,
+            hi: v,
+            exact: true,
+        }
+    }
+
+    /// One value, without an interval.
+    pub fn plain(v: f64) -> Estimate {
+        Estimate {
+            mean: v,
+            lo: f64::NAN,
+            hi: f64::NAN,
+            exact: false,
+        }
+    }
+
+    /// The mean of `xs` and its 95 % percentile-bootstrap interval ([`bootstrap_interval`]
+    /// of the mean, `reps` resamples with the module's fixed seed, so a table repeats
+    /// exactly). One value: no interval; none: NaN.
+    pub fn bootstrap(xs: &[f64], reps: usize) -> Estimate {
+        if xs.len() < 2 {
+            return Estimate::plain(if xs.is_empty() { f64::NAN } else { xs[0] });
+        }
+        let i = bootstrap_interval(xs, reps, mean);
+        Estimate {
+            mean: mean(xs),
+            lo: i.low,
+            hi: i.high,
+            exact: false,
+        }
+    }
+
+    /// "m [lo, hi]" with `digits` decimals, scaled by `scale`; "m (exact)", "m", or "—" when
+    /// the mean is not finite.
+    pub fn show(&self, scale: f64, digits: usize) -> String {
+        let (m, lo, hi) = (self.mean * scale, self.lo * scale, self.hi * scale);
+        if !m.is_finite() {
+            "—".into()
+        } else if lo.is_nan() || hi.is_nan() {
+            format!("{m:.digits$}")
+        } else if self.exact {
+            format!("{m:.digits$} (exact)")
+        } else {
+            format!("{m:.digits$} [{lo:.digits$}, {hi:.digits$}]")
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// By hand: one value has no interval; equal values an interval of width 0; the interval of
+    /// 0, …, 9 holds the mean 4.5 and lies inside [0, 9]; the same input gives the same interval.
+    #[test]
+    fn an_estimate_is_a_mean_with_its_bootstrap_interval() {
+        let one = Estimate::bootstrap(&[3.0], 2_000);
+        assert_eq!(one.mean, 3.0);
+        assert!(one.lo.is_nan());
+        let same = Estimate::bootstrap(&[2.0; 5], 2_000);
+        assert_eq!((same.mean, same.lo, same.hi), (2.0, 2.0, 2.0));
+        let xs: Vec<f64> = (0..10).map(f64::from).collect();
+        let a = Estimate::bootstrap(&xs, 2_000);
+        assert_eq!(a.mean, 4.5);
+        assert!(
+            a.lo < 4.5 && a.hi > 4.5 && a.lo >= 0.0 && a.hi <= 9.0,
+            "{a:?}"
+        );
+        let b = Estimate::bootstrap(&xs, 2_000);
+        assert_eq!((a.lo, a.hi), (b.lo, b.hi));
+    }
+
+    #[test]
+    fn estimates_are_shown_by_kind() {
+        assert_eq!(Estimate::exact(0.5).show(100.0, 1), "50.0 (exact)");
+        assert_eq!(Estimate::plain(1.25).show(1.0, 2), "1.25");
+        let i = Estimate {
+            mean: 0.5,
+            lo: 0.4,
+            hi: 0.6,
+            exact: false,
+        };
+        assert_eq!(i.show(100.0, 1), "50.0 [40.0, 60.0]");
+        assert_eq!(Estimate::plain(f64::NAN).show(1.0, 2), "—");
+    }
 
     /// Values checked against `scipy.stats.trim_mean(x, 0.25)` by hand: for 1..=10 it cuts
     /// two from each end and averages 3..=8 (5.5); for 1..=7 it cuts one from each end,

@@ -931,7 +931,7 @@ impl Policy<PickPlace> for OptimalPolicy {
 }
 
 /// The planning policies a command can name (`--policy`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PolicyKind {
     /// [`OpenLoop`]: plan once with the noise-free A*, execute blindly.
@@ -942,7 +942,26 @@ pub enum PolicyKind {
     Optimal,
 }
 
+impl std::str::FromStr for PolicyKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<PolicyKind, String> {
+        PolicyKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                format!("unknown policy {s:?}: expected \"open-loop\", \"replan\" or \"optimal\"")
+            })
+    }
+}
+
 impl PolicyKind {
+    /// Every kind, in the order `--policy` lists them.
+    pub const ALL: [PolicyKind; 3] = [
+        PolicyKind::OpenLoop,
+        PolicyKind::Replan,
+        PolicyKind::Optimal,
+    ];
+
     /// The name `--policy` takes.
     pub fn name(self) -> &'static str {
         match self {

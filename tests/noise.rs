@@ -616,7 +616,8 @@ fn the_robustness_experiment_writes_its_tables_and_reuses_finished_runs() {
         String::from_utf8_lossy(&first.stderr)
     );
     assert!(
-        String::from_utf8_lossy(&first.stderr).contains("training robustness-1x3-grasp-0.1 seed 1")
+        String::from_utf8_lossy(&first.stderr)
+            .contains("training seed 1 (robustness-1x3-grasp-0.1)")
     );
     for f in ["results.md", "results.json", "robustness-1x3.png"] {
         assert!(dir.join(f).is_file(), "{f}");

@@ -14,6 +14,7 @@ use serde::Deserialize as _;
 use pickplace_rl::aggregate::SeedTable;
 use pickplace_rl::config::{TrainConfig, preset_names};
 use pickplace_rl::report::RunPlots;
+use pickplace_rl::run::RunSummary;
 use pickplace_rl::session::{self, Note, Observer, RunOptions};
 use pickplace_rl::train::{Event, StopFlag};
 
@@ -238,15 +239,15 @@ pub fn train<'py>(
 /// markdown (`SeedTable::markdown`) and the table as JSON (`results.json`: rows and aggregates).
 #[pyfunction]
 pub fn seed_table(summaries: Vec<String>) -> PyResult<(String, String)> {
-    let values = summaries
+    let summaries = summaries
         .iter()
         .enumerate()
         .map(|(i, text)| {
-            serde_json::from_str(text)
-                .map_err(|e| value_error(format!("summary {i} is not JSON: {e}")))
+            serde_json::from_str::<RunSummary>(text)
+                .map_err(|e| value_error(format!("summary {i} is not a run summary: {e}")))
         })
-        .collect::<PyResult<Vec<serde_json::Value>>>()?;
-    let table = SeedTable::from_summaries(&values).map_err(value_error)?;
+        .collect::<PyResult<Vec<RunSummary>>>()?;
+    let table = SeedTable::from_summaries(&summaries);
     let json = serde_json::to_string_pretty(&table).map_err(value_error)?;
     Ok((table.markdown(), json))
 }

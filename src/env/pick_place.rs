@@ -540,17 +540,7 @@ pub fn sparse_reward(s: &State, a: Action, next: &State) -> f64 {
 }
 
 /// Which reward function an environment uses.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    clap::ValueEnum,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum RewardKind {
     /// The lesson's `RewardFunc` ([`shaped_reward`]).
@@ -561,6 +551,9 @@ pub enum RewardKind {
 }
 
 impl RewardKind {
+    /// The names [`RewardKind`] parses from (its `Display`), in order.
+    pub const NAMES: [&'static str; 2] = ["shaped", "sparse"];
+
     /// The reward of (s, a, next) under this function.
     #[inline]
     pub fn reward(self, s: &State, a: Action, next: &State) -> f64 {
@@ -594,17 +587,7 @@ impl std::str::FromStr for RewardKind {
 }
 
 /// How a state is turned into a network input.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    clap::ValueEnum,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Encoding {
     /// The lesson's state vector as f32 (length 2 + 2N).
@@ -633,6 +616,9 @@ pub enum Encoding {
 }
 
 impl Encoding {
+    /// The names [`Encoding`] parses from (as configs write them), in order.
+    pub const NAMES: [&'static str; 4] = ["raw", "one-hot", "one-hot-sorted", "relational"];
+
     /// Length of the encoded observation for `task`.
     pub fn len(self, task: Task) -> usize {
         let (n, m) = (task.objects(), task.locations());

@@ -26,7 +26,7 @@ use crate::run::write_atomic;
 use crate::train::{EpisodeRecord, EvaluationRecord};
 
 /// What the x axis of the progress plot counts.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum XAxis {
     /// Training episodes (MATLAB's default).
     #[default]
@@ -35,7 +35,23 @@ pub enum XAxis {
     Steps,
 }
 
+impl std::str::FromStr for XAxis {
+    type Err = String;
+    fn from_str(s: &str) -> Result<XAxis, String> {
+        match s {
+            "episodes" => Ok(XAxis::Episodes),
+            "steps" => Ok(XAxis::Steps),
+            other => Err(format!(
+                "unknown x axis {other:?}: expected \"episodes\" or \"steps\""
+            )),
+        }
+    }
+}
+
 impl XAxis {
+    /// The names [`XAxis`] parses from, in order.
+    pub const NAMES: [&'static str; 2] = ["episodes", "steps"];
+
     fn label(self) -> &'static str {
         match self {
             XAxis::Episodes => "Episode",

@@ -1,9 +1,16 @@
 //! cli › common: the option sets several subcommands share (the task, a start state), parsed
-//! once and checked the same way everywhere.
+//! once and checked the same way everywhere, and the value parser of the library's enums.
+
+use std::str::FromStr;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use clap::builder::TypedValueParser as _;
 use pickplace_rl::env::{Encoding, Env, PickPlace, RewardKind, State, Task};
+use pickplace_rl::experiment::robustness::NoiseKind;
+use pickplace_rl::plan::Objective;
+use pickplace_rl::report::XAxis;
+use pickplace_rl::stochastic::PolicyKind;
 
 /// `--objects N --locations M`: the task, for commands that run without a trained agent (with
 /// one, the agent's task is used and these flags are refused).
@@ -66,4 +73,39 @@ impl StartArgs {
             (None, None) => unreachable!("clap requires --state or --seed"),
         }
     }
+}
+
+/// A library enum the CLI takes by name (the library holds no clap derives): its names in
+/// order, each parsed by its `FromStr`.
+pub trait Choice: FromStr + Clone + Send + Sync + 'static {
+    /// Every name, as `--help` lists them.
+    const NAMES: &'static [&'static str];
+}
+
+impl Choice for RewardKind {
+    const NAMES: &'static [&'static str] = &RewardKind::NAMES;
+}
+
+impl Choice for Objective {
+    const NAMES: &'static [&'static str] = &Objective::NAMES;
+}
+
+impl Choice for PolicyKind {
+    const NAMES: &'static [&'static str] = &["open-loop", "replan", "optimal"];
+}
+
+impl Choice for XAxis {
+    const NAMES: &'static [&'static str] = &XAxis::NAMES;
+}
+
+impl Choice for NoiseKind {
+    const NAMES: &'static [&'static str] = &["grasp", "slip", "move", "push", "sensor"];
+}
+
+/// The value parser of a [`Choice`]: clap lists its names in `--help` and refuses others.
+pub fn choice<T: Choice>() -> impl clap::builder::TypedValueParser<Value = T> {
+    clap::builder::PossibleValuesParser::new(T::NAMES).map(|name| {
+        name.parse::<T>()
+            .unwrap_or_else(|_| unreachable!("{name:?} is one of the names the type parses"))
+    })
 }

@@ -13,7 +13,7 @@ pub enum EnvCommand {
     /// {"next_state":[...],"reward":R,"done":B}, as soon as it is read.
     Transition {
         /// Reward function: shaped (the lesson's RewardFunc) or sparse.
-        #[arg(long, default_value = "shaped")]
+        #[arg(long, value_parser = crate::common::choice::<RewardKind>(), default_value = "shaped")]
         reward: RewardKind,
     },
     /// A session: {"cmd":"reset","seed":S}, {"cmd":"step","action":A}, {"cmd":"valid_actions"},
@@ -32,7 +32,7 @@ pub struct ServeArgs {
     #[arg(long)]
     locations: usize,
     /// Reward function: shaped (the lesson's RewardFunc) or sparse.
-    #[arg(long, default_value = "shaped")]
+    #[arg(long, value_parser = crate::common::choice::<RewardKind>(), default_value = "shaped")]
     reward: RewardKind,
     /// Truncate episodes after this many steps (default: no limit).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]

@@ -10,9 +10,6 @@ mod monitor_cmd;
 mod plan_cmd;
 mod progress;
 mod report_cmd;
-mod robustness;
-mod scale;
-mod seeds_cmd;
 mod sim;
 mod train_cmd;
 

@@ -21,7 +21,7 @@ pub struct PlanArgs {
     /// What to optimise: steps (fewest) or return (largest undiscounted return) [default:
     /// steps]. Not with --noise, whose optimum maximises the success probability within
     /// --max-steps, then minimises the expected steps.
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = crate::common::choice::<Objective>())]
     objective: Option<Objective>,
     /// The uncertain world, e.g. grasp=0.1,slip=0.05,move=0.1,push=0.02: the exact optimal
     /// policy by value iteration (tasks up to (3,8) under any noise; larger ones when their
@@ -36,7 +36,7 @@ pub struct PlanArgs {
     #[arg(long)]
     discount: Option<f64>,
     /// Reward function the return is counted with.
-    #[arg(long, value_enum, default_value_t = RewardKind::Shaped)]
+    #[arg(long, value_parser = crate::common::choice::<RewardKind>(), default_value = "shaped")]
     reward: RewardKind,
     /// Most states the search may hold.
     #[arg(long, default_value_t = 5_000_000)]

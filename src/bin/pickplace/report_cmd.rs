@@ -22,7 +22,7 @@ pub struct PlotArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// X axis: episodes or steps (environment steps).
-    #[arg(long, value_enum, default_value_t = XAxis::Episodes)]
+    #[arg(long, value_parser = crate::common::choice::<XAxis>(), default_value = "episodes")]
     x: XAxis,
 }
 

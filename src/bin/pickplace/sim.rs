@@ -27,12 +27,12 @@ pub struct SimArgs {
     #[arg(long, conflicts_with = "agent")]
     planner: bool,
     /// Planner only: what it optimises [default: steps].
-    #[arg(long, value_enum, requires = "planner")]
+    #[arg(long, value_parser = crate::common::choice::<Objective>(), requires = "planner")]
     objective: Option<Objective>,
     /// Run a planning policy under the noise: open-loop (plan once with A*, execute blindly),
     /// replan (A* again whenever the observation departs from the plan) or optimal (the exact
     /// value-iteration policy of the noisy task, up to (3,8)).
-    #[arg(long, value_enum, conflicts_with_all = ["agent", "planner"])]
+    #[arg(long, value_parser = crate::common::choice::<PolicyKind>(), conflicts_with_all = ["agent", "planner"])]
     policy: Option<PolicyKind>,
     /// The task without an agent [default: 1 object, 3 locations]; an agent brings its own.
     #[command(flatten)]
@@ -49,7 +49,7 @@ pub struct SimArgs {
     max_steps: Option<u32>,
     /// Reward function: shaped (the lesson's RewardFunc) or sparse (default: shaped, or the
     /// agent's).
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = crate::common::choice::<RewardKind>())]
     reward: Option<RewardKind>,
     /// The uncertain world, e.g. grasp=0.1,slip=0.05,move=0.1,push=0.02,sensor=0.05 (default:
     /// none, or the agent's); "none" runs an agent trained with noise without it.

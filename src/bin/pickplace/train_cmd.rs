@@ -11,6 +11,7 @@ use clap::Args;
 use pickplace_rl::aggregate::percent;
 use pickplace_rl::config::{TrainConfig, preset_names};
 use pickplace_rl::eval::HOLDOUT_SEED_BASE;
+use pickplace_rl::experiment::load_config;
 use pickplace_rl::monitor::{LiveRun, Monitor, MonitorOptions};
 use pickplace_rl::report::RunPlots;
 use pickplace_rl::run::{FolderContents, RunFolder};
@@ -78,28 +79,6 @@ pub struct TrainArgs {
     port: u16,
 }
 
-/// The preset `preset` or the config file `file` (named after the file unless it sets `name`).
-pub fn load_config(preset: Option<&str>, file: Option<&PathBuf>) -> Result<TrainConfig> {
-    Ok(match (preset, file) {
-        (Some(name), _) => TrainConfig::preset(name)?,
-        (None, Some(path)) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read config {}", path.display()))?;
-            let mut config = TrainConfig::from_toml(&text)
-                .with_context(|| format!("in config {}", path.display()))?;
-            let names_itself = text
-                .parse::<toml::Table>()
-                .is_ok_and(|t| t.contains_key("name"));
-            if let (false, Some(stem)) = (names_itself, path.file_stem()) {
-                config.name = stem.to_string_lossy().into_owned();
-                config.validate()?;
-            }
-            config
-        }
-        (None, None) => unreachable!("clap requires --preset or --config"),
-    })
-}
-
 /// A number of seconds: finite, 0 to one day.
 fn parse_seconds(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
@@ -125,7 +104,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(root) = &args.resume {
         return resume(root, &args);
     }
-    let mut config = load_config(args.preset.as_deref(), args.config.as_ref())?;
+    let mut config = load_config(args.preset.as_deref(), args.config.as_deref())?;
     if let Some(seed) = args.seed {
         config.seed = seed;
     }

@@ -1,48 +1,39 @@
-//! cli › experiment › scale: `pickplace experiment scale`, success against the number of objects
-//! (issue 12). One preset per N (fast-1obj … fast-5obj by default), each trained over its own
-//! number of seeds with the seed tables' runs (finished runs read back, killed ones resumed, so
-//! the grid completes across sessions), beside A*'s time per plan on the same held-out starts
-//! and the agents' time per decision: where learning pays off against search (the lesson's
-//! reason 4, cheap decisions at run time).
+//! experiment › scale: success against the number of objects (issue 12). One preset per N
+//! (fast-1obj … fast-5obj by default), each trained over its own number of seeds with the seed
+//! tables' runs (finished runs read back, killed ones resumed, so the grid completes across
+//! sessions), beside A*'s time per plan on the same held-out starts and the agents' time per
+//! decision: where learning pays off against search (the lesson's reason 4, cheap decisions at
+//! run time).
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
-use clap::Args;
-use pickplace_rl::aggregate::SeedTable;
-use pickplace_rl::config::{EnvKind, TrainConfig};
-use pickplace_rl::env::{Env, PickPlace};
-use pickplace_rl::eval::holdout_seeds;
-use pickplace_rl::plan::{Objective, Planner};
-use pickplace_rl::policy::{Greedy, Policy};
-use pickplace_rl::report::curves::{CurvePanel, Point, Series, draw_curves};
-use pickplace_rl::run::Agent;
-use pickplace_rl::stats;
+use anyhow::{Result, bail};
 use serde::Serialize;
 
-use crate::seeds_cmd::{Worst, iqm_cells, median_of, seed_runs};
-use crate::train_cmd::load_config;
+use super::seeds::{Worst, iqm_cells, median_of, seed_runs};
+use super::{ExperimentReport, Log, json_text, load_preset_or_file};
+use crate::aggregate::SeedTable;
+use crate::config::EnvKind;
+use crate::env::{Env, PickPlace};
+use crate::eval::holdout_seeds;
+use crate::plan::{Objective, Planner};
+use crate::policy::{Greedy, Policy};
+use crate::run::Agent;
+use crate::stats;
 
-#[derive(Args)]
-pub struct ScaleArgs {
+/// What `pickplace experiment scale` runs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScaleSpec {
     /// Presets (or TOML config files), one per row of the table (one per number of objects).
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "fast-1obj,fast-2obj,fast-3obj,fast-4obj,fast-5obj"
-    )]
-    presets: Vec<String>,
-    /// Training seeds per preset (seeds 0..K), in the same order as --presets.
-    #[arg(long, value_delimiter = ',', default_value = "10,10,5,3,1")]
-    seeds: Vec<u64>,
+    pub presets: Vec<String>,
+    /// Training seeds per preset (seeds 0..K), in the same order as `presets`.
+    pub seeds: Vec<u64>,
     /// Held-out starts the planner and the agents are timed on (reset seeds 10⁹ + i).
-    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..=100_000))]
-    timing_starts: u64,
+    pub timing_starts: u64,
     /// Folder for the runs, results.md, results.json and scale.png.
-    #[arg(long, default_value = "runs/experiments/scale")]
-    out: PathBuf,
+    pub out: PathBuf,
 }
 
 /// Most training seeds per preset.
@@ -65,42 +56,33 @@ struct ScaleRow {
     decision_us: f64,
 }
 
-fn load(source: &str) -> Result<TrainConfig> {
-    if source.ends_with(".toml") {
-        load_config(None, Some(&PathBuf::from(source)))
-    } else {
-        load_config(Some(source), None)
-    }
-    .with_context(|| format!("--presets {source}"))
-}
-
-/// Runs the grid; returns `results.md`'s text and the folder it belongs in.
-pub fn run(args: ScaleArgs) -> Result<(String, PathBuf)> {
-    if args.seeds.len() != args.presets.len() {
+/// Runs the grid; `command` is the command line `results.md` names.
+pub fn run(spec: &ScaleSpec, command: &str, log: Log<'_>) -> Result<ExperimentReport> {
+    if spec.seeds.len() != spec.presets.len() {
         bail!(
             "--seeds {:?}: expected one count per preset ({} presets: {})",
-            args.seeds,
-            args.presets.len(),
-            args.presets.join(",")
+            spec.seeds,
+            spec.presets.len(),
+            spec.presets.join(",")
         );
     }
-    if let Some(bad) = args
+    if let Some(bad) = spec
         .seeds
         .iter()
         .position(|&k| !(1..=MAX_SEEDS).contains(&k))
     {
         bail!(
             "--seeds: preset {} has {} seeds, expected 1 to {MAX_SEEDS}",
-            args.presets[bad],
-            args.seeds[bad]
+            spec.presets[bad],
+            spec.seeds[bad]
         );
     }
-    let configs = args
+    let configs = spec
         .presets
         .iter()
-        .map(|p| load(p))
+        .map(|p| load_preset_or_file(p).map_err(|e| e.context(format!("--presets {p}"))))
         .collect::<Result<Vec<_>>>()?;
-    for (k, (p, c)) in args.presets.iter().zip(&configs).enumerate() {
+    for (k, (p, c)) in spec.presets.iter().zip(&configs).enumerate() {
         if c.env.kind != EnvKind::PickPlace {
             bail!("--presets {p}: a bit-flip task, expected a PickPlace one");
         }
@@ -110,18 +92,18 @@ pub fn run(args: ScaleArgs) -> Result<(String, PathBuf)> {
                 "--presets {p}: its config is named {:?}, as that of {}; expected one name per \
                  preset (set `name` in the TOML file)",
                 c.name,
-                args.presets[q]
+                spec.presets[q]
             );
         }
     }
     let mut rows = Vec::new();
-    for ((preset, config), &k) in args.presets.iter().zip(&configs).zip(&args.seeds) {
+    for ((preset, config), &k) in spec.presets.iter().zip(&configs).zip(&spec.seeds) {
         let seeds: Vec<u64> = (0..k).collect();
-        let dir = args.out.join(&config.name);
-        let table = seed_runs(config, &seeds, &dir)?;
+        let dir = spec.out.join(&config.name);
+        let table = seed_runs(config, &seeds, &dir, log)?;
         let env = config.env.pick_place()?;
         let mut resets = env.clone();
-        let timing_starts: Vec<_> = holdout_seeds(None, args.timing_starts as usize)
+        let timing_starts: Vec<_> = holdout_seeds(None, spec.timing_starts as usize)
             .into_iter()
             .map(|s| resets.reset(Some(s)))
             .collect();
@@ -141,11 +123,11 @@ pub fn run(args: ScaleArgs) -> Result<(String, PathBuf)> {
         }
         plan_us.sort_by(f64::total_cmp);
         decision.sort_by(f64::total_cmp);
-        eprintln!(
+        log(&format!(
             "{preset}: {} seeds; A* {:.1} µs per plan (median)",
             seeds.len(),
             stats::quantile_sorted(&plan_us, 0.5)
-        );
+        ));
         rows.push(ScaleRow {
             preset: preset.clone(),
             objects: env.task.objects(),
@@ -158,17 +140,18 @@ pub fn run(args: ScaleArgs) -> Result<(String, PathBuf)> {
             decision_us: stats::quantile_sorted(&decision, 0.5),
         });
     }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let json = serde_json::to_string_pretty(&rows)?;
-    pickplace_rl::run::write_atomic(&args.out.join("results.json"), json.as_bytes())?;
-    figure(&args.out.join("scale.png"), &rows)?;
-    Ok((markdown(&rows), args.out))
+    #[cfg(feature = "report")]
+    figure(&spec.out.join("scale.png"), &rows, log)?;
+    Ok(ExperimentReport {
+        out: spec.out.clone(),
+        markdown: markdown(&rows, command),
+        json: json_text(&rows)?,
+    })
 }
 
 /// µs per greedy decision of `agent` from each of `starts` (its first action, the network's
 /// forward pass and the mask), the median of five passes over them.
-fn decision_us(agent: &Agent, env: &PickPlace, starts: &[pickplace_rl::env::State]) -> f64 {
+fn decision_us(agent: &Agent, env: &PickPlace, starts: &[crate::env::State]) -> f64 {
     let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
     let mut passes: Vec<f64> = (0..5)
         .map(|_| {
@@ -185,7 +168,7 @@ fn decision_us(agent: &Agent, env: &PickPlace, starts: &[pickplace_rl::env::Stat
     passes[2]
 }
 
-fn markdown(rows: &[ScaleRow]) -> String {
+fn markdown(rows: &[ScaleRow], command: &str) -> String {
     let mut md = String::new();
     let _ = writeln!(
         md,
@@ -197,7 +180,7 @@ fn markdown(rows: &[ScaleRow]) -> String {
          this machine, as loaded as it was.\n\n| N | M | preset | seeds | held-out success (%) | \
          worst (%) | optimality gap | worst | env steps (median) | train wall (s, median) | A* µs \
          per plan (median / mean) | agent µs per decision |\n|---|---|---|---|---|---|---|---|---|---|---|---|",
-        crate::experiment_cmd::command_line()
+        command
     );
     for r in rows {
         let [success, worst_success] = iqm_cells(&r.table, "held-out success (%)", Worst::Min);
@@ -232,7 +215,9 @@ fn markdown(rows: &[ScaleRow]) -> String {
 
 /// `scale.png`: held-out success (IQM with its interval, and the worst seed) against N, and
 /// the times on a log scale: training wall time, A* per plan, the agent per decision.
-fn figure(path: &Path, rows: &[ScaleRow]) -> Result<()> {
+#[cfg(feature = "report")]
+fn figure(path: &std::path::Path, rows: &[ScaleRow], log: Log<'_>) -> Result<()> {
+    use crate::report::curves::{CurvePanel, Point, Series, draw_curves};
     let x = |r: &ScaleRow| r.objects as f64;
     let success = |worst: bool| -> Vec<Point> {
         rows.iter()
@@ -311,6 +296,6 @@ fn figure(path: &Path, rows: &[ScaleRow]) -> Result<()> {
         2,
         path,
     )?;
-    eprintln!("wrote {}", path.display());
+    log(&format!("wrote {}", path.display()));
     Ok(())
 }

@@ -1,89 +1,106 @@
-//! cli › experiment › robustness: `pickplace experiment robustness`, the measured answer to
-//! "RL or replanning?" under noise (issue 11). For each noise kind (grasp, slip, move, push,
-//! sensor) at each level, plus the presets' mixed setting, on (2,6) and (1,3): the agent trained
-//! on that noise, the agent trained without noise, open-loop, replan and the optimal policy,
-//! each on the same held-out starts under that noise — success within the step limit, mean
-//! steps, mean return, µs per decision, replans per episode. Agents are trained with the noisy
-//! presets' learners (noisy-2obj, noisy-1obj) over several seeds; a finished run of the same
-//! config (its `summary.json` exists) is reused, so a long grid completes across sessions.
+//! experiment › robustness: the measured answer to "RL or replanning?" under noise (issue
+//! 11). For each noise kind (grasp, slip, move, push, sensor) at each level, plus the presets'
+//! mixed setting, on (2,6) and (1,3): the agent trained on that noise, the agent trained
+//! without noise, open-loop, replan and the optimal policy, each on the same held-out starts
+//! under that noise — success within the step limit, mean steps, mean return, µs per
+//! decision, replans per episode. Agents are trained with the noisy presets' learners
+//! (noisy-2obj, noisy-1obj) over several seeds; finished runs of the same config are read
+//! back ([`super::seeds::seed_run`]), so a long grid completes across sessions.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::str::FromStr;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
-use clap::{Args, ValueEnum};
-use pickplace_rl::config::TrainConfig;
-use pickplace_rl::env::{Noise, PickPlace, State, Task};
-use pickplace_rl::eval::{EpisodeResult, EvalSummary, Timed, holdout_seeds, run_episode};
-use pickplace_rl::optimum::{all_starts, exact_figures};
-use pickplace_rl::policy::{Greedy, Policy};
-use pickplace_rl::report::curves::{CurvePanel, Point, Series, draw_curves};
-use pickplace_rl::run::{Agent, write_atomic};
-use pickplace_rl::session::{self, RunOptions};
-use pickplace_rl::stats;
-use pickplace_rl::stochastic::{OpenLoop, OptimalPolicy, Replan, StochasticSolver};
+use anyhow::{Result, bail};
 use serde::Serialize;
 
-#[derive(Args)]
-pub struct RobustnessArgs {
-    /// Training seeds 0..SEEDS per noise setting.
-    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=100))]
-    seeds: u64,
-    /// Tasks as N,M: 2,6 (agents with noisy-2obj's learner) and/or 1,3 (noisy-1obj's).
-    #[arg(long, num_args = 1.., default_values = ["2,6", "1,3"])]
-    tasks: Vec<String>,
+use super::seeds::seed_run;
+use super::{ExperimentReport, Log, json_text};
+use crate::config::TrainConfig;
+use crate::env::{Noise, PickPlace, State, Task};
+use crate::eval::{EpisodeResult, EvalSummary, Timed, holdout_seeds, run_episode};
+use crate::optimum::{all_starts, exact_figures};
+use crate::policy::{Greedy, Policy};
+use crate::run::Agent;
+use crate::stats::{self, Estimate};
+use crate::stochastic::{OpenLoop, OptimalPolicy, Replan, StochasticSolver};
+
+/// What `pickplace experiment robustness` runs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RobustnessSpec {
+    /// Training seeds 0..seeds per noise setting.
+    pub seeds: u64,
+    /// Tasks (N, M): (2,6) (agents with noisy-2obj's learner) and/or (1,3) (noisy-1obj's).
+    pub tasks: Vec<(usize, usize)>,
     /// Noise kinds, each at every level.
-    #[arg(
-        long,
-        value_enum,
-        value_delimiter = ',',
-        default_value = "grasp,slip,move,push,sensor"
-    )]
-    kinds: Vec<Kind>,
-    /// Noise levels (probabilities; 0 is the noise-free task, always included).
-    #[arg(long, value_delimiter = ',', default_value = "0,0.05,0.1,0.2,0.3")]
-    levels: Vec<f64>,
+    pub kinds: Vec<NoiseKind>,
+    /// Noise levels (probabilities; 0, the noise-free task, is always included).
+    pub levels: Vec<f64>,
     /// Held-out starts per sampled evaluation (reset seeds 10⁹ + i).
-    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=100_000))]
-    episodes: u64,
+    pub episodes: u64,
     /// Folder for the runs, results.md, results.json and the figures.
-    #[arg(long, default_value = "runs/experiments/robustness")]
-    out: PathBuf,
+    pub out: PathBuf,
 }
 
 /// A noise kind of the grid.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum Kind {
+pub enum NoiseKind {
+    /// A valid pick fails.
     Grasp,
+    /// A carried object falls where the arm leaves.
     Slip,
+    /// A move ends next to its location.
     Move,
+    /// An object is pushed to a free neighbour.
     Push,
+    /// An object is reported on another location.
     Sensor,
 }
 
-impl Kind {
-    fn name(self) -> &'static str {
+impl NoiseKind {
+    /// Every kind, in the grid's order.
+    pub const ALL: [NoiseKind; 5] = [
+        NoiseKind::Grasp,
+        NoiseKind::Slip,
+        NoiseKind::Move,
+        NoiseKind::Push,
+        NoiseKind::Sensor,
+    ];
+
+    /// Its name, as `--kinds` takes it and `[env.noise]` names its field.
+    pub fn name(self) -> &'static str {
         match self {
-            Kind::Grasp => "grasp",
-            Kind::Slip => "slip",
-            Kind::Move => "move",
-            Kind::Push => "push",
-            Kind::Sensor => "sensor",
+            NoiseKind::Grasp => "grasp",
+            NoiseKind::Slip => "slip",
+            NoiseKind::Move => "move",
+            NoiseKind::Push => "push",
+            NoiseKind::Sensor => "sensor",
         }
     }
 
-    fn noise(self, p: f64) -> Noise {
+    /// This kind alone at probability `p`.
+    pub fn noise(self, p: f64) -> Noise {
         let mut n = Noise::default();
         match self {
-            Kind::Grasp => n.grasp = p,
-            Kind::Slip => n.slip = p,
-            Kind::Move => n.move_ = p,
-            Kind::Push => n.push = p,
-            Kind::Sensor => n.sensor = p,
+            NoiseKind::Grasp => n.grasp = p,
+            NoiseKind::Slip => n.slip = p,
+            NoiseKind::Move => n.move_ = p,
+            NoiseKind::Push => n.push = p,
+            NoiseKind::Sensor => n.sensor = p,
         }
         n
+    }
+}
+
+impl FromStr for NoiseKind {
+    type Err = String;
+    fn from_str(text: &str) -> Result<NoiseKind, String> {
+        NoiseKind::ALL
+            .into_iter()
+            .find(|k| k.name() == text)
+            .ok_or_else(|| format!("{text:?}: expected grasp, slip, move, push or sensor"))
     }
 }
 
@@ -95,86 +112,26 @@ struct Setting {
     /// Folder name.
     slug: String,
     /// Its kind and level (`None` for no noise and for the mixed setting).
-    kind: Option<Kind>,
+    kind: Option<NoiseKind>,
     level: f64,
     noise: String,
     #[serde(skip)]
     model: Noise,
 }
 
-/// A mean and its 95 % interval (`lo`, `hi` NaN when there is none; equal to the mean when
-/// `exact`).
-#[derive(Clone, Copy, Debug, Serialize)]
-struct Interval {
-    mean: f64,
-    lo: f64,
-    hi: f64,
-    exact: bool,
-}
-
-impl Interval {
-    fn exact(v: f64) -> Interval {
-        Interval {
-            mean: v,
-            lo: v,
-            hi: v,
-            exact: true,
-        }
-    }
-
-    fn plain(v: f64) -> Interval {
-        Interval {
-            mean: v,
-            lo: f64::NAN,
-            hi: f64::NAN,
-            exact: false,
-        }
-    }
-
-    /// "m [lo, hi]" with `digits` decimals, scaled by `scale`.
-    fn show(&self, scale: f64, digits: usize) -> String {
-        let (m, lo, hi) = (self.mean * scale, self.lo * scale, self.hi * scale);
-        if !m.is_finite() {
-            "—".into()
-        } else if lo.is_nan() || hi.is_nan() {
-            format!("{m:.digits$}")
-        } else if self.exact {
-            format!("{m:.digits$} (exact)")
-        } else {
-            format!("{m:.digits$} [{lo:.digits$}, {hi:.digits$}]")
-        }
-    }
-}
-
 /// Bootstrap resamples of an interval over episodes (a thousand values each; the seeds'
 /// intervals take `stats::BOOTSTRAP_REPS`).
 const EPISODE_REPS: usize = 2_000;
-
-/// The experiment's one aggregation: the mean of `xs` and its 95 % percentile-bootstrap
-/// interval ([`stats::bootstrap_interval`] of the mean, `reps` resamples with the module's fixed
-/// seed, so a table repeats exactly). One value: no interval.
-fn aggregate(xs: &[f64], reps: usize) -> Interval {
-    if xs.len() < 2 {
-        return Interval::plain(if xs.is_empty() { f64::NAN } else { xs[0] });
-    }
-    let i = stats::bootstrap_interval(xs, reps, stats::mean);
-    Interval {
-        mean: stats::mean(xs),
-        lo: i.low,
-        hi: i.high,
-        exact: false,
-    }
-}
 
 /// What one policy did in one setting.
 #[derive(Clone, Debug, Serialize)]
 struct Row {
     policy: &'static str,
-    success: Interval,
-    mean_steps: Interval,
-    mean_return: Interval,
-    us_per_decision: Interval,
-    replans_per_episode: Interval,
+    success: Estimate,
+    mean_steps: Estimate,
+    mean_return: Estimate,
+    us_per_decision: Estimate,
+    replans_per_episode: Estimate,
     /// How the interval was obtained.
     basis: String,
 }
@@ -207,24 +164,22 @@ const OPTIMAL: &str = "optimal";
 const OPTIMAL_OBSERVED: &str = "optimal policy on observations";
 const UPPER_BOUND: &str = "upper bound (fully observed optimum)";
 
-/// Runs the grid; returns `results.md`'s text and the folder it belongs in.
-pub fn run(args: RobustnessArgs) -> Result<(String, PathBuf)> {
-    for &level in &args.levels {
+/// Runs the grid; `command` is the command line `results.md` names.
+pub fn run(spec: &RobustnessSpec, command: &str, log: Log<'_>) -> Result<ExperimentReport> {
+    for &level in &spec.levels {
         if !(0.0..=1.0).contains(&level) {
             bail!("--levels {level}: expected probabilities in [0, 1]");
         }
     }
     let mut results = Vec::new();
-    for text in &args.tasks {
-        let (n, m) = parse_task(text)?;
-        results.push(run_task(&args, n, m)?);
+    for &(n, m) in &spec.tasks {
+        check_task(n, m)?;
+        results.push(run_task(spec, n, m, log)?);
     }
-    let json = serde_json::to_string_pretty(&results)?;
-    write_atomic(&args.out.join("results.json"), json.as_bytes())?;
     let mut md = String::new();
     let _ = writeln!(
         md,
-        "# Robustness under noise\n\n`{}`\n\nEach policy runs on the same {} held-out starts \
+        "# Robustness under noise\n\n`{command}`\n\nEach policy runs on the same {} held-out starts \
          (reset seeds 10⁹ + i) under the row's noise, at most T steps each; success is within T, \
          mean steps count a failure at T. Agents: greedy, mean and 95 % bootstrap interval over \
          the training seeds (one figure per seed). Open-loop and replan: mean and 95 % \
@@ -235,27 +190,30 @@ pub fn run(args: RobustnessArgs) -> Result<(String, PathBuf)> {
          decision: the policy's own time per action (the optimal policy's tables are solved \
          beforehand, reported apart in `pickplace bench`). Replans: A* searches beyond each \
          episode's first.\n",
-        crate::experiment_cmd::command_line(),
-        args.episodes
+        spec.episodes
     );
     for r in &results {
         task_markdown(&mut md, r);
     }
-    Ok((md, args.out.clone()))
+    Ok(ExperimentReport {
+        out: spec.out.clone(),
+        markdown: md,
+        json: json_text(&results)?,
+    })
 }
 
-fn parse_task(text: &str) -> Result<(usize, usize)> {
-    match text.trim() {
-        "1,3" => Ok((1, 3)),
-        "2,6" => Ok((2, 6)),
-        other => bail!(
-            "--tasks {other:?}: expected 1,3 or 2,6 (the tasks with a noisy preset to train \
+/// Refuses a task without a noisy preset to train its agents with.
+fn check_task(n: usize, m: usize) -> Result<()> {
+    match (n, m) {
+        (1, 3) | (2, 6) => Ok(()),
+        _ => bail!(
+            "--tasks {n},{m}: expected 1,3 or 2,6 (the tasks with a noisy preset to train \
              agents with)"
         ),
     }
 }
 
-fn settings(args: &RobustnessArgs, mixed: &Noise) -> Vec<Setting> {
+fn settings(spec: &RobustnessSpec, mixed: &Noise) -> Vec<Setting> {
     let mut out = vec![Setting {
         label: "none".into(),
         slug: "none".into(),
@@ -264,8 +222,8 @@ fn settings(args: &RobustnessArgs, mixed: &Noise) -> Vec<Setting> {
         noise: "none".into(),
         model: Noise::default(),
     }];
-    for &kind in &args.kinds {
-        for &level in args.levels.iter().filter(|&&l| l > 0.0) {
+    for &kind in &spec.kinds {
+        for &level in spec.levels.iter().filter(|&&l| l > 0.0) {
             let model = kind.noise(level);
             out.push(Setting {
                 label: format!("{} {level}", kind.name()),
@@ -295,11 +253,11 @@ fn agents(
     root: &Path,
     seeds: u64,
     walls: &mut Vec<f64>,
+    log: Log<'_>,
 ) -> Result<Vec<Agent>> {
     let mut out = Vec::new();
     for seed in 0..seeds {
         let dir = root.join(&setting.slug).join(format!("seed-{seed}"));
-        let summary = dir.join("summary.json");
         let mut config = base.clone();
         config.env.noise = setting.model.clone();
         config.seed = seed;
@@ -307,19 +265,10 @@ fn agents(
             "robustness-{}x{}-{}",
             base.env.objects, base.env.locations, setting.slug
         );
-        // Reused only when finished and of exactly this config (a preset changed since, e.g.
-        // its encoding, makes the old run another experiment's).
-        let reusable = summary.is_file() && crate::seeds_cmd::same_config(&dir, &config);
-        if !reusable {
-            eprintln!("training {} seed {seed} ({})", config.name, setting.model);
-            session::run(&config, &RunOptions::new(&dir), &mut [])?;
-        }
-        let text = std::fs::read_to_string(&summary)?;
-        let v: serde_json::Value = serde_json::from_str(&text)
-            .with_context(|| format!("reading {}", summary.display()))?;
-        if let Some(w) = v["wall_seconds"].as_f64() {
-            walls.push(w);
-        }
+        // Read back only when finished and of exactly this config (a preset changed since,
+        // e.g. its encoding, makes the old run another experiment's, trained anew).
+        let summary = seed_run(&config, &dir, log)?;
+        walls.push(summary.wall_seconds);
         out.push(Agent::load(&dir)?);
     }
     Ok(out)
@@ -343,15 +292,15 @@ fn sample<P: Policy<PickPlace>>(
 /// A planner's row from its sampled episodes: intervals over the episodes.
 fn episode_row(policy: &'static str, results: &[EpisodeResult], us: f64, replans: f64) -> Row {
     let col = |f: &dyn Fn(&EpisodeResult) -> f64| {
-        aggregate(&results.iter().map(f).collect::<Vec<_>>(), EPISODE_REPS)
+        Estimate::bootstrap(&results.iter().map(f).collect::<Vec<_>>(), EPISODE_REPS)
     };
     Row {
         policy,
         success: col(&|r| r.success as u8 as f64),
         mean_steps: col(&|r| r.steps as f64),
         mean_return: col(&|r| r.reward),
-        us_per_decision: Interval::plain(us),
-        replans_per_episode: Interval::plain(replans),
+        us_per_decision: Estimate::plain(us),
+        replans_per_episode: Estimate::plain(replans),
         basis: format!("over {} episodes", results.len()),
     }
 }
@@ -359,7 +308,7 @@ fn episode_row(policy: &'static str, results: &[EpisodeResult], us: f64, replans
 /// An agent row from per-seed evaluations: intervals over the seeds.
 fn seed_row(policy: &'static str, per_seed: &[(EvalSummary, f64)]) -> Row {
     let col = |f: &dyn Fn(&(EvalSummary, f64)) -> f64| {
-        aggregate(
+        Estimate::bootstrap(
             &per_seed.iter().map(f).collect::<Vec<_>>(),
             stats::BOOTSTRAP_REPS,
         )
@@ -370,7 +319,7 @@ fn seed_row(policy: &'static str, per_seed: &[(EvalSummary, f64)]) -> Row {
         mean_steps: col(&|s| s.0.mean_steps),
         mean_return: col(&|s| s.0.mean_return),
         us_per_decision: col(&|s| s.1),
-        replans_per_episode: Interval::plain(0.0),
+        replans_per_episode: Estimate::plain(0.0),
         basis: format!("over {} training seeds", per_seed.len()),
     }
 }
@@ -395,18 +344,18 @@ fn evaluate_agents(
         .collect()
 }
 
-fn run_task(args: &RobustnessArgs, n: usize, m: usize) -> Result<TaskResult> {
+fn run_task(spec: &RobustnessSpec, n: usize, m: usize, log: Log<'_>) -> Result<TaskResult> {
     let preset = if n == 1 { "noisy-1obj" } else { "noisy-2obj" };
     let base = TrainConfig::preset(preset)?;
     let task = Task::new(n, m)?;
     let max_steps = base.training.max_steps_per_episode;
-    let root = args.out.join(format!("{n}x{m}"));
-    let held_out = holdout_seeds(None, args.episodes as usize);
-    let grid = settings(args, &base.env.noise);
+    let root = spec.out.join(format!("{n}x{m}"));
+    let held_out = holdout_seeds(None, spec.episodes as usize);
+    let grid = settings(spec, &base.env.noise);
     let mut walls = Vec::new();
     let mut trained = Vec::new();
     for s in &grid {
-        trained.push(agents(&base, s, &root, args.seeds, &mut walls)?);
+        trained.push(agents(&base, s, &root, spec.seeds, &mut walls, log)?);
     }
     let every_start = all_starts(task, 10_000).expect("(1,3) and (2,6) starts are few");
     let start_states: Vec<State> = every_start.iter().map(|s| s.state).collect();
@@ -465,22 +414,22 @@ fn run_task(args: &RobustnessArgs, n: usize, m: usize) -> Result<TaskResult> {
             } else {
                 OPTIMAL
             },
-            success: Interval::exact(exact.success_rate),
-            mean_steps: Interval::exact(exact.mean_steps),
-            mean_return: Interval::exact(exact.mean_return),
-            us_per_decision: Interval::plain(if exact.upper_bound { f64::NAN } else { us }),
-            replans_per_episode: Interval::plain(if exact.upper_bound {
+            success: Estimate::exact(exact.success_rate),
+            mean_steps: Estimate::exact(exact.mean_steps),
+            mean_return: Estimate::exact(exact.mean_return),
+            us_per_decision: Estimate::plain(if exact.upper_bound { f64::NAN } else { us }),
+            replans_per_episode: Estimate::plain(if exact.upper_bound {
                 f64::NAN
             } else {
                 replans
             }),
             basis: format!("exact over all {} starts", every_start.len()),
         });
-        eprintln!(
+        log(&format!(
             "({n},{m}) {}: evaluated in {:.1} s",
             setting.label,
             clock.elapsed().as_secs_f64()
-        );
+        ));
         cells.push(Cell {
             setting: setting.clone(),
             rows,
@@ -491,24 +440,28 @@ fn run_task(args: &RobustnessArgs, n: usize, m: usize) -> Result<TaskResult> {
         locations: m,
         preset,
         max_steps,
-        seeds: args.seeds,
-        episodes: args.episodes,
+        seeds: spec.seeds,
+        episodes: spec.episodes,
         mean_training_seconds: walls.iter().sum::<f64>() / walls.len().max(1) as f64,
         cells,
     };
-    figure(&args.out, &result)?;
+    #[cfg(feature = "report")]
+    figure(&spec.out, &result, log)?;
     Ok(result)
 }
 
 /// The policies drawn in the figure, in legend order (the upper bound stands in for the
 /// optimum under sensor noise).
+#[cfg(feature = "report")]
 const DRAWN: [&str; 5] = [AGENT, CLEAN_AGENT, OPEN_LOOP, REPLAN, OPTIMAL];
 
 /// `robustness-NxM.png`: success and mean steps against the noise level, one panel per kind,
 /// one line per policy (the level-0 point of every kind is the noise-free setting).
-fn figure(out: &Path, r: &TaskResult) -> Result<()> {
+#[cfg(feature = "report")]
+fn figure(out: &Path, r: &TaskResult, log: Log<'_>) -> Result<()> {
+    use crate::report::curves::{CurvePanel, Point, Series, draw_curves};
     let none = r.cells.iter().find(|c| c.setting.slug == "none");
-    let mut kinds: Vec<Kind> = Vec::new();
+    let mut kinds: Vec<NoiseKind> = Vec::new();
     for c in &r.cells {
         if let Some(k) = c.setting.kind
             && !kinds.contains(&k)
@@ -557,7 +510,7 @@ fn figure(out: &Path, r: &TaskResult) -> Result<()> {
                     })
                 })
                 .collect();
-            let note = if kind == Kind::Sensor {
+            let note = if kind == NoiseKind::Sensor {
                 " (optimal: fully observed bound)"
             } else {
                 ""
@@ -580,7 +533,7 @@ fn figure(out: &Path, r: &TaskResult) -> Result<()> {
         kinds.len().max(1),
         &path,
     )?;
-    eprintln!("wrote {}", path.display());
+    log(&format!("wrote {}", path.display()));
     Ok(())
 }
 
@@ -621,7 +574,7 @@ fn task_markdown(md: &mut String, r: &TaskResult) {
             .any(|c| c.rows.iter().any(|row| column(row) == p))
     })
     .collect();
-    type Pick = fn(&Row) -> Interval;
+    type Pick = fn(&Row) -> Estimate;
     let tables: [(&str, Pick, f64, usize); 5] = [
         ("Success within T (%)", |r| r.success, 100.0, 1),
         ("Mean steps (failures at T)", |r| r.mean_steps, 1.0, 2),
@@ -660,44 +613,5 @@ fn task_markdown(md: &mut String, r: &TaskResult) {
             md.push('\n');
         }
         md.push('\n');
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// By hand: one value has no interval; equal values an interval of width 0; the interval of
-    /// 0, …, 9 holds the mean 4.5 and lies inside [0, 9]; the same input gives the same interval.
-    #[test]
-    fn aggregate_gives_a_bootstrap_interval() {
-        let one = aggregate(&[3.0], EPISODE_REPS);
-        assert_eq!(one.mean, 3.0);
-        assert!(one.lo.is_nan());
-        let same = aggregate(&[2.0; 5], EPISODE_REPS);
-        assert_eq!((same.mean, same.lo, same.hi), (2.0, 2.0, 2.0));
-        let xs: Vec<f64> = (0..10).map(f64::from).collect();
-        let a = aggregate(&xs, EPISODE_REPS);
-        assert_eq!(a.mean, 4.5);
-        assert!(
-            a.lo < 4.5 && a.hi > 4.5 && a.lo >= 0.0 && a.hi <= 9.0,
-            "{a:?}"
-        );
-        let b = aggregate(&xs, EPISODE_REPS);
-        assert_eq!((a.lo, a.hi), (b.lo, b.hi));
-    }
-
-    #[test]
-    fn intervals_are_shown_by_kind() {
-        assert_eq!(Interval::exact(0.5).show(100.0, 1), "50.0 (exact)");
-        assert_eq!(Interval::plain(1.25).show(1.0, 2), "1.25");
-        let i = Interval {
-            mean: 0.5,
-            lo: 0.4,
-            hi: 0.6,
-            exact: false,
-        };
-        assert_eq!(i.show(100.0, 1), "50.0 [40.0, 60.0]");
-        assert_eq!(Interval::plain(f64::NAN).show(1.0, 2), "—");
     }
 }
