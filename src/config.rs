@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::{Encoding, Noise, PickPlace, RewardKind, Task};
+use crate::env::{BitFlip, Encoding, Noise, PickPlace, RewardKind, Task};
 use crate::error::ConfigError;
 use crate::learner::dqn::{DqnSettings, Loss, ThresholdMethod};
 use crate::replay::hindsight::HindsightConfig;
@@ -470,6 +470,19 @@ impl EnvConfig {
         )?)
     }
 
+    /// The environment this config describes, of its kind.
+    pub fn build(&self) -> Result<TaskEnv, ConfigError> {
+        Ok(match self.kind {
+            EnvKind::PickPlace => TaskEnv::PickPlace(self.pick_place()?),
+            EnvKind::BitFlip => TaskEnv::BitFlip(BitFlip::new(self.bits).ok_or_else(|| {
+                ConfigError::Parse(format!(
+                    "env.bits = {} is invalid: expected 1 to 64",
+                    self.bits
+                ))
+            })?),
+        })
+    }
+
     /// Length of the network input for this task and encoding.
     pub fn obs_len(&self) -> Result<usize, ConfigError> {
         Ok(match self.kind {
@@ -486,6 +499,34 @@ impl EnvConfig {
             EnvKind::BitFlip => self.bits as usize,
         })
     }
+}
+
+/// An environment of any kind a config can name ([`EnvConfig::build`]): what runs, trains and
+/// evaluates on "the config's environment" matches on this once, through [`with_env!`].
+#[derive(Clone, Debug)]
+pub enum TaskEnv {
+    /// The lesson's task.
+    PickPlace(PickPlace),
+    /// The HER paper's bit-flipping task.
+    BitFlip(BitFlip),
+}
+
+/// Runs `$body` with `$env` bound to the environment inside a [`TaskEnv`], whatever its kind
+/// (each arm is compiled for its own environment type).
+#[macro_export]
+macro_rules! with_env {
+    ($task_env:expr, |$env:ident| $body:expr) => {
+        match $task_env {
+            $crate::config::TaskEnv::PickPlace($env) => $body,
+            $crate::config::TaskEnv::BitFlip($env) => $body,
+        }
+    };
+    ($task_env:expr, |mut $env:ident| $body:expr) => {
+        match $task_env {
+            $crate::config::TaskEnv::PickPlace(mut $env) => $body,
+            $crate::config::TaskEnv::BitFlip(mut $env) => $body,
+        }
+    };
 }
 
 impl AgentConfig {

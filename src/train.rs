@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 use rand::{Rng as _, RngCore as _};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Criterion, EnvKind, TrainConfig};
-use crate::env::{BitFlip, Env, GoalEnv, TimeLimit};
+use crate::config::{Criterion, TrainConfig};
+use crate::env::{Env, GoalEnv, TimeLimit};
 use crate::error::{CheckpointError, ConfigError};
 use crate::eval::{EvalSummary, evaluate};
 use crate::learner::dqn::Dqn;
@@ -439,16 +439,12 @@ pub fn train<Err: From<ConfigError>>(
     on: impl FnMut(Event<'_>) -> Result<(), Err>,
 ) -> Result<TrainOutcome, Err> {
     config.validate()?;
-    match config.env.kind {
-        EnvKind::PickPlace => {
-            let env = config.env.pick_place()?;
-            train_env(config, TrainState::new(config, env), stop, on)
-        }
-        EnvKind::BitFlip => {
-            let env = BitFlip::new(config.env.bits).expect("validated bit count");
-            train_env(config, TrainState::new(config, env), stop, on)
-        }
-    }
+    crate::with_env!(config.env.build()?, |env| train_env(
+        config,
+        TrainState::new(config, env),
+        stop,
+        on
+    ))
 }
 
 /// Continues the run of `config` whose state at an episode boundary is `snapshot` (see
@@ -461,18 +457,10 @@ pub fn resume<Err: From<ConfigError> + From<CheckpointError>>(
     on: impl FnMut(Event<'_>) -> Result<(), Err>,
 ) -> Result<TrainOutcome, Err> {
     config.validate()?;
-    match config.env.kind {
-        EnvKind::PickPlace => {
-            let env = config.env.pick_place()?;
-            let state = TrainState::restore(config, env, snapshot)?;
-            train_env(config, state, stop, on)
-        }
-        EnvKind::BitFlip => {
-            let env = BitFlip::new(config.env.bits).expect("validated bit count");
-            let state = TrainState::restore(config, env, snapshot)?;
-            train_env(config, state, stop, on)
-        }
-    }
+    crate::with_env!(config.env.build()?, |env| {
+        let state = TrainState::restore(config, env, snapshot)?;
+        train_env(config, state, stop, on)
+    })
 }
 
 /// The training loop, for any goal environment, from state `s` (fresh or restored) to the end.

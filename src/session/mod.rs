@@ -19,7 +19,7 @@ use std::time::Duration;
 use anyhow::{Context as _, Result, bail};
 
 use crate::config::{EnvKind, TrainConfig};
-use crate::env::{BitFlip, Env as _};
+use crate::env::Env as _;
 use crate::eval::{EvalSummary, HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
 use crate::optimum::{optimality_gap, stop_bound, unreachable_warning};
 use crate::plan::{Objective, Planner};
@@ -510,16 +510,16 @@ fn evaluate_holdout(config: &TrainConfig, agent: &Agent, count: usize) -> EvalSu
     let seeds = holdout_seeds(None, count);
     let max_steps = config.training.max_steps_per_episode;
     let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
-    match config.env.kind {
-        EnvKind::PickPlace => {
-            let mut env = agent.pick_place().expect("a PickPlace config");
-            evaluate(&mut env, &mut policy, &seeds, max_steps)
-        }
-        EnvKind::BitFlip => {
-            let mut env = BitFlip::new(config.env.bits).expect("validated bit count");
-            evaluate(&mut env, &mut policy, &seeds, max_steps)
-        }
-    }
+    let env = config
+        .env
+        .build()
+        .expect("a validated config builds its environment");
+    crate::with_env!(env, |mut env| evaluate(
+        &mut env,
+        &mut policy,
+        &seeds,
+        max_steps
+    ))
 }
 
 /// The planner's mean shortest-plan length over the `count` held-out starts of a noise-free
