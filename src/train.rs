@@ -470,142 +470,40 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
     stop_flag: &StopFlag,
     mut on: impl FnMut(Event<'_>) -> Result<(), Err>,
 ) -> Result<TrainOutcome, Err> {
-    let (agent, opts) = (&config.agent, &config.training);
-    let (mask, batch_size) = (agent.mask_invalid_actions, agent.mini_batch_size);
-    let (obs_len, n) = (s.env.obs_len(), s.env.num_actions());
+    let opts = &config.training;
+    let mut scratch = Scratch::new(&s);
     // `evaluate` enforces the step limit itself, and reseeds every episode.
     let mut eval_env = s.env.env.clone();
     let first_start = seed::stream(config.seed, Stream::Env).next_u64();
-    let (mut obs, mut valid, mut q) = (vec![0.0f32; obs_len], vec![true; n], vec![0.0f32; n]);
-    let mut batch = Batch::default();
     let started = Instant::now();
     let mut stop = StopReason::MaxEpisodes;
-
-    'episodes: for episode in s.episodes + 1..=opts.max_episodes {
-        let mut state = s.env.reset((episode == 1).then_some(first_start));
-        let (mut reward, mut steps, mut loss_sum, mut losses) = (0.0f64, 0u32, 0.0f32, 0u32);
-        let mut q0 = None;
-        let success = loop {
-            if mask {
-                s.env.valid_actions(&state, &mut valid);
-            }
-            let valid_only = mask.then_some(&valid[..]);
-            let exploring = s.explore.random::<f64>() < s.epsilon;
-            // The critic runs only when its answer is used: the greedy action, or Q0.
-            if !exploring || q0.is_none() {
-                s.env.encode(&state, &mut obs);
-                s.dqn.q_values(&obs, &mut q);
-                q0.get_or_insert(q[greedy_index(&q, valid_only)]);
-            }
-            let action = if exploring {
-                random_index(&mut s.explore, n, valid_only)
-            } else {
-                greedy_index(&q, valid_only)
-            };
-            let step = s.env.step(action);
-            let t = StateTransition {
-                state,
-                action,
-                next: step.state,
-                reward: step.reward,
-                terminated: step.terminated,
-            };
-            s.memory.record(&s.env.env, t);
-            // SB3's train_freq / gradient_steps: learn after every `learning_frequency`-th step,
-            // `gradient_steps` mini-batches each time (1 and 1: MATLAB's one update per step).
-            let learns = s.memory.replay.len() >= batch_size
-                && (s.total_steps + 1).is_multiple_of(agent.learning_frequency);
-            for _ in 0..if learns { agent.gradient_steps } else { 0 } {
-                s.memory
-                    .replay
-                    .sample(batch_size, &mut s.sampler, &mut batch);
-                let t = Instant::now();
-                let loss = s.dqn.update(&batch).loss;
-                s.update_time += t.elapsed();
-                if !loss.is_finite() {
-                    stop = StopReason::Diverged {
-                        episode,
-                        step: steps + 1,
-                        detail: format!("the loss is {loss}"),
-                    };
-                    break 'episodes;
-                }
-                loss_sum += loss;
-                losses += 1;
-            }
-            if s.epsilon > agent.epsilon_greedy.epsilon_min {
-                s.epsilon *= 1.0 - agent.epsilon_greedy.epsilon_decay;
-            }
-            (reward, steps, s.total_steps, state) = (
-                reward + step.reward,
-                steps + 1,
-                s.total_steps + 1,
-                step.state,
-            );
-            if step.terminated || step.truncated {
-                break step.terminated;
+    for episode in s.episodes + 1..=opts.max_episodes {
+        let start = (episode == 1).then_some(first_start);
+        let tally = match play_episode(config, &mut s, &mut scratch, episode, start) {
+            Ok(tally) => tally,
+            Err(diverged) => {
+                stop = diverged;
+                break;
             }
         };
         s.memory.end_episode(&s.env.env);
-        let params = &s.dqn.online.params;
-        if let Some(i) = params.iter().position(|p| !p.is_finite()) {
-            stop = StopReason::Diverged {
-                episode,
-                step: 0,
-                detail: format!("weight {i} is {}", params[i]),
-            };
+        if let Err(diverged) = s.keep_finite(episode) {
+            stop = diverged;
             break;
         }
-        s.last_finite.params.copy_from_slice(params);
         s.episodes = episode;
-        if s.window.len() == opts.score_averaging_window_length {
-            s.window.pop_front();
-        }
-        s.window.push_back((reward, steps));
-        let w = s.window.len() as f64;
-        let record = EpisodeRecord {
-            episode,
-            reward,
-            steps,
-            success,
-            total_steps: s.total_steps,
-            q0: q0.unwrap_or(f32::NAN),
-            epsilon: s.epsilon,
-            average_reward: s.window.iter().map(|e| e.0).sum::<f64>() / w,
-            average_steps: s.window.iter().map(|e| e.1 as f64).sum::<f64>() / w,
-            mean_loss: if losses > 0 {
-                loss_sum / losses as f32
-            } else {
-                f32::NAN
-            },
-            wall_seconds: (s.wall_before + started.elapsed()).as_secs_f64(),
-        };
+        let wall = s.wall_before + started.elapsed();
+        let record = s.episode_record(episode, &tally, opts.score_averaging_window_length, wall);
         on(Event::Episode {
             record: &record,
             agent: &s.dqn.online,
         })?;
-
-        let mut evaluated = None;
-        if let Some(ev) = config
-            .evaluator
-            .as_ref()
-            .filter(|ev| episode % ev.evaluation_frequency == 0)
-        {
-            let mut greedy = Greedy::new(&s.dqn.online, mask);
-            let summary = evaluate(
-                &mut eval_env,
-                &mut greedy,
-                &ev.seeds(),
-                opts.max_steps_per_episode,
-            );
-            let statistic = summary.statistic(ev.evaluation_statistic_type);
-            let rec = evaluation_record(episode, s.total_steps, &summary, statistic);
+        let evaluated = evaluate_if_due(config, &mut s, &mut eval_env, episode);
+        if let Some(rec) = &evaluated {
             on(Event::Evaluation {
-                record: &rec,
+                record: rec,
                 agent: &s.dqn.online,
             })?;
-            evaluated = Some(rec.clone());
-            s.last_evaluation = Some(rec);
         }
         if let Some(value) = criterion_value(opts.save_agent_criteria, &record, evaluated.as_ref())
             && value >= opts.save_agent_value
@@ -615,19 +513,9 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
                 agent: &s.dqn.online,
             })?;
         }
-        let stopping =
-            match criterion_value(opts.stop_training_criteria, &record, evaluated.as_ref()) {
-                Some(value) if value >= opts.stop_training_value => Some(StopReason::Criterion {
-                    criterion: opts.stop_training_criteria,
-                    value,
-                }),
-                _ if episode == opts.max_episodes => Some(StopReason::MaxEpisodes),
-                _ if stop_flag.is_requested() => Some(StopReason::Interrupted),
-                _ => None,
-            };
-        let wall = s.wall_before + started.elapsed();
+        let stopping = stop_reason(opts, &record, evaluated.as_ref(), episode, stop_flag);
         on(Event::Boundary {
-            state: &s.snapshot(wall),
+            state: &s.snapshot(s.wall_before + started.elapsed()),
             stopping: stopping.as_ref(),
         })?;
         if let Some(reason) = stopping {
@@ -650,6 +538,235 @@ pub fn train_env<E: GoalEnv + Clone, Err>(
         wall,
         agent,
     })
+}
+
+/// The buffers the training loop reuses from step to step: the encoded observation, the valid
+/// actions, the Q-values and the replay batch.
+struct Scratch {
+    obs: Vec<f32>,
+    valid: Vec<bool>,
+    q: Vec<f32>,
+    batch: Batch,
+}
+
+impl Scratch {
+    fn new<E: GoalEnv + Clone>(s: &TrainState<E>) -> Scratch {
+        let (obs_len, n) = (s.env.obs_len(), s.env.num_actions());
+        Scratch {
+            obs: vec![0.0; obs_len],
+            valid: vec![true; n],
+            q: vec![0.0; n],
+            batch: Batch::default(),
+        }
+    }
+}
+
+/// What one training episode amounted to.
+struct EpisodeTally {
+    /// Its return.
+    reward: f64,
+    /// Its steps.
+    steps: u32,
+    /// It ended on the goal.
+    success: bool,
+    /// max_a Q(s0, a), when the critic ran on the first state.
+    q0: Option<f32>,
+    /// Sum and count of its updates' losses.
+    loss_sum: f32,
+    losses: u32,
+}
+
+/// Plays one training episode from the start reset seed `start` draws (none: the env's own
+/// stream): ε-greedy actions (among valid ones with masking), every transition into the
+/// memory, the learner's updates on their schedule, ε's decay after every step. Stops with the
+/// divergence at the first non-finite loss.
+fn play_episode<E: GoalEnv + Clone>(
+    config: &TrainConfig,
+    s: &mut TrainState<E>,
+    w: &mut Scratch,
+    episode: u64,
+    start: Option<u64>,
+) -> Result<EpisodeTally, StopReason> {
+    let agent = &config.agent;
+    let mask = agent.mask_invalid_actions;
+    let n = w.q.len();
+    let mut state = s.env.reset(start);
+    let mut tally = EpisodeTally {
+        reward: 0.0,
+        steps: 0,
+        success: false,
+        q0: None,
+        loss_sum: 0.0,
+        losses: 0,
+    };
+    loop {
+        if mask {
+            s.env.valid_actions(&state, &mut w.valid);
+        }
+        let valid_only = mask.then_some(&w.valid[..]);
+        let exploring = s.explore.random::<f64>() < s.epsilon;
+        // The critic runs only when its answer is used: the greedy action, or Q0.
+        if !exploring || tally.q0.is_none() {
+            s.env.encode(&state, &mut w.obs);
+            s.dqn.q_values(&w.obs, &mut w.q);
+            tally.q0.get_or_insert(w.q[greedy_index(&w.q, valid_only)]);
+        }
+        let action = if exploring {
+            random_index(&mut s.explore, n, valid_only)
+        } else {
+            greedy_index(&w.q, valid_only)
+        };
+        let step = s.env.step(action);
+        let t = StateTransition {
+            state,
+            action,
+            next: step.state,
+            reward: step.reward,
+            terminated: step.terminated,
+        };
+        s.memory.record(&s.env.env, t);
+        learn(config, s, &mut w.batch, &mut tally).map_err(|detail| StopReason::Diverged {
+            episode,
+            step: tally.steps + 1,
+            detail,
+        })?;
+        if s.epsilon > agent.epsilon_greedy.epsilon_min {
+            s.epsilon *= 1.0 - agent.epsilon_greedy.epsilon_decay;
+        }
+        (tally.reward, tally.steps, s.total_steps, state) = (
+            tally.reward + step.reward,
+            tally.steps + 1,
+            s.total_steps + 1,
+            step.state,
+        );
+        if step.terminated || step.truncated {
+            tally.success = step.terminated;
+            return Ok(tally);
+        }
+    }
+}
+
+/// The learner's updates after an env step, SB3's `train_freq` / `gradient_steps`: after every
+/// `learning_frequency`-th step once the memory holds a batch, `gradient_steps` mini-batches
+/// (1 and 1: MATLAB's one update per step). Each loss goes into the tally; a non-finite one is
+/// the error, naming it.
+fn learn<E: GoalEnv + Clone>(
+    config: &TrainConfig,
+    s: &mut TrainState<E>,
+    batch: &mut Batch,
+    tally: &mut EpisodeTally,
+) -> Result<(), String> {
+    let agent = &config.agent;
+    let batch_size = agent.mini_batch_size;
+    let learns = s.memory.replay.len() >= batch_size
+        && (s.total_steps + 1).is_multiple_of(agent.learning_frequency);
+    for _ in 0..if learns { agent.gradient_steps } else { 0 } {
+        s.memory.replay.sample(batch_size, &mut s.sampler, batch);
+        let t = Instant::now();
+        let loss = s.dqn.update(batch).loss;
+        s.update_time += t.elapsed();
+        if !loss.is_finite() {
+            return Err(format!("the loss is {loss}"));
+        }
+        tally.loss_sum += loss;
+        tally.losses += 1;
+    }
+    Ok(())
+}
+
+/// The greedy evaluation after `episode`, when the evaluator is due (every
+/// `evaluation_frequency` episodes): its record, kept as the state's last evaluation.
+fn evaluate_if_due<E: GoalEnv + Clone>(
+    config: &TrainConfig,
+    s: &mut TrainState<E>,
+    eval_env: &mut E,
+    episode: u64,
+) -> Option<EvaluationRecord> {
+    let ev = config
+        .evaluator
+        .as_ref()
+        .filter(|ev| episode.is_multiple_of(ev.evaluation_frequency))?;
+    let mut greedy = Greedy::new(&s.dqn.online, config.agent.mask_invalid_actions);
+    let summary = evaluate(
+        eval_env,
+        &mut greedy,
+        &ev.seeds(),
+        config.training.max_steps_per_episode,
+    );
+    let statistic = summary.statistic(ev.evaluation_statistic_type);
+    let rec = evaluation_record(episode, s.total_steps, &summary, statistic);
+    s.last_evaluation = Some(rec.clone());
+    Some(rec)
+}
+
+/// Why training stops after `episode`, if it does: the stop criterion met, the last episode
+/// done, or a stop requested.
+fn stop_reason(
+    opts: &crate::config::TrainingOptions,
+    record: &EpisodeRecord,
+    evaluated: Option<&EvaluationRecord>,
+    episode: u64,
+    stop_flag: &StopFlag,
+) -> Option<StopReason> {
+    match criterion_value(opts.stop_training_criteria, record, evaluated) {
+        Some(value) if value >= opts.stop_training_value => Some(StopReason::Criterion {
+            criterion: opts.stop_training_criteria,
+            value,
+        }),
+        _ if episode == opts.max_episodes => Some(StopReason::MaxEpisodes),
+        _ if stop_flag.is_requested() => Some(StopReason::Interrupted),
+        _ => None,
+    }
+}
+
+impl<E: GoalEnv + Clone> TrainState<E> {
+    /// Keeps the online critic as the last finite one after `episode`, or says where it stopped
+    /// being finite.
+    fn keep_finite(&mut self, episode: u64) -> Result<(), StopReason> {
+        let params = &self.dqn.online.params;
+        if let Some(i) = params.iter().position(|p| !p.is_finite()) {
+            return Err(StopReason::Diverged {
+                episode,
+                step: 0,
+                detail: format!("weight {i} is {}", params[i]),
+            });
+        }
+        self.last_finite.params.copy_from_slice(params);
+        Ok(())
+    }
+
+    /// The `episodes.csv` row of `episode`, its return and steps first entered into the
+    /// averaging window.
+    fn episode_record(
+        &mut self,
+        episode: u64,
+        tally: &EpisodeTally,
+        window_length: usize,
+        wall: Duration,
+    ) -> EpisodeRecord {
+        if self.window.len() == window_length {
+            self.window.pop_front();
+        }
+        self.window.push_back((tally.reward, tally.steps));
+        let w = self.window.len() as f64;
+        EpisodeRecord {
+            episode,
+            reward: tally.reward,
+            steps: tally.steps,
+            success: tally.success,
+            total_steps: self.total_steps,
+            q0: tally.q0.unwrap_or(f32::NAN),
+            epsilon: self.epsilon,
+            average_reward: self.window.iter().map(|e| e.0).sum::<f64>() / w,
+            average_steps: self.window.iter().map(|e| e.1 as f64).sum::<f64>() / w,
+            mean_loss: if tally.losses > 0 {
+                tally.loss_sum / tally.losses as f32
+            } else {
+                f32::NAN
+            },
+            wall_seconds: wall.as_secs_f64(),
+        }
+    }
 }
 
 fn evaluation_record(
