@@ -19,8 +19,17 @@ use crate::train::Event;
 /// Per seed, the (success rate, mean steps) at each checkpoint.
 type Curves = Vec<Vec<(f64, f64)>>;
 
-/// One run's final figures: held-out success, mean steps of successes, wall seconds, env steps.
-type Final = (f64, f64, f64, f64);
+/// One run's final figures.
+struct Final {
+    /// Held-out success rate.
+    success_rate: f64,
+    /// Mean steps of the successful held-out episodes.
+    mean_steps_success: f64,
+    /// Wall time of training.
+    wall_seconds: f64,
+    /// Environment steps of training.
+    env_steps: f64,
+}
 
 /// Mean, min and max of `xs` as "m (min–max)".
 fn spread(xs: &[f64], scale: f64, digits: usize) -> String {
@@ -58,11 +67,11 @@ pub fn lesson_claim(spec: &LessonClaimSpec, command: &str) -> Result<ExperimentR
     let LessonClaimSpec {
         seeds,
         checkpoint,
-        episodes,
         settings,
         out,
+        ..
     } = spec;
-    let (seeds, checkpoint, episodes) = (*seeds, *checkpoint, *episodes);
+    let (seeds, checkpoint) = (*seeds, *checkpoint);
     // (label, preset, hindsight on, reward)
     let base = match settings.as_str() {
         "lesson" => ["lesson-2obj-dqn", "lesson-2obj-her"],
@@ -78,58 +87,102 @@ pub fn lesson_claim(spec: &LessonClaimSpec, command: &str) -> Result<ExperimentR
     let held_out = holdout_seeds(None, 1000);
     let mut curve_rows = Vec::new();
     let mut final_rows = Vec::new();
-    let mut max_points = 0;
     for (label, preset, hindsight, reward) in variants {
         // Per seed: (success, mean steps) at each checkpoint; final figures.
         let (mut curves, mut finals) = (Vec::new(), Vec::new());
         for seed in 0..seeds {
-            let mut config = TrainConfig::preset(preset)?;
-            config.agent.hindsight = hindsight.then(HindsightConfig::default);
-            let tag = if hindsight { "her" } else { "dqn" };
-            config.env.reward = reward;
-            config.seed = seed;
-            config.name = format!("{preset}-{tag}-{reward}");
-            if let Some(e) = episodes {
-                config.training.max_episodes = e;
-            }
-            let root = out.join(&config.name).join(format!("seed-{seed}"));
-            let max_steps = config.training.max_steps_per_episode;
-            let mut curve = Curve {
-                every: checkpoint,
-                next: checkpoint,
-                env: PickPlace::new(config.task()?, reward, config.env.encoding),
-                mask: config.agent.mask_invalid_actions,
-                held_out: &held_out,
-                max_steps,
-                points: Vec::new(),
+            let variant = LessonVariant {
+                preset,
+                hindsight,
+                reward,
+                seed,
             };
-            let options = RunOptions::new(&root);
-            let report = session::run(&config, &options, &mut [&mut curve])?;
-            let mut points = curve.points;
-            let h = &report
-                .summary
-                .holdout
-                .as_ref()
-                .expect("held-out evaluation requested")
-                .summary;
-            // A run that stopped early keeps its last agent: carry its figures forward.
-            let last = (h.success_rate, h.mean_steps);
-            let total = (config.training.max_episodes * max_steps as u64) / checkpoint;
-            while (points.len() as u64) < total {
-                points.push(last);
-            }
-            max_points = max_points.max(points.len());
+            let (points, last) = lesson_run(&variant, spec, &held_out)?;
             curves.push(points);
-            finals.push((
-                h.success_rate,
-                h.mean_steps_success,
-                report.outcome.wall.as_secs_f64(),
-                report.outcome.total_steps as f64,
-            ));
+            finals.push(last);
         }
         curve_rows.push((label, curves));
         final_rows.push((label, finals));
     }
+    Ok(ExperimentReport {
+        out: out.clone(),
+        markdown: lesson_markdown(&curve_rows, &final_rows, seeds, checkpoint, command),
+        json: json_text(&lesson_json(&curve_rows, &final_rows, checkpoint))?,
+    })
+}
+
+/// One run of the lesson claim: a preset with or without hindsight, under a reward, from a
+/// seed.
+struct LessonVariant {
+    preset: &'static str,
+    hindsight: bool,
+    reward: RewardKind,
+    seed: u64,
+}
+
+/// Trains `v` into `spec.out/<name>/seed-<s>/`, with the held-out curve every
+/// `spec.checkpoint` env steps (a run that stopped early carries its last figures forward);
+/// its points and final figures.
+fn lesson_run(
+    v: &LessonVariant,
+    spec: &LessonClaimSpec,
+    held_out: &[u64],
+) -> Result<(Vec<(f64, f64)>, Final)> {
+    let mut config = TrainConfig::preset(v.preset)?;
+    config.agent.hindsight = v.hindsight.then(HindsightConfig::default);
+    let tag = if v.hindsight { "her" } else { "dqn" };
+    config.env.reward = v.reward;
+    config.seed = v.seed;
+    config.name = format!("{}-{tag}-{}", v.preset, v.reward);
+    if let Some(e) = spec.episodes {
+        config.training.max_episodes = e;
+    }
+    let root = spec.out.join(&config.name).join(format!("seed-{}", v.seed));
+    let max_steps = config.training.max_steps_per_episode;
+    let mut curve = Curve {
+        every: spec.checkpoint,
+        next: spec.checkpoint,
+        env: PickPlace::new(config.task()?, v.reward, config.env.encoding),
+        mask: config.agent.mask_invalid_actions,
+        held_out,
+        max_steps,
+        points: Vec::new(),
+    };
+    let report = session::run(&config, &RunOptions::new(&root), &mut [&mut curve])?;
+    let mut points = curve.points;
+    let h = &report
+        .summary
+        .holdout
+        .as_ref()
+        .expect("held-out evaluation requested")
+        .summary;
+    let total = (config.training.max_episodes * max_steps as u64) / spec.checkpoint;
+    while (points.len() as u64) < total {
+        points.push((h.success_rate, h.mean_steps));
+    }
+    let last = Final {
+        success_rate: h.success_rate,
+        mean_steps_success: h.mean_steps_success,
+        wall_seconds: report.outcome.wall.as_secs_f64(),
+        env_steps: report.outcome.total_steps as f64,
+    };
+    Ok((points, last))
+}
+
+/// `results.md` of the lesson claim: the success and mean-steps curves, then the figures
+/// after training.
+fn lesson_markdown(
+    curve_rows: &[(&str, Curves)],
+    final_rows: &[(&str, Vec<Final>)],
+    seeds: u64,
+    checkpoint: u64,
+    command: &str,
+) -> String {
+    let max_points = curve_rows
+        .iter()
+        .flat_map(|(_, curves)| curves.iter().map(Vec::len))
+        .max()
+        .unwrap_or(0);
     let mut t = String::new();
     let _ = writeln!(
         t,
@@ -137,7 +190,7 @@ pub fn lesson_claim(spec: &LessonClaimSpec, command: &str) -> Result<ExperimentR
     );
     curve_table(
         &mut t,
-        &curve_rows,
+        curve_rows,
         max_points,
         checkpoint,
         |p| 100.0 * p.0,
@@ -145,12 +198,12 @@ pub fn lesson_claim(spec: &LessonClaimSpec, command: &str) -> Result<ExperimentR
         " %",
     );
     let _ = writeln!(t, "\nMean steps on the same starts (failures count 45):\n");
-    curve_table(&mut t, &curve_rows, max_points, checkpoint, |p| p.1, 1, "");
+    curve_table(&mut t, curve_rows, max_points, checkpoint, |p| p.1, 1, "");
     let _ = writeln!(
         t,
         "\nAfter training (optimal mean steps: 8.16):\n\n| variant | held-out success | mean steps (successful) | env steps | wall time (s) |\n|---|---|---|---|---|"
     );
-    for (label, finals) in &final_rows {
+    for (label, finals) in final_rows {
         let col = |f: &dyn Fn(&Final) -> f64| {
             finals
                 .iter()
@@ -161,17 +214,13 @@ pub fn lesson_claim(spec: &LessonClaimSpec, command: &str) -> Result<ExperimentR
         let _ = writeln!(
             t,
             "| {label} | {} % | {} | {} | {} |",
-            spread(&col(&|f| f.0), 100.0, 1),
-            spread(&col(&|f| f.1), 1.0, 2),
-            spread(&col(&|f| f.3), 1.0, 0),
-            spread(&col(&|f| f.2), 1.0, 1)
+            spread(&col(&|f| f.success_rate), 100.0, 1),
+            spread(&col(&|f| f.mean_steps_success), 1.0, 2),
+            spread(&col(&|f| f.env_steps), 1.0, 0),
+            spread(&col(&|f| f.wall_seconds), 1.0, 1)
         );
     }
-    Ok(ExperimentReport {
-        out: out.clone(),
-        markdown: t,
-        json: json_text(&lesson_json(&curve_rows, &final_rows, checkpoint))?,
-    })
+    t
 }
 
 /// Greedy success and mean steps on held-out starts every `every` environment steps: the
@@ -309,8 +358,8 @@ fn lesson_json(
                 "variant": label,
                 "curves": curves,
                 "final": finals.iter().map(|f| serde_json::json!({
-                    "success_rate": f.0, "mean_steps_success": f.1, "wall_seconds": f.2,
-                    "env_steps": f.3,
+                    "success_rate": f.success_rate, "mean_steps_success": f.mean_steps_success,
+                    "wall_seconds": f.wall_seconds, "env_steps": f.env_steps,
                 })).collect::<Vec<_>>(),
             })
         })

@@ -20,7 +20,7 @@ use super::{ExperimentReport, Log, json_text};
 use crate::config::TrainConfig;
 use crate::env::{Noise, PickPlace, State, Task};
 use crate::eval::{EpisodeResult, EvalSummary, Timed, holdout_seeds, run_episode};
-use crate::optimum::{all_starts, exact_figures};
+use crate::optimum::{Start, all_starts, exact_figures};
 use crate::policy::{Greedy, Policy};
 use crate::run::Agent;
 use crate::stats::{self, Estimate};
@@ -358,82 +358,24 @@ fn run_task(spec: &RobustnessSpec, n: usize, m: usize, log: Log<'_>) -> Result<T
         trained.push(agents(&base, s, &root, spec.seeds, &mut walls, log)?);
     }
     let every_start = all_starts(task, 10_000).expect("(1,3) and (2,6) starts are few");
-    let start_states: Vec<State> = every_start.iter().map(|s| s.state).collect();
     let mut cells = Vec::new();
     for (setting, agents) in grid.iter().zip(&trained) {
         let clock = Instant::now();
-        let mut env = PickPlace::with_noise(
+        let cell = CellInputs {
             task,
-            base.env.reward,
-            base.env.encoding,
-            setting.model.clone(),
-        )?;
-        let mut rows = vec![seed_row(
-            if setting.slug == "none" {
-                "agent"
-            } else {
-                AGENT
-            },
-            &evaluate_agents(&mut env, agents, &held_out, max_steps),
-        )];
-        if setting.slug != "none" {
-            rows.push(seed_row(
-                CLEAN_AGENT,
-                &evaluate_agents(&mut env, &trained[0], &held_out, max_steps),
-            ));
-        }
-        let (r, t) = sample(
-            &mut env,
-            OpenLoop::new(task, base.env.reward),
-            &held_out,
-            max_steps,
-        );
-        rows.push(episode_row(OPEN_LOOP, &r, t.us_per_decision(), 0.0));
-        let (r, t) = sample(
-            &mut env,
-            Replan::new(task, base.env.reward),
-            &held_out,
-            max_steps,
-        );
-        let replans = t.inner.stats.replans as f64 / r.len() as f64;
-        rows.push(episode_row(REPLAN, &r, t.us_per_decision(), replans));
-        let solver = StochasticSolver::new(task, setting.model.clone(), base.env.reward)?;
-        let tables = solver.tables(&start_states, max_steps, None)?;
-        let exact = exact_figures(task, &tables, &every_start).expect("every start has its table");
-        let mut optimal = OptimalPolicy::new(solver, max_steps)?;
-        optimal.adopt(tables);
-        let (r, t) = sample(&mut env, optimal, &held_out, max_steps);
-        let us = t.us_per_decision();
-        let replans = t.inner.fallback_stats().replans as f64 / r.len() as f64;
-        if setting.model.has_sensor() {
-            rows.push(episode_row(OPTIMAL_OBSERVED, &r, us, replans));
-        }
-        rows.push(Row {
-            policy: if exact.upper_bound {
-                UPPER_BOUND
-            } else {
-                OPTIMAL
-            },
-            success: Estimate::exact(exact.success_rate),
-            mean_steps: Estimate::exact(exact.mean_steps),
-            mean_return: Estimate::exact(exact.mean_return),
-            us_per_decision: Estimate::plain(if exact.upper_bound { f64::NAN } else { us }),
-            replans_per_episode: Estimate::plain(if exact.upper_bound {
-                f64::NAN
-            } else {
-                replans
-            }),
-            basis: format!("exact over all {} starts", every_start.len()),
-        });
+            base: &base,
+            setting,
+            agents,
+            clean_agents: &trained[0],
+            held_out: &held_out,
+            every_start: &every_start,
+        };
+        cells.push(evaluate_setting(&cell)?);
         log(&format!(
             "({n},{m}) {}: evaluated in {:.1} s",
             setting.label,
             clock.elapsed().as_secs_f64()
         ));
-        cells.push(Cell {
-            setting: setting.clone(),
-            rows,
-        });
     }
     let result = TaskResult {
         objects: n,
@@ -448,6 +390,89 @@ fn run_task(spec: &RobustnessSpec, n: usize, m: usize, log: Log<'_>) -> Result<T
     #[cfg(feature = "report")]
     figure(&spec.out, &result, log)?;
     Ok(result)
+}
+
+/// What one cell of the grid is evaluated on.
+struct CellInputs<'a> {
+    task: Task,
+    /// The preset whose reward, encoding and step limit the policies run with.
+    base: &'a TrainConfig,
+    setting: &'a Setting,
+    /// The agents trained on the setting's noise.
+    agents: &'a [Agent],
+    /// The agents trained without noise.
+    clean_agents: &'a [Agent],
+    held_out: &'a [u64],
+    every_start: &'a [Start],
+}
+
+/// One setting's rows: the agents (trained on its noise, and without), open-loop, replan, the
+/// optimal policy (acting on observations under sensor noise) and its exact figures.
+fn evaluate_setting(c: &CellInputs<'_>) -> Result<Cell> {
+    let (task, base, setting, held_out) = (c.task, c.base, c.setting, c.held_out);
+    let max_steps = base.training.max_steps_per_episode;
+    let mut env = PickPlace::with_noise(
+        task,
+        base.env.reward,
+        base.env.encoding,
+        setting.model.clone(),
+    )?;
+    let noise_free = setting.slug == "none";
+    let mut rows = vec![seed_row(
+        if noise_free { "agent" } else { AGENT },
+        &evaluate_agents(&mut env, c.agents, held_out, max_steps),
+    )];
+    if !noise_free {
+        rows.push(seed_row(
+            CLEAN_AGENT,
+            &evaluate_agents(&mut env, c.clean_agents, held_out, max_steps),
+        ));
+    }
+    let (r, t) = sample(
+        &mut env,
+        OpenLoop::new(task, base.env.reward),
+        held_out,
+        max_steps,
+    );
+    rows.push(episode_row(OPEN_LOOP, &r, t.us_per_decision(), 0.0));
+    let (r, t) = sample(
+        &mut env,
+        Replan::new(task, base.env.reward),
+        held_out,
+        max_steps,
+    );
+    let replans = t.inner.stats.replans as f64 / r.len() as f64;
+    rows.push(episode_row(REPLAN, &r, t.us_per_decision(), replans));
+    let solver = StochasticSolver::new(task, setting.model.clone(), base.env.reward)?;
+    let start_states: Vec<State> = c.every_start.iter().map(|s| s.state).collect();
+    let tables = solver.tables(&start_states, max_steps, None)?;
+    let exact = exact_figures(task, &tables, c.every_start).expect("every start has its table");
+    let mut optimal = OptimalPolicy::new(solver, max_steps)?;
+    optimal.adopt(tables);
+    let (r, t) = sample(&mut env, optimal, held_out, max_steps);
+    let us = t.us_per_decision();
+    let replans = t.inner.fallback_stats().replans as f64 / r.len() as f64;
+    if setting.model.has_sensor() {
+        rows.push(episode_row(OPTIMAL_OBSERVED, &r, us, replans));
+    }
+    let sampled = |v: f64| Estimate::plain(if exact.upper_bound { f64::NAN } else { v });
+    rows.push(Row {
+        policy: if exact.upper_bound {
+            UPPER_BOUND
+        } else {
+            OPTIMAL
+        },
+        success: Estimate::exact(exact.success_rate),
+        mean_steps: Estimate::exact(exact.mean_steps),
+        mean_return: Estimate::exact(exact.mean_return),
+        us_per_decision: sampled(us),
+        replans_per_episode: sampled(replans),
+        basis: format!("exact over all {} starts", c.every_start.len()),
+    });
+    Ok(Cell {
+        setting: setting.clone(),
+        rows,
+    })
 }
 
 /// The policies drawn in the figure, in legend order (the upper bound stands in for the

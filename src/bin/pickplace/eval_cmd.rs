@@ -10,7 +10,9 @@ use clap::Args;
 
 use crate::common::{TaskArgs, choice};
 use pickplace_rl::env::{Noise, RewardKind};
+use pickplace_rl::eval::EvalSummary;
 use pickplace_rl::experiment::evaluation::{EvalBody, EvalReport, EvalSpec, Who, evaluate};
+use pickplace_rl::optimum::{ExactFigures, NoisyOptimumSummary, OptimumSummary};
 use pickplace_rl::plan::Objective;
 use pickplace_rl::stochastic::PolicyKind;
 
@@ -136,44 +138,8 @@ fn print(out: &mut impl std::io::Write, report: &EvalReport) -> Result<()> {
     }
     match &report.body {
         EvalBody::NoiseFree {
-            summary: s,
-            optimum: opt,
-            ..
-        } => {
-            writeln!(out, "success rate:        {:.2} %", 100.0 * s.success_rate)?;
-            writeln!(
-                out,
-                "mean return:         {:.3} (optimal {:.3}; median {:.3}, min {:.3}, max {:.3})",
-                s.mean_return, opt.optimal_mean_return, s.median_return, s.min_return, s.max_return
-            )?;
-            writeln!(
-                out,
-                "mean steps:          {:.3} (successful: {:.3}; optimal {:.3})",
-                s.mean_steps, s.mean_steps_success, opt.optimal_mean_steps
-            )?;
-            writeln!(
-                out,
-                "optimality gap:      {:.4} (mean steps, failures at {max_steps}, ÷ optimal mean steps)",
-                opt.optimality_gap
-            )?;
-            writeln!(
-                out,
-                "solved optimally:    {:.2} %",
-                100.0 * opt.optimal_share
-            )?;
-            writeln!(
-                out,
-                "invalid-action rate: {:.2} %",
-                100.0 * s.invalid_action_rate
-            )?;
-            if let (Some(q0), Some(v)) = (opt.q0_mean, opt.v_star_mean) {
-                writeln!(
-                    out,
-                    "Episode Q0:          mean {q0:.3} vs true V*(s0) {v:.3} (mean |Q0 − V*| {:.3})",
-                    opt.q0_mean_abs_error.unwrap_or(f64::NAN)
-                )?;
-            }
-        }
+            summary, optimum, ..
+        } => print_noise_free(out, summary, optimum, max_steps),
         EvalBody::Noisy {
             noise,
             summary: s,
@@ -203,37 +169,12 @@ fn print(out: &mut impl std::io::Write, report: &EvalReport) -> Result<()> {
             if let Some(r) = replans_per_episode {
                 writeln!(out, "replans:             {r:.3} per episode")?;
             }
-            if let Some(o) = optimum
-                && let (Some(q0), Some(v)) = (o.q0_mean, o.v_star_mean)
-            {
-                writeln!(
-                    out,
-                    "Episode Q0:          mean {q0:.3} vs true V*(s0) {v:.3} (mean |Q0 − V*| {:.3})",
-                    o.q0_mean_abs_error.unwrap_or(f64::NAN)
-                )?;
+            if let Some(o) = optimum {
+                print_q0(out, o.q0_mean, o.v_star_mean, o.q0_mean_abs_error)?;
             }
+            Ok(())
         }
-        EvalBody::Exact { noise, exact } => {
-            writeln!(out, "noise:               {noise}")?;
-            let label = if exact.upper_bound {
-                "exact for the fully observed task: an upper bound on the policy acting on noisy \
-                 observations (sample it with --episodes)"
-            } else {
-                "exact: every start's probabilities, no sampling"
-            };
-            writeln!(out, "figures:             {label}")?;
-            writeln!(
-                out,
-                "success probability: {} %",
-                percent2(exact.success_rate)
-            )?;
-            writeln!(out, "expected return:     {:.4}", exact.mean_return)?;
-            writeln!(
-                out,
-                "expected steps:      {:.4} (failures at {max_steps})",
-                exact.mean_steps
-            )?;
-        }
+        EvalBody::Exact { noise, exact } => print_exact(out, noise, exact, max_steps),
         EvalBody::BitFlip {
             summary: s,
             optimal_mean_steps,
@@ -250,8 +191,90 @@ fn print(out: &mut impl std::io::Write, report: &EvalReport) -> Result<()> {
                 out,
                 "optimality gap:      {optimality_gap:.4} (mean steps, failures at the limit ÷ optimal mean steps)"
             )?;
+            Ok(())
         }
     }
+}
+
+/// Without noise: beside the planner's optimum.
+fn print_noise_free(
+    out: &mut impl std::io::Write,
+    s: &EvalSummary,
+    opt: &OptimumSummary,
+    max_steps: u32,
+) -> Result<()> {
+    writeln!(out, "success rate:        {:.2} %", 100.0 * s.success_rate)?;
+    writeln!(
+        out,
+        "mean return:         {:.3} (optimal {:.3}; median {:.3}, min {:.3}, max {:.3})",
+        s.mean_return, opt.optimal_mean_return, s.median_return, s.min_return, s.max_return
+    )?;
+    writeln!(
+        out,
+        "mean steps:          {:.3} (successful: {:.3}; optimal {:.3})",
+        s.mean_steps, s.mean_steps_success, opt.optimal_mean_steps
+    )?;
+    writeln!(
+        out,
+        "optimality gap:      {:.4} (mean steps, failures at {max_steps}, ÷ optimal mean steps)",
+        opt.optimality_gap
+    )?;
+    writeln!(
+        out,
+        "solved optimally:    {:.2} %",
+        100.0 * opt.optimal_share
+    )?;
+    writeln!(
+        out,
+        "invalid-action rate: {:.2} %",
+        100.0 * s.invalid_action_rate
+    )?;
+    print_q0(out, opt.q0_mean, opt.v_star_mean, opt.q0_mean_abs_error)
+}
+
+/// Episode Q0 against V*, when both are known (agents).
+fn print_q0(
+    out: &mut impl std::io::Write,
+    q0: Option<f64>,
+    v_star: Option<f64>,
+    error: Option<f64>,
+) -> Result<()> {
+    if let (Some(q0), Some(v)) = (q0, v_star) {
+        writeln!(
+            out,
+            "Episode Q0:          mean {q0:.3} vs true V*(s0) {v:.3} (mean |Q0 − V*| {:.3})",
+            error.unwrap_or(f64::NAN)
+        )?;
+    }
+    Ok(())
+}
+
+/// The optimal policy's exact figures.
+fn print_exact(
+    out: &mut impl std::io::Write,
+    noise: &Noise,
+    exact: &ExactFigures,
+    max_steps: u32,
+) -> Result<()> {
+    writeln!(out, "noise:               {noise}")?;
+    let label = if exact.upper_bound {
+        "exact for the fully observed task: an upper bound on the policy acting on noisy \
+         observations (sample it with --episodes)"
+    } else {
+        "exact: every start's probabilities, no sampling"
+    };
+    writeln!(out, "figures:             {label}")?;
+    writeln!(
+        out,
+        "success probability: {} %",
+        percent2(exact.success_rate)
+    )?;
+    writeln!(out, "expected return:     {:.4}", exact.mean_return)?;
+    writeln!(
+        out,
+        "expected steps:      {:.4} (failures at {max_steps})",
+        exact.mean_steps
+    )?;
     Ok(())
 }
 
@@ -259,8 +282,8 @@ fn print(out: &mut impl std::io::Write, report: &EvalReport) -> Result<()> {
 fn print_noisy(
     out: &mut impl std::io::Write,
     noise: &Noise,
-    s: &pickplace_rl::eval::EvalSummary,
-    optimum: Option<&pickplace_rl::optimum::NoisyOptimumSummary>,
+    s: &EvalSummary,
+    optimum: Option<&NoisyOptimumSummary>,
     no_reference: Option<&str>,
     max_steps: u32,
 ) -> Result<()> {
