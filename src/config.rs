@@ -502,7 +502,7 @@ impl EnvConfig {
 }
 
 /// An environment of any kind a config can name ([`EnvConfig::build`]): what runs, trains and
-/// evaluates on "the config's environment" matches on this once, through [`with_env!`].
+/// evaluates on "the config's environment" matches on this once, through [`with_env!`](crate::with_env).
 #[derive(Clone, Debug)]
 pub enum TaskEnv {
     /// The lesson's task.
