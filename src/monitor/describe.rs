@@ -1,6 +1,7 @@
 //! monitor › describe: what the page says about a run besides its records — the stop rule in
-//! words, the optimum to read the curves against (V*, a shortest plan's steps, a best plan's
-//! return, from the planner), and the lesson's figure of one greedy episode of an agent.
+//! words, the optimum to read the curves against (V* and a shortest plan's steps, the lines
+//! the training-progress plot draws, and a best plan's return), and the lesson's figure of one
+//! greedy episode of an agent.
 
 use crate::config::{Criterion, EnvKind, TrainConfig};
 use crate::env::{Env, PickPlace};
@@ -11,11 +12,9 @@ use crate::policy::Greedy;
 
 use super::board::{EpisodeFrames, Reference};
 
-/// Most starts the reference lines average over.
+/// Held-out starts the figure uses without an evaluator.
 const REFERENCE_STARTS: usize = 20;
-/// Most states one value iteration may visit for the V* line (larger tasks get no line).
-const REFERENCE_MAX_STATES: usize = 50_000;
-/// Most states one A* search may hold for the plan lines (about 8 MB; larger tasks get none).
+/// Most states one A* search may hold for the return line (about 8 MB; larger tasks get none).
 const REFERENCE_MAX_PLAN_STATES: usize = 200_000;
 
 /// The stop rule in words, e.g. "stop when the evaluation statistic (mean) >= 1.9, checked
@@ -80,49 +79,51 @@ fn mean(values: &[f64]) -> Option<f64> {
     (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
 }
 
-/// The optimum over the evaluator's starts (PickPlace only): mean V*(s₀) at the run's discount
-/// (what Episode Q0 estimates), and the mean steps and return of optimal plans. A line the
-/// planner cannot compute within its bounds is left out.
+/// The optimum the page draws its dashed lines at (PickPlace only): the lines of the
+/// training-progress plot — mean V*(s₀) over the training starts at the run's discount (what
+/// Episode Q0 estimates) and the mean steps of shortest plans over the evaluator's starts
+/// (`optimum::reference`, the same numbers) — and the mean return of best-return plans over
+/// the evaluator's starts (the evaluator's mean reward at best), which only the page shows.
 pub fn reference(config: &TrainConfig) -> Option<Reference> {
     if config.env.kind != EnvKind::PickPlace {
         return None;
     }
+    let lines = crate::optimum::reference::reference(config);
+    let mut starts = Vec::new();
+    if let Some(line) = &lines.v_star {
+        starts.push(line.label.clone());
+    }
+    if let Some(line) = &lines.mean_steps {
+        starts.push(line.label.clone());
+    }
+    Some(Reference {
+        v_star_mean: lines.v_star.map(|l| l.value),
+        optimal_mean_steps: lines.mean_steps.map(|l| l.value),
+        optimal_mean_return: optimal_mean_return(config),
+        starts: starts.join("; "),
+    })
+}
+
+/// The mean return of best-return plans over the evaluator's starts; `None` without an
+/// evaluator, or when a search outgrows [`REFERENCE_MAX_PLAN_STATES`].
+fn optimal_mean_return(config: &TrainConfig) -> Option<f64> {
     let task = config.task().ok()?;
+    let seeds = config.evaluator.as_ref()?.seeds();
     let mut env = PickPlace::new(task, config.env.reward, config.env.encoding);
-    let (seeds, starts) = reference_seeds(config);
     let planner = Planner {
         max_states: REFERENCE_MAX_PLAN_STATES,
         ..Planner::new(task, config.env.reward)
     };
-    let value_planner = Planner {
-        max_states: REFERENCE_MAX_STATES,
-        ..planner.clone()
-    };
-    let (mut v, mut steps, mut returns) = (Vec::new(), Vec::new(), Vec::new());
-    let gamma = config.agent.discount_factor;
-    for &seed in &seeds {
-        let start = env.reset(Some(seed));
-        v.push(value_planner.optimal_value(&start, gamma).ok());
-        steps.push(
-            planner
-                .plan(&start, Objective::Steps)
-                .ok()
-                .map(|p| p.steps() as f64),
-        );
-        returns.push(
-            planner
-                .plan(&start, Objective::Return)
-                .ok()
-                .map(|p| p.total_return()),
-        );
-    }
-    let all = |xs: Vec<Option<f64>>| xs.into_iter().collect::<Option<Vec<f64>>>();
-    Some(Reference {
-        v_star_mean: all(v).and_then(|x| mean(&x)),
-        optimal_mean_steps: all(steps).and_then(|x| mean(&x)),
-        optimal_mean_return: all(returns).and_then(|x| mean(&x)),
-        starts,
-    })
+    let returns = seeds
+        .iter()
+        .map(|&seed| {
+            let plan = planner
+                .plan(&env.reset(Some(seed)), Objective::Return)
+                .ok()?;
+            Some(plan.total_return())
+        })
+        .collect::<Option<Vec<f64>>>()?;
+    mean(&returns)
 }
 
 /// One greedy episode of `net` from the evaluator's first start (PickPlace only), as frames
@@ -196,7 +197,12 @@ mod tests {
         assert_eq!(r.optimal_mean_steps, Some(4.0));
         assert!((r.optimal_mean_return.unwrap() - -1.0).abs() < 1e-12);
         assert!((r.v_star_mean.unwrap() - -1.039452).abs() < 1e-9, "{r:?}");
-        assert_eq!(r.starts, "the evaluator's 10 starts");
+        assert!(
+            r.starts.contains("mean over all 12 starts, exact")
+                && r.starts.contains("mean over the evaluator's 10 starts"),
+            "{}",
+            r.starts
+        );
 
         let mut bits = c.clone();
         bits.env.kind = EnvKind::BitFlip;

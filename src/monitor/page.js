@@ -215,7 +215,7 @@
       q(".max-episodes").textContent = meta.max_episodes ? " / " + meta.max_episodes : "";
       q(".stop-rule").textContent = meta.stop_rule ? "Stop rule: " + meta.stop_rule : "";
       const ref = meta.reference;
-      if (ref) q(".stop-rule").textContent += "  ·  dashed lines: the optimum over " + ref.starts + " (from the exact planner)";
+      if (ref && ref.starts) q(".stop-rule").textContent += "  ·  dashed lines, the exact planner's optimum: " + ref.starts;
       if (st === "finished" && !this.frames) {
         q(".env-caption").textContent = "No environment figure: the run has no PickPlace agent to replay";
       }

@@ -11,7 +11,6 @@ pub mod curves;
 pub mod frame;
 pub mod gif;
 pub mod plot;
-pub mod reference;
 
 use std::path::Path;
 use std::sync::OnceLock;

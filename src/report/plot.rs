@@ -4,7 +4,7 @@
 //! differs only in `seed` are one group, drawn as its mean with a shaded min–max band over the
 //! runs present at each point, each run to its own end. For PickPlace runs the planner's
 //! optimum is drawn dashed: the optimal mean steps of the evaluator's starts and V* under the
-//! Q0 panel ([`super::reference`]).
+//! Q0 panel ([`crate::optimum::reference`]).
 
 use std::collections::{BTreeSet, HashMap};
 use std::fs;
@@ -16,11 +16,11 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::HPos;
 
 use super::canvas::Canvas;
-use super::reference::{Optimum, Reference, optimum};
 use super::{
     FAMILY, Format, ReportError, RgbImage, draw_error, fonts, series_colour as colour, text_style,
 };
 use crate::config::TrainConfig;
+use crate::optimum::reference::{self, OptimumReference};
 use crate::records::{read_episodes, read_evaluations};
 use crate::run::write_atomic;
 use crate::train::{EpisodeRecord, EvaluationRecord};
@@ -183,7 +183,7 @@ struct Group {
     success_rate: Band,
     mean_steps: Band,
     /// The planner's reference lines for the group's config.
-    optimum: Optimum,
+    optimum: OptimumReference,
 }
 
 impl Group {
@@ -223,7 +223,7 @@ impl Group {
             optimum: runs
                 .first()
                 .and_then(|r| r.config.as_ref())
-                .map(optimum)
+                .map(reference::reference)
                 .unwrap_or_default(),
         }
     }
@@ -418,9 +418,9 @@ struct ReferenceLine {
 /// per group in its colour, labelled with the group.
 fn reference_lines(
     groups: &[Group],
-    pick: fn(&Optimum) -> Option<&Reference>,
+    pick: fn(&OptimumReference) -> Option<&reference::ReferenceLine>,
 ) -> Vec<ReferenceLine> {
-    let found: Vec<(usize, &Reference)> = groups
+    let found: Vec<(usize, &reference::ReferenceLine)> = groups
         .iter()
         .enumerate()
         .filter_map(|(k, g)| pick(&g.optimum).map(|r| (k, r)))

@@ -13,6 +13,8 @@
 //! [`optimality_gap`] = mean steps ÷ the optimum's mean steps over the same starts — the
 //! shortest plans' without noise, the optimal policy's expected steps E[min(τ, T)] with.
 
+pub mod reference;
+
 use serde::Serialize;
 
 use crate::config::{Criterion, EnvKind, TrainConfig};

@@ -1,7 +1,9 @@
-//! report › reference: the progress plot's reference lines — what the exact planner says is best
-//! for a run's config: the optimal mean steps over the evaluator's starts (the floor of the
-//! "Evaluation mean steps" panel) and V*, the mean optimal discounted value of the training
-//! starts (the Episode Q0 a perfect critic would show). PickPlace runs only.
+//! optimum › reference: the reference lines of a run's pictures — what the exact planner says
+//! is best for a run's config: the optimal mean steps over the evaluator's starts (the floor of
+//! the "Evaluation mean steps" panel) and V*, the mean optimal discounted value of the training
+//! starts (the Episode Q0 a perfect critic would show). PickPlace runs only. The one
+//! computation the training-progress plot and the live monitor both draw, computed once per
+//! config and process.
 
 use std::sync::Mutex;
 
@@ -35,7 +37,7 @@ fn reachable_states(objects: usize, locations: usize) -> f64 {
 
 /// A horizontal reference line: its value and what it is, as the plot labels it.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Reference {
+pub struct ReferenceLine {
     /// Its height.
     pub value: f64,
     /// Its label, e.g. "optimum 8.172 (mean over the evaluator's 1000 starts)".
@@ -44,11 +46,11 @@ pub struct Reference {
 
 /// The reference lines of one run's config (`None` where unknown).
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct Optimum {
+pub struct OptimumReference {
     /// Optimal mean steps over the evaluator's starts.
-    pub mean_steps: Option<Reference>,
+    pub mean_steps: Option<ReferenceLine>,
     /// Mean V*(s0) over the training starts under the training discount.
-    pub v_star: Option<Reference>,
+    pub v_star: Option<ReferenceLine>,
 }
 
 /// A value shown in a label: four significant digits at most, without trailing zeros.
@@ -69,9 +71,9 @@ fn short(v: f64) -> String {
 /// The reference lines for `config`: none for bit-flip runs or tasks too large to plan.
 /// Remembered for the process's life, by what they depend on (task, reward, discount,
 /// evaluator starts): a training run redraws its plots every few evaluations.
-pub fn optimum(config: &TrainConfig) -> Optimum {
+pub fn reference(config: &TrainConfig) -> OptimumReference {
     type Key = (EnvKind, usize, usize, RewardKind, u64, Vec<u64>);
-    static KNOWN: Mutex<Vec<(Key, Optimum)>> = Mutex::new(Vec::new());
+    static KNOWN: Mutex<Vec<(Key, OptimumReference)>> = Mutex::new(Vec::new());
     let env = &config.env;
     let key: Key = (
         env.kind,
@@ -100,12 +102,12 @@ pub fn optimum(config: &TrainConfig) -> Optimum {
     o
 }
 
-fn compute(config: &TrainConfig) -> Optimum {
+fn compute(config: &TrainConfig) -> OptimumReference {
     if config.env.kind != EnvKind::PickPlace {
-        return Optimum::default();
+        return OptimumReference::default();
     }
     let Ok(task) = config.task() else {
-        return Optimum::default();
+        return OptimumReference::default();
     };
     let planner = Planner {
         max_states: MAX_STATES,
@@ -126,7 +128,7 @@ fn compute(config: &TrainConfig) -> Optimum {
             1 => "start".to_string(),
             n => format!("{n} starts"),
         };
-        (!seeds.is_empty()).then(|| Reference {
+        (!seeds.is_empty()).then(|| ReferenceLine {
             value,
             label: format!(
                 "optimum {} (mean over the evaluator's {starts})",
@@ -170,9 +172,9 @@ fn compute(config: &TrainConfig) -> Optimum {
                 short(value)
             )
         };
-        value.is_finite().then_some(Reference { value, label })
+        value.is_finite().then_some(ReferenceLine { value, label })
     })();
-    Optimum { mean_steps, v_star }
+    OptimumReference { mean_steps, v_star }
 }
 
 #[cfg(test)]
@@ -195,7 +197,7 @@ mod tests {
         config.agent.discount_factor = 0.5;
         let task = config.task().unwrap();
         let ev = config.evaluator.clone().unwrap();
-        let o = optimum(&config);
+        let o = reference(&config);
         let planner = Planner::new(task, config.env.reward);
         let mut env = PickPlace::new(task, config.env.reward, Encoding::Raw);
         // Every (1,3) start takes 4 steps: the arm never starts at the object and the target is
@@ -235,19 +237,19 @@ mod tests {
         let mut huge = TrainConfig::preset("fast-1obj").unwrap();
         (huge.env.objects, huge.env.locations) = (4, 12);
         huge.evaluator = None;
-        assert_eq!(optimum(&huge), Optimum::default());
+        assert_eq!(reference(&huge), OptimumReference::default());
     }
 
     #[test]
     fn bit_flip_runs_get_no_lines_and_big_tasks_a_sample() {
         let flip = TrainConfig::preset("bit-flip-her").unwrap();
-        assert_eq!(optimum(&flip), Optimum::default());
+        assert_eq!(reference(&flip), OptimumReference::default());
         let mut big = TrainConfig::preset("fast-1obj").unwrap();
         // (3,6): more than 3000 starts (6 · 5·4·3 arm and object places · targets).
         big.env.objects = 3;
         big.env.locations = 6;
         big.evaluator = None;
-        let o = optimum(&big);
+        let o = reference(&big);
         assert!(o.mean_steps.is_none());
         let v = o.v_star.unwrap();
         assert!(v.label.contains("500 sampled starts"), "{}", v.label);
