@@ -397,18 +397,39 @@ mod tests {
     ///
     /// Returns every output, for comparing versions bit for bit.
     fn check_loops(seed: u64, n: usize) -> Result<Vec<f32>, String> {
-        let mut rng = seed::stream(seed, seed::Stream::Init);
-        let mut draw = |len: usize, lo: f32, hi: f32| -> Vec<f32> {
+        let mut data = Draws {
+            rng: seed::stream(seed, seed::Stream::Init),
+        };
+        let mut seen = check_relu(&mut data, n)?;
+        seen.extend(check_relu_backward(&mut data, n)?);
+        seen.extend(check_axpy_layer(&mut data, n)?);
+        seen.extend(check_column_sums(&mut data, n)?);
+        let (g, p) = (data.draw(n, -1.0, 1.0), data.draw(n, -1.0, 1.0));
+        seen.push(check_regularized_sq_norm(&g, &p)?);
+        seen.extend(check_adam(&mut data, &g, &p)?);
+        Ok(seen)
+    }
+
+    /// The random inputs of [`check_loops`], drawn in turn from one generator.
+    struct Draws {
+        rng: seed::Rng,
+    }
+
+    impl Draws {
+        /// `len` values uniform in `lo..hi`, but an exact zero at every index ≡ 3 (mod 11).
+        fn draw(&mut self, len: usize, lo: f32, hi: f32) -> Vec<f32> {
             (0..len)
                 .map(|i| match i % 11 {
                     3 => 0.0, // exact zeros: ReLU's dead units, axpy's skipped rows
-                    _ => rng.random_range(lo..hi),
+                    _ => self.rng.random_range(lo..hi),
                 })
                 .collect()
-        };
-        let mut seen = Vec::new();
+        }
+    }
 
-        let mut x = draw(n, -2.0, 2.0);
+    /// `relu` on `n` values, exactly against max(x, 0). Returns its output.
+    fn check_relu(data: &mut Draws, n: usize) -> Result<Vec<f32>, String> {
+        let mut x = data.draw(n, -2.0, 2.0);
         let orig = x.clone();
         relu(&mut x);
         for (i, (&got, &o)) in x.iter().zip(&orig).enumerate() {
@@ -417,9 +438,13 @@ mod tests {
                 return Err(format!("relu[{i}] of {o}: {got}, expected {want}"));
             }
         }
-        seen.extend_from_slice(&x);
+        Ok(x)
+    }
 
-        let (mut d, a) = (draw(n, -1.0, 1.0), draw(n, -1.0, 1.0));
+    /// `relu_backward` on `n` values, exactly against the gradient where the activation is
+    /// positive and 0 elsewhere. Returns its output.
+    fn check_relu_backward(data: &mut Draws, n: usize) -> Result<Vec<f32>, String> {
+        let (mut d, a) = (data.draw(n, -1.0, 1.0), data.draw(n, -1.0, 1.0));
         let d0 = d.clone();
         relu_backward(&mut d, &a);
         for i in 0..n {
@@ -428,13 +453,16 @@ mod tests {
                 return Err(format!("relu_backward[{i}]: {}, expected {want}", d[i]));
             }
         }
-        seen.extend_from_slice(&d);
+        Ok(d)
+    }
 
+    /// `axpy_layer` (y += x · W over 5 rows of `n`) against the f64 sum. Returns y.
+    fn check_axpy_layer(data: &mut Draws, n: usize) -> Result<Vec<f32>, String> {
         let rows = 5;
         let (w, xin, mut y) = (
-            draw(rows * n, -1.0, 1.0),
-            draw(rows, -2.0, 2.0),
-            draw(n, -1.0, 1.0),
+            data.draw(rows * n, -1.0, 1.0),
+            data.draw(rows, -2.0, 2.0),
+            data.draw(n, -1.0, 1.0),
         );
         let y0 = y.clone();
         axpy_layer(&w, &xin, &mut y);
@@ -444,10 +472,13 @@ mod tests {
             let mag = y0[j].abs() as f64 + terms.map(f64::abs).sum::<f64>();
             close("axpy_layer", j, y[j], want, 1e-5 * (1.0 + mag))?;
         }
-        seen.extend_from_slice(&y);
+        Ok(y)
+    }
 
+    /// `column_sums` of 7 rows of `n` against the f64 sums. Returns the sums.
+    fn check_column_sums(data: &mut Draws, n: usize) -> Result<Vec<f32>, String> {
         let rows = 7;
-        let m = draw(rows * n, -3.0, 3.0);
+        let m = data.draw(rows * n, -3.0, 3.0);
         let mut sums = vec![f32::NAN; n];
         column_sums(&m, &mut sums);
         for j in 0..n {
@@ -455,20 +486,25 @@ mod tests {
             let mag = col.clone().map(f64::abs).sum::<f64>();
             close("column_sums", j, sums[j], col.sum(), 1e-5 * (1.0 + mag))?;
         }
-        seen.extend_from_slice(&sums);
+        Ok(sums)
+    }
 
-        let (g, p) = (draw(n, -1.0, 1.0), draw(n, -1.0, 1.0));
+    /// `regularized_sq_norm` of gradient `g` and parameters `p` (L2 0.01) against the f64 sum.
+    /// Returns the norm.
+    fn check_regularized_sq_norm(g: &[f32], p: &[f32]) -> Result<f32, String> {
         let l2 = 0.01f32;
-        let got = regularized_sq_norm(&g, &p, l2);
-        let want: f64 = (0..n)
+        let got = regularized_sq_norm(g, p, l2);
+        let want: f64 = (0..g.len())
             .map(|i| (g[i] as f64 + l2 as f64 * p[i] as f64).powi(2))
             .sum();
         close("regularized_sq_norm", 0, got, want, 1e-5 * want)?;
-        seen.push(got);
+        Ok(got)
+    }
 
-        // Adam at step 3 with clipping and L2, moments of the size a few steps leave.
+    /// The Adam step [`check_adam`] takes: step 3, with clipping and L2.
+    fn adam_at_step_3() -> AdamStep {
         let (b1, b2) = (0.9f32, 0.999f32);
-        let k = AdamStep {
+        AdamStep {
             beta1: b1,
             beta2: b2,
             c1: 1.0 / (1.0 - b1.powi(3)),
@@ -479,40 +515,65 @@ mod tests {
             scale: 0.7,
             tau: 0.05,
             square_floor: (f32::MIN_POSITIVE / (1.0 - b2)).sqrt(),
-        };
-        let (m0, v0) = (draw(n, -0.1, 0.1), draw(n, 0.0, 0.01));
-        let t0 = draw(n, -1.0, 1.0);
-        let reference = |i: usize| -> (f64, f64, f64, f64) {
-            let f = |v: f32| v as f64;
-            let gi = f(k.scale) * (f(g[i]) + f(k.l2) * f(p[i]));
-            let mut mi = f(b1) * f(m0[i]) + (1.0 - f(b1)) * gi;
-            let mut vi = f(b2) * f(v0[i]) + (1.0 - f(b2)) * gi * gi;
-            if mi.abs() < MOMENT_FLOOR as f64 {
-                mi = 0.0;
-            }
-            if vi < MOMENT_FLOOR as f64 {
-                vi = 0.0;
-            }
-            let pi =
-                f(p[i]) - f(k.learn_rate) * (mi * f(k.c1)) / ((vi * f(k.c2)).sqrt() + f(k.epsilon));
-            let ti = f(k.tau) * pi + (1.0 - f(k.tau)) * f(t0[i]);
-            (pi, mi, vi, ti)
-        };
+        }
+    }
+
+    /// One element after an Adam step, in f64.
+    struct AdamExpected {
+        p: f64,
+        m: f64,
+        v: f64,
+        target: f64,
+    }
+
+    /// The Adam step `k` on one element in f64: gradient `g`, parameter `p`, moments `m` and
+    /// `v`, target `t`.
+    fn adam_reference(k: AdamStep, g: f32, p: f32, m: f32, v: f32, t: f32) -> AdamExpected {
+        let f = |v: f32| v as f64;
+        let (b1, b2) = (f(k.beta1), f(k.beta2));
+        let gi = f(k.scale) * (f(g) + f(k.l2) * f(p));
+        let mut mi = b1 * f(m) + (1.0 - b1) * gi;
+        let mut vi = b2 * f(v) + (1.0 - b2) * gi * gi;
+        if mi.abs() < MOMENT_FLOOR as f64 {
+            mi = 0.0;
+        }
+        if vi < MOMENT_FLOOR as f64 {
+            vi = 0.0;
+        }
+        let pi = f(p) - f(k.learn_rate) * (mi * f(k.c1)) / ((vi * f(k.c2)).sqrt() + f(k.epsilon));
+        let ti = f(k.tau) * pi + (1.0 - f(k.tau)) * f(t);
+        AdamExpected {
+            p: pi,
+            m: mi,
+            v: vi,
+            target: ti,
+        }
+    }
+
+    /// `adam_plain` and `adam_with_target` on gradient `g` and parameters `p`, from moments of
+    /// the size a few steps leave, against [`adam_reference`]; `adam_plain` must leave the
+    /// target alone. Returns the parameters, moments and target of each, plain first.
+    fn check_adam(data: &mut Draws, g: &[f32], p: &[f32]) -> Result<Vec<f32>, String> {
+        let n = g.len();
+        let k = adam_at_step_3();
+        let (m0, v0) = (data.draw(n, -0.1, 0.1), data.draw(n, 0.0, 0.01));
+        let t0 = data.draw(n, -1.0, 1.0);
         let tol = |v: f64| 1e-6 * (1.0 + v.abs());
+        let mut seen = Vec::new();
         for with_target in [false, true] {
-            let (mut p1, mut m1, mut v1, mut t1) = (p.clone(), m0.clone(), v0.clone(), t0.clone());
+            let (mut p1, mut m1, mut v1, mut t1) = (p.to_vec(), m0.clone(), v0.clone(), t0.clone());
             if with_target {
-                adam_with_target(&mut p1, &g, &mut m1, &mut v1, &mut t1, k);
+                adam_with_target(&mut p1, g, &mut m1, &mut v1, &mut t1, k);
             } else {
-                adam_plain(&mut p1, &g, &mut m1, &mut v1, k);
+                adam_plain(&mut p1, g, &mut m1, &mut v1, k);
             }
             for i in 0..n {
-                let (pi, mi, vi, ti) = reference(i);
-                close("adam p", i, p1[i], pi, tol(pi))?;
-                close("adam m", i, m1[i], mi, tol(mi))?;
-                close("adam v", i, v1[i], vi, tol(vi))?;
+                let want = adam_reference(k, g[i], p[i], m0[i], v0[i], t0[i]);
+                close("adam p", i, p1[i], want.p, tol(want.p))?;
+                close("adam m", i, m1[i], want.m, tol(want.m))?;
+                close("adam v", i, v1[i], want.v, tol(want.v))?;
                 if with_target {
-                    close("adam target", i, t1[i], ti, tol(ti))?;
+                    close("adam target", i, t1[i], want.target, tol(want.target))?;
                 } else if t1 != t0 {
                     return Err("adam_plain moved the target".into());
                 }

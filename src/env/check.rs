@@ -92,134 +92,34 @@ pub enum CheckError {
 /// - observations have `obs_len()` finite values and depend only on the state.
 pub fn check_env<E: GoalEnv>(env: &mut E, opts: CheckOptions) -> Result<CheckReport, CheckError> {
     let n = env.num_actions();
-    let mut mask = vec![false; n];
-    let mut obs = vec![0.0f32; env.obs_len()];
-    let mut obs_again = vec![0.0f32; env.obs_len()];
+    let mut scratch = Scratch {
+        mask: vec![false; n],
+        obs: vec![0.0f32; env.obs_len()],
+        obs_again: vec![0.0f32; env.obs_len()],
+    };
     let mut steps_checked = 0;
-    let contract = |seed, step, what: String| CheckError::Contract { seed, step, what };
-
     for ep in 0..opts.episodes {
         let episode_seed = 1_000_003 * ep + 17;
-        let mut actions_rng = seed::stream(episode_seed, seed::Stream::Policy);
-        let actions: Vec<usize> = (0..opts.steps)
-            .map(|_| actions_rng.random_range(0..n))
-            .collect();
-
-        let first = run(env, episode_seed, &actions);
-        // Another episode in between must not change what the seed gives.
-        env.reset(None);
-        let second = run(env, episode_seed, &actions);
-        if (first.start, first.true_start) != (second.start, second.true_start) {
-            return Err(CheckError::ResetNotDeterministic {
-                seed: episode_seed,
-                first: format!("{:?} (true {:?})", first.start, first.true_start),
-                second: format!("{:?} (true {:?})", second.start, second.true_start),
-            });
-        }
-        for (i, (a, b)) in first.steps.iter().zip(&second.steps).enumerate() {
-            let same_step = a.0 == b.0 || (a.0.reward.is_nan() && b.0.reward.is_nan());
-            if !same_step || a.1 != b.1 {
-                return Err(CheckError::StepNotDeterministic {
-                    seed: episode_seed,
-                    step: i,
-                    first: format!("{a:?}"),
-                    second: format!("{b:?}"),
-                });
-            }
-        }
-        if let Some((i, what)) = first.observation_mismatch {
-            return Err(contract(episode_seed, i, what));
-        }
-
+        let actions = random_actions(episode_seed, n, opts.steps);
+        let first = check_seeded_determinism(env, episode_seed, &actions)?;
+        check_observation_is_state(episode_seed, &first)?;
         let mut s = first.true_start;
-        for (i, (&a, (step, next))) in actions.iter().zip(&first.steps).enumerate() {
-            let next = *next;
-            let pure = env.reward(&s, a, &next);
-            if pure.to_bits() != step.reward.to_bits() {
-                return Err(CheckError::RewardMismatch {
-                    seed: episode_seed,
-                    step: i,
-                    step_reward: step.reward,
-                    pure,
-                });
-            }
-            let done = env.is_done(&s, a, &next);
-            if done != step.terminated {
-                return Err(CheckError::DoneMismatch {
-                    seed: episode_seed,
-                    step: i,
-                    terminated: step.terminated,
-                    is_done: done,
-                });
-            }
-            if step.truncated {
-                return Err(contract(
-                    episode_seed,
-                    i,
-                    "the base environment set truncated".into(),
-                ));
-            }
-            let outcomes = env.outcomes(&s, a);
-            if let Some(list) = &outcomes {
-                check_outcomes(list, &s, a, &next)
-                    .map_err(|what| contract(episode_seed, i, what))?;
-            }
-            env.valid_actions(&s, &mut mask);
-            if !mask[a] {
-                match &outcomes {
-                    None if next != s => {
-                        return Err(contract(
-                            episode_seed,
-                            i,
-                            format!("action {a} is marked invalid but changed {s:?} into {next:?}"),
-                        ));
-                    }
-                    None => {}
-                    Some(list) => {
-                        for b in (0..n).filter(|&b| !mask[b] && b != a) {
-                            if env.outcomes(&s, b).as_ref() != Some(list) {
-                                return Err(contract(
-                                    episode_seed,
-                                    i,
-                                    format!(
-                                        "invalid actions {a} and {b} have different outcomes from \
-                                         {s:?}: an invalid action must have no effect of its own"
-                                    ),
-                                ));
-                            }
-                        }
-                    }
-                }
-            }
-            for state in [step.state, next] {
-                let relabelled = env.with_desired_goal(&state, env.achieved_goal(&state));
-                if !env.is_done(&s, a, &relabelled) {
-                    return Err(contract(
-                        episode_seed,
-                        i,
-                        format!("{state:?} relabelled with its achieved goal is not done"),
-                    ));
-                }
-            }
-            if env.with_desired_goal(&s, env.desired_goal(&s)) != s {
-                return Err(contract(
-                    episode_seed,
-                    i,
-                    format!("{s:?} relabelled with its own desired goal changed"),
-                ));
-            }
-            env.encode(&step.state, &mut obs);
-            env.encode(&step.state, &mut obs_again);
-            if obs.iter().any(|x| !x.is_finite()) || obs != obs_again {
-                return Err(contract(
-                    episode_seed,
-                    i,
-                    format!(
-                        "observation of {:?} is not finite or not repeatable: {obs:?}",
-                        step.state
-                    ),
-                ));
-            }
+        for (i, (&a, &(step, next))) in actions.iter().zip(&first.steps).enumerate() {
+            let t = Transition {
+                seed: episode_seed,
+                index: i,
+                state: s,
+                action: a,
+                step,
+                next,
+            };
+            check_reward_is_pure(env, &t)?;
+            check_terminated_is_done(env, &t)?;
+            check_not_truncated(&t)?;
+            let outcomes = check_step_outcomes(env, &t)?;
+            check_invalid_action_has_no_effect(env, &t, outcomes.as_deref(), &mut scratch.mask)?;
+            check_relabelling(env, &t)?;
+            check_observation_is_finite(env, &t, &mut scratch)?;
             s = next;
             steps_checked += 1;
         }
@@ -228,6 +128,218 @@ pub fn check_env<E: GoalEnv>(env: &mut E, opts: CheckOptions) -> Result<CheckRep
         episodes: opts.episodes,
         steps: steps_checked,
     })
+}
+
+/// Buffers the per-step checks reuse: the action mask and two encodings of one observation.
+struct Scratch {
+    mask: Vec<bool>,
+    obs: Vec<f32>,
+    obs_again: Vec<f32>,
+}
+
+/// One step of a checked episode: where it is, and the true transition (s, a, s') with what
+/// `step` returned for it.
+struct Transition<S> {
+    /// The episode's reset seed.
+    seed: u64,
+    /// The step's index in the episode (from 0).
+    index: usize,
+    /// The true state before the step.
+    state: S,
+    action: usize,
+    /// What `step` returned.
+    step: Step<S>,
+    /// The true state after the step.
+    next: S,
+}
+
+impl<S> Transition<S> {
+    /// A [`CheckError::Contract`] at this step.
+    fn contract(&self, what: String) -> CheckError {
+        CheckError::Contract {
+            seed: self.seed,
+            step: self.index,
+            what,
+        }
+    }
+}
+
+/// The `steps` random actions (out of `n`) an episode with reset seed `episode_seed` replays.
+fn random_actions(episode_seed: u64, n: usize, steps: usize) -> Vec<usize> {
+    let mut actions_rng = seed::stream(episode_seed, seed::Stream::Policy);
+    (0..steps).map(|_| actions_rng.random_range(0..n)).collect()
+}
+
+/// Seeded determinism: the episode of `episode_seed` run twice with `actions`, another episode
+/// in between, gives the same start and the same trajectory (observations, true states,
+/// rewards, flags). Returns the first run.
+fn check_seeded_determinism<E: Env>(
+    env: &mut E,
+    episode_seed: u64,
+    actions: &[usize],
+) -> Result<Trajectory<E::State>, CheckError> {
+    let first = run(env, episode_seed, actions);
+    // Another episode in between must not change what the seed gives.
+    env.reset(None);
+    let second = run(env, episode_seed, actions);
+    if (first.start, first.true_start) != (second.start, second.true_start) {
+        return Err(CheckError::ResetNotDeterministic {
+            seed: episode_seed,
+            first: format!("{:?} (true {:?})", first.start, first.true_start),
+            second: format!("{:?} (true {:?})", second.start, second.true_start),
+        });
+    }
+    for (i, (a, b)) in first.steps.iter().zip(&second.steps).enumerate() {
+        let same_step = a.0 == b.0 || (a.0.reward.is_nan() && b.0.reward.is_nan());
+        if !same_step || a.1 != b.1 {
+            return Err(CheckError::StepNotDeterministic {
+                seed: episode_seed,
+                step: i,
+                first: format!("{a:?}"),
+                second: format!("{b:?}"),
+            });
+        }
+    }
+    Ok(first)
+}
+
+/// The observations `reset` and `step` returned are what [`Env::state`] then gave.
+fn check_observation_is_state<S>(
+    episode_seed: u64,
+    trajectory: &Trajectory<S>,
+) -> Result<(), CheckError> {
+    match &trajectory.observation_mismatch {
+        Some((i, what)) => Err(CheckError::Contract {
+            seed: episode_seed,
+            step: *i,
+            what: what.clone(),
+        }),
+        None => Ok(()),
+    }
+}
+
+/// The step's reward equals [`GoalEnv::reward`] on the true transition, bit for bit.
+fn check_reward_is_pure<E: GoalEnv>(env: &E, t: &Transition<E::State>) -> Result<(), CheckError> {
+    let pure = env.reward(&t.state, t.action, &t.next);
+    if pure.to_bits() != t.step.reward.to_bits() {
+        return Err(CheckError::RewardMismatch {
+            seed: t.seed,
+            step: t.index,
+            step_reward: t.step.reward,
+            pure,
+        });
+    }
+    Ok(())
+}
+
+/// The step's `terminated` equals [`GoalEnv::is_done`] on the true transition.
+fn check_terminated_is_done<E: GoalEnv>(
+    env: &E,
+    t: &Transition<E::State>,
+) -> Result<(), CheckError> {
+    let done = env.is_done(&t.state, t.action, &t.next);
+    if done != t.step.terminated {
+        return Err(CheckError::DoneMismatch {
+            seed: t.seed,
+            step: t.index,
+            terminated: t.step.terminated,
+            is_done: done,
+        });
+    }
+    Ok(())
+}
+
+/// The base environment never sets `truncated` (time limits are a wrapper's).
+fn check_not_truncated<S>(t: &Transition<S>) -> Result<(), CheckError> {
+    if t.step.truncated {
+        return Err(t.contract("the base environment set truncated".into()));
+    }
+    Ok(())
+}
+
+/// When the environment enumerates the step's [`Env::outcomes`], they are a distribution over
+/// distinct states that contains the sampled true next state ([`check_outcomes`]). Returns
+/// them.
+fn check_step_outcomes<E: GoalEnv>(
+    env: &E,
+    t: &Transition<E::State>,
+) -> Result<Option<Vec<Outcome<E::State>>>, CheckError> {
+    let outcomes = env.outcomes(&t.state, t.action);
+    if let Some(list) = &outcomes {
+        check_outcomes(list, &t.state, t.action, &t.next).map_err(|what| t.contract(what))?;
+    }
+    Ok(outcomes)
+}
+
+/// An action marked invalid by [`Env::valid_actions`] has no effect of its own: it leaves the
+/// state unchanged or, when `outcomes` are enumerated, has the same outcomes as every other
+/// invalid action there. `mask` is scratch space of `num_actions()`.
+fn check_invalid_action_has_no_effect<E: GoalEnv>(
+    env: &E,
+    t: &Transition<E::State>,
+    outcomes: Option<&[Outcome<E::State>]>,
+    mask: &mut [bool],
+) -> Result<(), CheckError> {
+    let (s, a, next) = (&t.state, t.action, &t.next);
+    env.valid_actions(s, mask);
+    if mask[a] {
+        return Ok(());
+    }
+    match outcomes {
+        None if next != s => Err(t.contract(format!(
+            "action {a} is marked invalid but changed {s:?} into {next:?}"
+        ))),
+        None => Ok(()),
+        Some(list) => {
+            for b in (0..env.num_actions()).filter(|&b| !mask[b] && b != a) {
+                if env.outcomes(s, b).as_deref() != Some(list) {
+                    return Err(t.contract(format!(
+                        "invalid actions {a} and {b} have different outcomes from {s:?}: an \
+                         invalid action must have no effect of its own"
+                    )));
+                }
+            }
+            Ok(())
+        }
+    }
+}
+
+/// Relabelling: the step's observation and s' relabelled with their own achieved goals are
+/// done, and s relabelled with its own desired goal is unchanged.
+fn check_relabelling<E: GoalEnv>(env: &E, t: &Transition<E::State>) -> Result<(), CheckError> {
+    let s = &t.state;
+    for state in [t.step.state, t.next] {
+        let relabelled = env.with_desired_goal(&state, env.achieved_goal(&state));
+        if !env.is_done(s, t.action, &relabelled) {
+            return Err(t.contract(format!(
+                "{state:?} relabelled with its achieved goal is not done"
+            )));
+        }
+    }
+    if env.with_desired_goal(s, env.desired_goal(s)) != *s {
+        return Err(t.contract(format!(
+            "{s:?} relabelled with its own desired goal changed"
+        )));
+    }
+    Ok(())
+}
+
+/// The step's observation encodes to `obs_len()` finite values, the same twice.
+fn check_observation_is_finite<E: Env>(
+    env: &E,
+    t: &Transition<E::State>,
+    scratch: &mut Scratch,
+) -> Result<(), CheckError> {
+    let (obs, obs_again) = (&mut scratch.obs, &mut scratch.obs_again);
+    env.encode(&t.step.state, obs);
+    env.encode(&t.step.state, obs_again);
+    if obs.iter().any(|x| !x.is_finite()) || obs != obs_again {
+        return Err(t.contract(format!(
+            "observation of {:?} is not finite or not repeatable: {obs:?}",
+            t.step.state
+        )));
+    }
+    Ok(())
 }
 
 /// The outcomes of (s, a) are a distribution over distinct states that contains `next`.

@@ -196,6 +196,8 @@ fn object<DB: DrawingBackend>(
     ))
 }
 
+/// The whole figure of `s`: the caption, the text above the row, the row with its targets,
+/// objects and arm, and the legend.
 fn draw<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     task: Task,
@@ -203,9 +205,6 @@ fn draw<DB: DrawingBackend>(
     reward: Option<f64>,
     caption: Option<&str>,
 ) -> DrawResult<DB> {
-    let (n, m) = (task.objects(), task.locations());
-    let track = track_width(task) as i32;
-    let centre = LEFT as i32 + track / 2;
     root.fill(&WHITE)?;
     if let Some(caption) = caption {
         // Right-aligned with the legend's box, on the status line's height.
@@ -216,8 +215,22 @@ fn draw<DB: DrawingBackend>(
             text_style(18.0, CAPTION_GREY, HPos::Right),
         ))?;
     }
+    status_lines(root, task, s, reward)?;
+    base_line(root, task)?;
+    targets(root, task, s)?;
+    objects_and_arm(root, task, s)?;
+    legend(root, task)
+}
 
-    // The text above the row.
+/// The text above the row: the status line, the reward line (when there is a reward) and
+/// "EPISODE COMPLETED!" once every object is on its target.
+fn status_lines<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    task: Task,
+    s: &State,
+    reward: Option<f64>,
+) -> DrawResult<DB> {
+    let centre = LEFT as i32 + track_width(task) as i32 / 2;
     root.draw(&Text::new(
         status_text(s),
         (centre, STATUS_Y),
@@ -237,8 +250,12 @@ fn draw<DB: DrawingBackend>(
             text_style(28.0, COMPLETED_GREEN, HPos::Center),
         ))?;
     }
+    Ok(())
+}
 
-    // The base line with a tick and a label under each location.
+/// The base line with a tick and a label under each location.
+fn base_line<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, task: Task) -> DrawResult<DB> {
+    let track = track_width(task) as i32;
     let grey = RGBColor(90, 90, 90);
     root.draw(&PathElement::new(
         vec![
@@ -247,7 +264,7 @@ fn draw<DB: DrawingBackend>(
         ],
         BLACK.stroke_width(3),
     ))?;
-    for loc in 1..=m as u8 {
+    for loc in 1..=task.locations() as u8 {
         let x = location_x(task, loc);
         root.draw(&PathElement::new(
             vec![(x, BASE_Y), (x, BASE_Y + 7)],
@@ -259,10 +276,19 @@ fn draw<DB: DrawingBackend>(
             text_style(18.0, BLACK, HPos::Center),
         ))?;
     }
+    Ok(())
+}
 
-    // Targets: a cross each, side by side when several share a location.
-    for loc in 1..=m as u8 {
-        let here: Vec<usize> = (0..n).filter(|&i| s.target_pos[i] == loc).collect();
+/// The targets: a numbered cross each, side by side when several share a location.
+fn targets<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    task: Task,
+    s: &State,
+) -> DrawResult<DB> {
+    for loc in 1..=task.locations() as u8 {
+        let here: Vec<usize> = (0..task.objects())
+            .filter(|&i| s.target_pos[i] == loc)
+            .collect();
         let step = 2 * TARGET_HALF + 18; // room for the number beside each cross
         let x0 = location_x(task, loc) - (here.len() as i32 - 1) * step / 2;
         for (j, &i) in here.iter().enumerate() {
@@ -275,9 +301,17 @@ fn draw<DB: DrawingBackend>(
             ))?;
         }
     }
+    Ok(())
+}
 
-    // Objects lying on the row.
-    for i in 0..n {
+/// The objects lying on the row, then the arm above its location, holding its object inside
+/// a white ring.
+fn objects_and_arm<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    task: Task,
+    s: &State,
+) -> DrawResult<DB> {
+    for i in 0..task.objects() {
         if s.objects_pos[i] > 0 {
             object(
                 root,
@@ -287,16 +321,13 @@ fn draw<DB: DrawingBackend>(
             )?;
         }
     }
-
-    // The arm, holding its object inside a white ring.
     let arm = (location_x(task, s.arm_pos), ARM_Y);
     root.draw(&Circle::new(arm, ARM_R, BLACK.filled()))?;
     if s.arm_state > 0 {
         root.draw(&Circle::new(arm, HELD_R + 2, WHITE.filled()))?;
         object(root, arm, HELD_R, s.arm_state as usize - 1)?;
     }
-
-    legend(root, task)
+    Ok(())
 }
 
 /// The legend on the right: the arm, then object i beside target i.

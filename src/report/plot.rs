@@ -683,39 +683,21 @@ impl ValueFormatter<f64> for Axis {
 
 type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
 
+/// A panel's chart: both axes are [`Axis`].
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<Axis, Axis>>;
+
+/// One panel: its frame, axes and mesh, then its lines and reference lines — or, when no point
+/// is finite, an empty frame with the panel's note.
 fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     panel: &Panel,
     x_axis: XAxis,
 ) -> DrawResult<DB> {
-    let x_data = extent(
-        panel
-            .lines
-            .iter()
-            .flat_map(|l| l.points().map(|i| l.band.x[i])),
-    );
-    let y_data = extent(panel.lines.iter().flat_map(|l| {
-        let b = l.band;
-        l.points().flat_map(move |i| {
-            if l.shade {
-                [b.mean[i], b.lo[i], b.hi[i]]
-            } else {
-                [b.mean[i]; 3]
-            }
-        })
-    }));
-    let (x_data, y_data) = match (x_data, y_data) {
-        (Some(x), Some(y)) => (Some(x), Some(y)),
-        _ => (None, None),
-    };
-    let y_shown = y_data.and_then(|(lo, hi)| {
-        let refs = panel.references.iter().map(|r| r.value);
-        let include = panel.y_include.into_iter().flat_map(|(a, b)| [a, b]);
-        extent([lo, hi].into_iter().chain(refs).chain(include))
-    });
-    let xa = Axis::new(x_data.unwrap_or((0.0, 1.0)), 0.02, 7);
-    let ya = Axis::new(y_shown.unwrap_or((0.0, 1.0)), 0.06, 6);
-    let empty = x_data.is_none();
+    let PanelAxes {
+        x: xa,
+        y: ya,
+        empty,
+    } = panel_axes(panel);
     let (bx, by) = ((xa.lo, xa.hi), (ya.lo, ya.hi));
     let mut chart = ChartBuilder::on(area)
         .caption(panel.title, (FAMILY, 20))
@@ -743,6 +725,62 @@ fn draw_panel<DB: DrawingBackend>(
         return Ok(());
     }
     mesh.draw()?;
+    draw_lines(&mut chart, panel, bx, by)?;
+    draw_references(&mut chart, panel, bx)
+}
+
+/// A panel's axes, and whether it has nothing to draw.
+struct PanelAxes {
+    x: Axis,
+    y: Axis,
+    /// No line has a finite point: the axes span 0…1.
+    empty: bool,
+}
+
+/// The axes of `panel`: x over its lines' finite points, y over their means (and shaded
+/// ranges), its reference lines and the range it always shows.
+fn panel_axes(panel: &Panel) -> PanelAxes {
+    let x_data = extent(
+        panel
+            .lines
+            .iter()
+            .flat_map(|l| l.points().map(|i| l.band.x[i])),
+    );
+    let y_data = extent(panel.lines.iter().flat_map(|l| {
+        let b = l.band;
+        l.points().flat_map(move |i| {
+            if l.shade {
+                [b.mean[i], b.lo[i], b.hi[i]]
+            } else {
+                [b.mean[i]; 3]
+            }
+        })
+    }));
+    let (x_data, y_data) = match (x_data, y_data) {
+        (Some(x), Some(y)) => (Some(x), Some(y)),
+        _ => (None, None),
+    };
+    let y_shown = y_data.and_then(|(lo, hi)| {
+        let refs = panel.references.iter().map(|r| r.value);
+        let include = panel.y_include.into_iter().flat_map(|(a, b)| [a, b]);
+        extent([lo, hi].into_iter().chain(refs).chain(include))
+    });
+    PanelAxes {
+        x: Axis::new(x_data.unwrap_or((0.0, 1.0)), 0.02, 7),
+        y: Axis::new(y_shown.unwrap_or((0.0, 1.0)), 0.06, 6),
+        empty: x_data.is_none(),
+    }
+}
+
+/// The panel's lines inside the plotting area `bx` × `by`: each band's shaded min–max range
+/// (groups of several runs), its mean broken at non-finite points and clipped, and markers at
+/// evaluation points.
+fn draw_lines<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    panel: &Panel,
+    bx: (f64, f64),
+    by: (f64, f64),
+) -> DrawResult<DB> {
     for line in &panel.lines {
         let b = line.band;
         let at = |i: usize, y: &[f64]| (b.x[i], y[i].clamp(by.0, by.1));
@@ -770,8 +808,13 @@ fn draw_panel<DB: DrawingBackend>(
             }
         }
     }
-    // Data points in pixels, for placing the labels where they hide the least.
-    let data: Vec<(i32, i32)> = panel
+    Ok(())
+}
+
+/// The data points of the panel's lines in pixels, for placing the labels where they hide the
+/// least.
+fn data_pixels<DB: DrawingBackend>(chart: &Chart<'_, DB>, panel: &Panel) -> Vec<(i32, i32)> {
+    panel
         .lines
         .iter()
         .flat_map(|l| {
@@ -782,10 +825,69 @@ fn draw_panel<DB: DrawingBackend>(
                 .map(move |i| (b.x[i], b.mean[i]))
         })
         .map(|p| chart.backend_coord(&p))
-        .collect();
+        .collect()
+}
+
+/// Room for the reference lines' labels: a panel's plotting area in pixels, its data points
+/// and the boxes of the labels placed so far.
+struct LabelSpace {
+    px: std::ops::Range<i32>,
+    py: std::ops::Range<i32>,
+    data: Vec<(i32, i32)>,
+    taken: Vec<[i32; 4]>,
+}
+
+impl LabelSpace {
+    /// The box of a `w` × `h` label for the line at pixel height `y`: above or below the line,
+    /// at its left or right end, the place covering the fewest data points and no other label,
+    /// inside the plotting area. The box is taken from then on.
+    fn place(&mut self, w: i32, h: i32, y: i32) -> [i32; 4] {
+        let (px, py) = (&self.px, &self.py);
+        let place = |(left, above): (bool, bool)| {
+            let x0 = if left { px.start + 6 } else { px.end - 6 - w };
+            let y0 = if above { y - 4 - h } else { y + 4 };
+            [x0, y0, x0 + w, y0 + h]
+        };
+        let cost = |b: &[i32; 4]| {
+            let covered = self
+                .data
+                .iter()
+                .filter(|p| p.0 >= b[0] && p.0 <= b[2] && p.1 >= b[1] && p.1 <= b[3])
+                .count();
+            let outside = b[1] < py.start || b[3] > py.end;
+            let overlaps = self
+                .taken
+                .iter()
+                .any(|t| b[0] < t[2] && t[0] < b[2] && b[1] < t[3] && t[1] < b[3]);
+            covered + (outside || overlaps) as usize * 1_000_000
+        };
+        let candidates = [(true, true), (true, false), (false, true), (false, false)];
+        let best = candidates
+            .into_iter()
+            .map(place)
+            .min_by_key(cost)
+            .expect("four candidates");
+        self.taken.push(best);
+        best
+    }
+}
+
+/// The panel's reference lines, dashed across the plotting area `bx`, each labelled on a white
+/// box where it hides the least ([`LabelSpace::place`]).
+fn draw_references<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    panel: &Panel,
+    bx: (f64, f64),
+) -> DrawResult<DB> {
+    let data = data_pixels(chart, panel);
     let (px, py) = chart.plotting_area().get_pixel_range();
     let font = (FAMILY, LABEL_SIZE).into_font();
-    let mut taken: Vec<[i32; 4]> = Vec::new();
+    let mut space = LabelSpace {
+        px,
+        py,
+        data,
+        taken: Vec::new(),
+    };
     for r in &panel.references {
         let style = r.colour.stroke_width(2);
         chart.draw_series(DashedLineSeries::new(
@@ -799,31 +901,7 @@ fn draw_panel<DB: DrawingBackend>(
             .unwrap_or((8 * r.label.len() as u32, 13));
         let (w, h) = (w as i32 + 6, h as i32 + 2);
         let y = chart.backend_coord(&(bx.0, r.value)).1;
-        // Above or below the line, at its left or right end: the place covering the fewest
-        // data points and no other label, inside the plotting area.
-        let place = |(left, above): (bool, bool)| {
-            let x0 = if left { px.start + 6 } else { px.end - 6 - w };
-            let y0 = if above { y - 4 - h } else { y + 4 };
-            [x0, y0, x0 + w, y0 + h]
-        };
-        let cost = |b: &[i32; 4]| {
-            let covered = data
-                .iter()
-                .filter(|p| p.0 >= b[0] && p.0 <= b[2] && p.1 >= b[1] && p.1 <= b[3])
-                .count();
-            let outside = b[1] < py.start || b[3] > py.end;
-            let overlaps = taken
-                .iter()
-                .any(|t| b[0] < t[2] && t[0] < b[2] && b[1] < t[3] && t[1] < b[3]);
-            covered + (outside || overlaps) as usize * 1_000_000
-        };
-        let candidates = [(true, true), (true, false), (false, true), (false, false)];
-        let best = candidates
-            .into_iter()
-            .map(place)
-            .min_by_key(cost)
-            .expect("four candidates");
-        taken.push(best);
+        let best = space.place(w, h, y);
         let anchor = (bx.0, r.value);
         let at = chart.backend_coord(&anchor);
         let (dx, dy) = (best[0] - at.0, best[1] - at.1);

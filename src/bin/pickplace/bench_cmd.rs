@@ -213,11 +213,25 @@ pub fn run(args: BenchArgs) -> Result<()> {
     kernels::force_simd(args.simd.map(Simd::from))?;
     let mut figures = Figures {
         simd: format!("{:?}", kernels::active_simd()),
-        env_steps_per_second: Vec::new(),
+        env_steps_per_second: env_steps_per_second(r)?,
         update_us_batch32: Vec::new(),
         greedy_action_us: Vec::new(),
         decisions: Vec::new(),
     };
+    time_learner(r, &mut figures);
+    figures.decisions = decisions(r)?;
+    if args.json {
+        writeln!(std::io::stdout(), "{}", serde_json::to_string(&figures)?)?;
+    } else {
+        print_table(&figures, r)?;
+    }
+    Ok(())
+}
+
+/// Environment steps per second with random valid actions on (1,3), (2,6) and (3,8): the
+/// median of `r` blocks of a million steps.
+fn env_steps_per_second(r: u32) -> Result<Vec<(String, f64)>> {
+    let mut out = Vec::new();
     for (n, m) in [(1, 3), (2, 6), (3, 8)] {
         let mut env = PickPlace::new(Task::new(n, m)?, RewardKind::Shaped, Encoding::Raw);
         let mut rng = seed::stream(1, seed::Stream::Policy);
@@ -231,10 +245,14 @@ pub fn run(args: BenchArgs) -> Result<()> {
             }
             black_box(total);
         });
-        figures
-            .env_steps_per_second
-            .push((format!("({n},{m})"), 1.0 / per_step));
+        out.push((format!("({n},{m})"), 1.0 / per_step));
     }
+    Ok(out)
+}
+
+/// µs per DQN update (batch 32) and per greedy action of the 64- and 256-wide fixtures (the
+/// median of `r` blocks), into `figures`.
+fn time_learner(r: u32, figures: &mut Figures) {
     for width in [64, 256] {
         let mut config = TrainConfig::default();
         config.agent.hidden = vec![width, width];
@@ -260,55 +278,59 @@ pub fn run(args: BenchArgs) -> Result<()> {
             });
         figures.greedy_action_us.push((net, us));
     }
-    figures.decisions = decisions(r)?;
-    if args.json {
-        writeln!(std::io::stdout(), "{}", serde_json::to_string(&figures)?)?;
-    } else {
+}
+
+/// The figures as a table on stdout, `r` the number of timed blocks.
+fn print_table(figures: &Figures, r: u32) -> Result<()> {
+    writeln!(
+        std::io::stdout(),
+        "medians of {r} timed blocks (single thread, {} loops)",
+        figures.simd
+    )?;
+    for (task, sps) in &figures.env_steps_per_second {
         writeln!(
             std::io::stdout(),
-            "medians of {r} timed blocks (single thread, {} loops)",
-            figures.simd
+            "env step {task}, random valid actions: {:>7.1} M steps/s",
+            sps / 1e6
         )?;
-        for (task, sps) in &figures.env_steps_per_second {
-            writeln!(
-                std::io::stdout(),
-                "env step {task}, random valid actions: {:>7.1} M steps/s",
-                sps / 1e6
-            )?;
-        }
-        for (net, us) in &figures.update_us_batch32 {
-            writeln!(
-                std::io::stdout(),
-                "DQN update, batch 32, {net}: {us:>8.1} µs"
-            )?;
-        }
-        for (net, us) in &figures.greedy_action_us {
-            writeln!(
-                std::io::stdout(),
-                "greedy action (Q-values), {net}: {us:>6.2} µs"
-            )?;
-        }
+    }
+    for (net, us) in &figures.update_us_batch32 {
         writeln!(
             std::io::stdout(),
-            "decision time under {MIXED} (mean µs per action, median of {r} passes):"
+            "DQN update, batch 32, {net}: {us:>8.1} µs"
         )?;
-        for d in &figures.decisions {
-            let mut line = format!("  {:<7}{:<31}", d.task, d.policy);
-            match d.us_per_decision {
-                Some(us) => line.push_str(&format!("{us:>8.2} µs")),
-                None => line.push_str("       —"),
-            }
-            if let Some(r) = d.replans_per_episode {
-                line.push_str(&format!(", {r:.2} replans per episode"));
-            }
-            if let (Some(t), Some(ms)) = (d.tables, d.precompute_ms_per_table) {
-                line.push_str(&format!(", precomputed apart: {t} tables, {ms:.1} ms each"));
-            }
-            if let Some(note) = &d.note {
-                line.push_str(&format!(" ({note})"));
-            }
-            writeln!(std::io::stdout(), "{line}")?;
-        }
+    }
+    for (net, us) in &figures.greedy_action_us {
+        writeln!(
+            std::io::stdout(),
+            "greedy action (Q-values), {net}: {us:>6.2} µs"
+        )?;
+    }
+    writeln!(
+        std::io::stdout(),
+        "decision time under {MIXED} (mean µs per action, median of {r} passes):"
+    )?;
+    for d in &figures.decisions {
+        writeln!(std::io::stdout(), "{}", decision_line(d))?;
     }
     Ok(())
+}
+
+/// One row of the decision-time table: task, policy, µs per action and what else is known.
+fn decision_line(d: &Decision) -> String {
+    let mut line = format!("  {:<7}{:<31}", d.task, d.policy);
+    match d.us_per_decision {
+        Some(us) => line.push_str(&format!("{us:>8.2} µs")),
+        None => line.push_str("       —"),
+    }
+    if let Some(r) = d.replans_per_episode {
+        line.push_str(&format!(", {r:.2} replans per episode"));
+    }
+    if let (Some(t), Some(ms)) = (d.tables, d.precompute_ms_per_table) {
+        line.push_str(&format!(", precomputed apart: {t} tables, {ms:.1} ms each"));
+    }
+    if let Some(note) = &d.note {
+        line.push_str(&format!(" ({note})"));
+    }
+    line
 }

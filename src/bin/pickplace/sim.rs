@@ -9,8 +9,8 @@ use clap::Args;
 
 use crate::common::TaskArgs;
 use pickplace_rl::config::EnvKind;
-use pickplace_rl::env::{Action, BitFlip, Encoding, Noise, PickPlace, RewardKind, State};
-use pickplace_rl::eval::{StepInfo, run_episode};
+use pickplace_rl::env::{Action, BitFlip, Encoding, Noise, PickPlace, RewardKind, State, Task};
+use pickplace_rl::eval::{EpisodeResult, StepInfo, run_episode};
 use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
 use pickplace_rl::policy::{Greedy, Policy, Random};
 use pickplace_rl::run::{Agent, write_atomic};
@@ -133,6 +133,8 @@ pub fn run(args: SimArgs) -> Result<()> {
     }
 }
 
+/// Runs the episodes of `policy` (named `name` in the header), printing each one's frames and
+/// result and a closing summary, then writes the GIF and trajectories asked for.
 fn simulate(
     args: &SimArgs,
     mut env: PickPlace,
@@ -141,7 +143,6 @@ fn simulate(
     max_steps: u32,
 ) -> Result<()> {
     let task = env.task;
-    let sensor = env.noise().has_sensor();
     if !(args.fps > 0.0 && args.fps <= 50.0) {
         bail!(
             "--fps {}: expected a number of frames per second above 0 and at most 50",
@@ -150,8 +151,7 @@ fn simulate(
     }
     let animate = !args.no_animation && io::stdout().is_terminal();
     let mut out = BufWriter::new(io::stdout().lock());
-    let mut lines = String::new();
-    let mut gif_frames: Vec<(State, Option<f64>)> = Vec::new();
+    let mut recording = Recording::default();
     writeln!(
         out,
         "{} object(s) on {} locations, {name}, reward {}, at most {} steps\n",
@@ -162,78 +162,15 @@ fn simulate(
     )?;
     let (mut solved, mut total_return, mut total_steps) = (0u64, 0.0f64, 0u64);
     for i in 0..args.episodes {
-        let reset_seed = args.seed.wrapping_add(i);
-        writeln!(
-            out,
-            "== Episode {}/{} (reset seed {reset_seed}) ==",
-            i + 1,
-            args.episodes
-        )?;
-        let mut episode_return = 0.0;
-        // (caption, frame) per state of the episode, the start first.
-        let mut frames: Vec<(String, String)> = Vec::new();
-        // Under sensor noise a frame shows the observation, then the true state if it differs.
-        let frame = |obs: &State, truth: &State| {
-            let mut f = task.render(obs);
-            if obs != truth {
-                f.push_str(&format!(
-                    "true state (not observed):\n{}",
-                    task.render(truth)
-                ));
-            }
-            f
+        let episode = EpisodeId {
+            number: i + 1,
+            of: args.episodes,
+            reset_seed: args.seed.wrapping_add(i),
         };
-        let mut on_step = |info: StepInfo<'_, _>| {
-            if info.t == 1 {
-                frames.push(("start".into(), frame(info.state, &info.true_state)));
-                gif_frames.push((info.true_state, None));
-            }
-            episode_return += info.step.reward;
-            let action = Action::from_index(info.action);
-            let caption = format!(
-                "step {}: action {} ({action}) | reward {} | return {}",
-                info.t,
-                action.number(),
-                info.step.reward,
-                round(episode_return)
-            );
-            frames.push((caption, frame(&info.step.state, &info.true_next)));
-            gif_frames.push((info.true_next, Some(info.step.reward)));
-            if args.trajectories.is_some() {
-                let line = serde_json::json!({
-                    "episode": i + 1, "seed": reset_seed, "t": info.t,
-                    "state": task.state_vec(info.state), "action": action.number(),
-                    "reward": info.step.reward, "next_state": task.state_vec(&info.step.state),
-                    "terminated": info.step.terminated, "truncated": info.step.truncated,
-                });
-                let mut line = line;
-                if sensor {
-                    line["true_state"] = task.state_vec(&info.true_state).into();
-                    line["true_next_state"] = task.state_vec(&info.true_next).into();
-                }
-                lines.push_str(&line.to_string());
-                lines.push('\n');
-            }
-        };
-        let result = run_episode(&mut env, policy, reset_seed, max_steps, &mut on_step);
-        for (k, (caption, frame)) in frames.iter().enumerate() {
-            if animate {
-                // Redraw in place: cursor home, clear the screen.
-                writeln!(
-                    out,
-                    "\x1b[H\x1b[2J== Episode {}/{} (reset seed {reset_seed}) ==",
-                    i + 1,
-                    args.episodes
-                )?;
-            } else if k > 0 {
-                writeln!(out)?;
-            }
-            write!(out, "{caption}\n{frame}")?;
-            if animate {
-                out.flush()?;
-                std::thread::sleep(std::time::Duration::from_secs_f64(1.0 / args.fps));
-            }
-        }
+        writeln!(out, "{}", episode.heading())?;
+        let recorded = record_episode(args, &mut env, policy, max_steps, &episode, &mut recording);
+        print_frames(&mut out, args.fps, &episode, &recorded.frames, animate)?;
+        let result = recorded.result;
         let end = if result.success {
             "solved"
         } else {
@@ -259,13 +196,151 @@ fn simulate(
         total_steps as f64 / n
     )?;
     out.flush()?;
+    write_recording(args, task, &recording)
+}
+
+/// Which episode of a simulation this is.
+struct EpisodeId {
+    /// 1-based.
+    number: u64,
+    /// Episodes in all.
+    of: u64,
+    reset_seed: u64,
+}
+
+impl EpisodeId {
+    /// "== Episode 1/10 (reset seed 0) ==".
+    fn heading(&self) -> String {
+        format!(
+            "== Episode {}/{} (reset seed {}) ==",
+            self.number, self.of, self.reset_seed
+        )
+    }
+}
+
+/// What a simulation keeps of every episode for the files it writes: the GIF's frames (each
+/// true state and the reward that led to it) and the trajectories' JSON lines.
+#[derive(Default)]
+struct Recording {
+    gif_frames: Vec<(State, Option<f64>)>,
+    lines: String,
+}
+
+/// One episode as played: its (caption, frame) per state, the start first, and its result.
+struct RecordedEpisode {
+    frames: Vec<(String, String)>,
+    result: EpisodeResult,
+}
+
+/// Plays `episode` with `policy`, captioning a frame of every state and adding its GIF frames
+/// and (with `--trajectories`) its JSON lines to `recording`.
+fn record_episode(
+    args: &SimArgs,
+    env: &mut PickPlace,
+    policy: &mut impl Policy<PickPlace>,
+    max_steps: u32,
+    episode: &EpisodeId,
+    recording: &mut Recording,
+) -> RecordedEpisode {
+    let task = env.task;
+    let sensor = env.noise().has_sensor();
+    let mut episode_return = 0.0;
+    let mut frames: Vec<(String, String)> = Vec::new();
+    // Under sensor noise a frame shows the observation, then the true state if it differs.
+    let frame = |obs: &State, truth: &State| {
+        let mut f = task.render(obs);
+        if obs != truth {
+            f.push_str(&format!(
+                "true state (not observed):\n{}",
+                task.render(truth)
+            ));
+        }
+        f
+    };
+    let on_step = |info: StepInfo<'_, _>| {
+        if info.t == 1 {
+            frames.push(("start".into(), frame(info.state, &info.true_state)));
+            recording.gif_frames.push((info.true_state, None));
+        }
+        episode_return += info.step.reward;
+        let action = Action::from_index(info.action);
+        let caption = format!(
+            "step {}: action {} ({action}) | reward {} | return {}",
+            info.t,
+            action.number(),
+            info.step.reward,
+            round(episode_return)
+        );
+        frames.push((caption, frame(&info.step.state, &info.true_next)));
+        recording
+            .gif_frames
+            .push((info.true_next, Some(info.step.reward)));
+        if args.trajectories.is_some() {
+            let line = trajectory_line(task, sensor, episode, &info);
+            recording.lines.push_str(&line.to_string());
+            recording.lines.push('\n');
+        }
+    };
+    let result = run_episode(env, policy, episode.reset_seed, max_steps, on_step);
+    RecordedEpisode { frames, result }
+}
+
+/// The JSON line of one step for `--trajectories`; under sensor noise with the true states.
+fn trajectory_line(
+    task: Task,
+    sensor: bool,
+    episode: &EpisodeId,
+    info: &StepInfo<'_, State>,
+) -> serde_json::Value {
+    let action = Action::from_index(info.action);
+    let line = serde_json::json!({
+        "episode": episode.number, "seed": episode.reset_seed, "t": info.t,
+        "state": task.state_vec(info.state), "action": action.number(),
+        "reward": info.step.reward, "next_state": task.state_vec(&info.step.state),
+        "terminated": info.step.terminated, "truncated": info.step.truncated,
+    });
+    let mut line = line;
+    if sensor {
+        line["true_state"] = task.state_vec(&info.true_state).into();
+        line["true_next_state"] = task.state_vec(&info.true_next).into();
+    }
+    line
+}
+
+/// Prints an episode's (caption, frame) pairs: one after another, or when `animate` redrawn
+/// in place under the episode's heading, `fps` a second.
+fn print_frames(
+    out: &mut impl Write,
+    fps: f64,
+    episode: &EpisodeId,
+    frames: &[(String, String)],
+    animate: bool,
+) -> Result<()> {
+    for (k, (caption, frame)) in frames.iter().enumerate() {
+        if animate {
+            // Redraw in place: cursor home, clear the screen.
+            writeln!(out, "\x1b[H\x1b[2J{}", episode.heading())?;
+        } else if k > 0 {
+            writeln!(out)?;
+        }
+        write!(out, "{caption}\n{frame}")?;
+        if animate {
+            out.flush()?;
+            std::thread::sleep(std::time::Duration::from_secs_f64(1.0 / fps));
+        }
+    }
+    Ok(())
+}
+
+/// Writes the GIF (`--gif`) and the trajectories (`--trajectories`) of the simulation.
+fn write_recording(args: &SimArgs, task: Task, recording: &Recording) -> Result<()> {
     if let Some(path) = &args.gif {
-        pickplace_rl::report::write_episode_gif(task, &gif_frames, args.fps, path)
+        pickplace_rl::report::write_episode_gif(task, &recording.gif_frames, args.fps, path)
             .with_context(|| format!("writing the GIF {}", path.display()))?;
         eprintln!("wrote {}", path.display());
     }
     if let Some(path) = &args.trajectories {
-        write_atomic(path, lines.as_bytes()).context("writing the trajectories")?;
+        write_atomic(path, recording.lines.as_bytes()).context("writing the trajectories")?;
         eprintln!("wrote {}", path.display());
     }
     Ok(())
