@@ -760,6 +760,42 @@ impl TrainConfig {
         Ok(config)
     }
 
+    /// A config from a TOML table (a config file's structure: what Python's nested dicts
+    /// give), validated; a field that does not parse is an error naming it.
+    pub fn from_table(table: toml::Table) -> Result<TrainConfig, ConfigError> {
+        use serde::Deserialize as _;
+        let config = TrainConfig::deserialize(toml::Value::Table(table)).map_err(|e| {
+            let e = e.to_string().trim().replace('\n', " ");
+            ConfigError::Parse(format!("cannot parse the config: {e}"))
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// This config with the dotted-key `overrides` applied ([`TrainConfig::with_overrides`]),
+    /// then the run seed and the episode count when given; validated. What `pickplace train
+    /// --seed --episodes`, `experiment … --set` and Python's `resolve_config` all resolve with.
+    pub fn resolved(
+        &self,
+        overrides: &[(String, String)],
+        seed: Option<u64>,
+        episodes: Option<u64>,
+    ) -> Result<TrainConfig, ConfigError> {
+        let mut config = if overrides.is_empty() {
+            self.clone()
+        } else {
+            self.with_overrides(overrides)?
+        };
+        if let Some(seed) = seed {
+            config.seed = seed;
+        }
+        if let Some(episodes) = episodes {
+            config.training.max_episodes = episodes;
+        }
+        config.validate()?;
+        Ok(config)
+    }
+
     /// The resolved config as TOML (what a run folder's `config.toml` holds).
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a config always serialises")

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ._args import int_arg, render_mode_arg, seed_arg
-from ._pickplace import EnvCore
+from ._pickplace import EnvCore, observation_len, observation_names
 
 RENDER_MODES = ["ansi", "rgb_array"]
 
@@ -25,23 +25,21 @@ def state_space(objects: int, locations: int) -> spaces.Box:
 def one_hot_space(objects: int, locations: int) -> spaces.Box:
     """The one-hot encoding: arm over 1..M, arm state over 0..N, each object over 0..M
     (0 = carried), each target over 1..M."""
-    n, m = objects, locations
-    return spaces.Box(0.0, 1.0, shape=(m + (n + 1) + n * (m + 1) + n * m,), dtype=np.float32)
+    return encoded_space(objects, locations, "one-hot")
 
 
 def encoded_space(objects: int, locations: int, observation: str) -> spaces.Box:
     """The float32 encodings: ``"one-hot"`` and ``"one-hot-sorted"`` (the same codes with the
     objects listed by target, so that renumbering the objects does not change the observation),
     and ``"relational"`` (``"one-hot-sorted"`` plus four 0/1 relations per object: on its target,
-    under the arm, its target under the arm, its target taken by another object)."""
-    space = one_hot_space(objects, locations)
-    if observation == "relational":
-        return spaces.Box(0.0, 1.0, shape=(space.shape[0] + 4 * objects,), dtype=np.float32)
-    return space
+    under the arm, its target under the arm, its target taken by another object). Their lengths
+    are the Rust library's (``observation_len``)."""
+    return spaces.Box(0.0, 1.0, shape=(observation_len(objects, locations, observation),), dtype=np.float32)
 
 
-#: The observations that are float32 encodings (the others: the int64 state vector).
-ENCODED = ("one-hot", "one-hot-sorted", "relational")
+#: The observations that are float32 encodings (the others: the int64 state vector), as the
+#: Rust library names them.
+ENCODED = tuple(name for name in observation_names() if name != "state")
 
 
 class PickPlaceEnv(gym.Env):

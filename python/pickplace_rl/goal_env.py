@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ._args import int_arg, render_mode_arg, seed_arg
-from ._pickplace import EnvCore, compute_rewards
+from ._pickplace import EnvCore, decode_goals, goal_lens, compute_rewards
 from .env import RENDER_MODES
 
 
@@ -66,8 +66,9 @@ class PickPlaceGoalEnv(gym.Env):
         n, m = objects, locations
         self.action_space = spaces.Discrete(m + 2)
         if self.one_hot:
-            goal = spaces.Box(0.0, 1.0, shape=(n * (m + 1),), dtype=np.float32)
-            obs = spaces.Box(0.0, 1.0, shape=(m + n + 1 + n * (m + 1),), dtype=np.float32)
+            obs_len, goal_len = goal_lens(objects, locations, "one-hot")
+            goal = spaces.Box(0.0, 1.0, shape=(goal_len,), dtype=np.float32)
+            obs = spaces.Box(0.0, 1.0, shape=(obs_len,), dtype=np.float32)
         else:
             goal = spaces.Box(0, m, shape=(n,), dtype=np.int64)
             obs = spaces.Box(
@@ -121,15 +122,8 @@ class PickPlaceGoalEnv(gym.Env):
             ):
                 raise ValueError(f"{name} must hold integer positions, got {goals.dtype}")
             return goals.astype(np.int64).reshape(-1, n)
-        codes = goals.reshape(-1, n, m + 1)
-        ok = np.all((codes == 0) | (codes == 1), axis=2) & (codes.sum(axis=2) == 1)
-        if not ok.all():
-            row, obj = np.argwhere(~ok)[0]
-            raise ValueError(
-                f"{name} row {row}, object {obj + 1}: not a one-hot code over 0..{m}: "
-                f"{codes[row, obj].tolist()}"
-            )
-        return codes.argmax(axis=2).astype(np.int64)
+        rows = np.ascontiguousarray(goals.reshape(-1, width), dtype=np.float64)
+        return decode_goals(n, m, name, rows)
 
     def compute_reward(
         self, achieved_goal: Any, desired_goal: Any, info: Any

@@ -34,6 +34,8 @@ from typing import Any, Iterable, Mapping, Optional, Sequence, Union
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
+from ._pickplace import finished_run as _finished_run  # noqa: E402
+from ._pickplace import parse_seeds as _parse_seeds  # noqa: E402
 from .training import (  # noqa: E402
     Overrides,
     SeedTable,
@@ -51,18 +53,8 @@ TUNE_DIR = "tune"
 
 def parse_seeds(text: str) -> list[int]:
     """Training seeds as ``pickplace experiment seeds --seeds`` reads them: ``0-9``,
-    ``0,3,5-7`` (sorted, without repeats)."""
-    seeds: set[int] = set()
-    for part in str(text).split(","):
-        lo, sep, hi = part.strip().partition("-")
-        try:
-            a, b = int(lo), int(hi if sep else lo)
-        except ValueError:
-            raise ValueError(f"seeds {text!r}: expected seeds such as 0-9 or 0,3,5-7") from None
-        if a < 0 or b < a or b - a >= 10_000:
-            raise ValueError(f"seeds {text!r}: expected seeds such as 0-9 or 0,3,5-7")
-        seeds.update(range(a, b + 1))
-    return sorted(seeds)
+    ``0,3,5-7`` (sorted, without repeats) — the Rust library's parser."""
+    return _parse_seeds(str(text))
 
 
 def _split_values(text: str) -> list[str]:
@@ -130,17 +122,12 @@ class SweepIncomplete(RuntimeError):
         self.failed = failed
 
 
-def _finished(root: Path, config: dict) -> Optional[dict]:
+def _finished(root: Path, config: dict, holdout: int) -> Optional[dict]:
     """The summary of a run of exactly ``config`` that ran to its end in ``root`` (not
-    interrupted), if there is one."""
-    try:
-        saved = (root / "config.toml").read_text()
-        summary = json.loads((root / "summary.json").read_text())
-    except (OSError, ValueError):
-        return None
-    if summary.get("stop", {}).get("kind") == "interrupted":
-        return None
-    return summary if saved == config_toml(config=config) else None
+    interrupted, its held-out evaluation over ``holdout`` starts), if there is one: the Rust
+    library's definition (``RunFolder::finished_run_of``), the one ``pickplace experiment``
+    reads runs back by."""
+    return _finished_run(str(root), config, int(holdout))
 
 
 def pickplace_run(trial: dict) -> None:
@@ -160,7 +147,7 @@ def pickplace_run(trial: dict) -> None:
         seed=seed,
         episodes=spec["episodes"],
     )
-    summary = _finished(root, config)
+    summary = _finished(root, config, spec["holdout"])
     if summary is None:
         summary = train(
             config=config,

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Optional, Union
 
@@ -147,10 +146,6 @@ def config_toml(
     )
 
 
-def _holds_run(folder: Path) -> bool:
-    return (folder / "config.toml").is_file() and (folder / "episodes.csv").is_file()
-
-
 def _fresh_sibling(base: Path) -> Path:
     """``base``, or the first of ``base-2``, ``base-3``, … that does not exist (as the CLI)."""
     if not base.exists():
@@ -159,31 +154,6 @@ def _fresh_sibling(base: Path) -> Path:
     while base.with_name(f"{base.name}-{k}").exists():
         k += 1
     return base.with_name(f"{base.name}-{k}")
-
-
-def _prepare_out(out: Optional[PathLike], name: str, force: bool) -> Path:
-    """The run folder, as ``pickplace train --out`` takes it: a new or empty folder as it is;
-    one holding a run refused unless ``force`` (which clears it); anything else refused. No
-    ``out``: ``runs/<name>`` (or ``-2``, ``-3``, …) under the working directory."""
-    if out is None:
-        return _fresh_sibling(Path("runs") / name)
-    folder = Path(out)
-    if folder.exists() and not folder.is_dir():
-        raise ValueError(f"out = {str(folder)!r} is a file: expected a new or empty folder")
-    if not folder.exists() or not any(folder.iterdir()):
-        return folder
-    if not _holds_run(folder):
-        raise ValueError(
-            f"out = {str(folder)!r}: the folder is not empty and holds no run; give a new or "
-            "empty folder"
-        )
-    if not force:
-        raise ValueError(
-            f"out = {str(folder)!r} already holds a run; give another folder, or force=True "
-            "to clear it and train anew"
-        )
-    shutil.rmtree(folder)
-    return folder
 
 
 def train(
@@ -223,8 +193,11 @@ def train(
     if callback is not None and not callable(callback):
         raise TypeError(f"callback must be callable, got {callback!r}")
     name = _resolve_config(preset, config, pairs, seed, episodes)["name"]
-    root = _prepare_out(out, name, bool(force))
-    summary = _train(str(root), preset, config, pairs, seed, episodes, holdout, callback)
+    # The folder is checked (and, with force, cleared) by the Rust session under its lock, as
+    # `pickplace train --out` checks it: a new or empty folder as it is, a run only with force,
+    # anything else refused.
+    root = _fresh_sibling(Path("runs") / name) if out is None else Path(out)
+    summary = _train(str(root), preset, config, pairs, seed, episodes, holdout, callback, bool(force))
     return RunSummary(summary, root)
 
 

@@ -11,6 +11,7 @@ use pyo3::prelude::*;
 
 use pickplace_rl::config::EnvKind;
 use pickplace_rl::env::bit_flip::Bits;
+use pickplace_rl::env::pick_place::decode_one_hot;
 use pickplace_rl::env::{BitFlip, Encoding, Env, PickPlace, State, Task};
 use pickplace_rl::policy::greedy_index;
 use pickplace_rl::run::Agent;
@@ -189,37 +190,6 @@ impl AgentCore {
         }
         Ok((q, valid))
     }
-}
-
-/// The lesson's state vector from its one-hot encoding (`Encoding::OneHot`), or `None` unless
-/// every field has exactly one slot set to 1 and the rest 0.
-fn decode_one_hot(task: Task, values: &[f64]) -> Option<Vec<i64>> {
-    let (n, m) = (task.objects(), task.locations());
-    let one = |slots: &[f64]| -> Option<i64> {
-        let mut found = None;
-        for (i, &v) in slots.iter().enumerate() {
-            match v {
-                1.0 if found.is_none() => found = Some(i as i64),
-                0.0 => {}
-                _ => return None,
-            }
-        }
-        found
-    };
-    let mut v = vec![0i64; task.state_len()];
-    v[0] = one(&values[..m])? + 1;
-    let mut base = m;
-    v[1] = one(&values[base..base + n + 1])?;
-    base += n + 1;
-    for i in 0..n {
-        v[2 + i] = one(&values[base..base + m + 1])?;
-        base += m + 1;
-    }
-    for i in 0..n {
-        v[2 + n + i] = one(&values[base..base + m])? + 1;
-        base += m;
-    }
-    Some(v)
 }
 
 #[pymethods]

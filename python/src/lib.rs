@@ -15,7 +15,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use pickplace_rl::env::pick_place::{
-    self, Action, MAX_LOCATIONS, MAX_OBJECTS, State, Task, transition,
+    self, Action, MAX_LOCATIONS, MAX_OBJECTS, State, Task, goal_one_hot, transition,
 };
 use pickplace_rl::env::{Encoding, Env, PickPlace, RewardKind, TimeLimit};
 use pickplace_rl::plan::{Objective, Planner};
@@ -53,18 +53,7 @@ impl Spec {
                 u32::MAX
             )));
         }
-        let encoding = match observation {
-            "state" => None,
-            "one-hot" => Some(Encoding::OneHot),
-            "one-hot-sorted" => Some(Encoding::OneHotSorted),
-            "relational" => Some(Encoding::Relational),
-            other => {
-                return Err(value_error(format!(
-                    "unknown observation {other:?}: expected \"state\", \"one-hot\", \
-                     \"one-hot-sorted\" or \"relational\""
-                )));
-            }
-        };
+        let encoding = observation_encoding(observation)?;
         Ok(Spec {
             task,
             reward,
@@ -128,22 +117,82 @@ fn write_mask(s: &State, out: &mut [i8]) {
     }
 }
 
-/// One-hot positions `0..=M` of `values` (0 = carried), `M + 1` slots each, into `out`.
-fn write_positions_one_hot(values: &[u8], m: usize, out: &mut [f32]) {
-    out.fill(0.0);
-    for (i, &p) in values.iter().enumerate() {
-        out[i * (m + 1) + p as usize] = 1.0;
+/// The observation `observation` names: "state" (the lesson's state vector, int64) or one of
+/// the library's float32 encodings (`Encoding::NAMES` but "raw", which "state" is).
+fn observation_encoding(observation: &str) -> PyResult<Option<Encoding>> {
+    match observation {
+        "state" => Ok(None),
+        "raw" => Err(value_error(
+            "unknown observation \"raw\": the state vector is observation=\"state\"",
+        )),
+        name => name.parse::<Encoding>().map(Some).map_err(|_| {
+            value_error(format!(
+                "unknown observation {name:?}: expected one of {}",
+                observation_names()
+                    .iter()
+                    .map(|n| format!("{n:?}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+        }),
     }
 }
 
-/// The observation dtype and length of the goal view's three parts.
-fn goal_lens(spec: &Spec) -> (usize, usize) {
-    let (n, m) = (spec.task.objects(), spec.task.locations());
+/// The observations an environment takes: "state", then the library's float32 encodings.
+#[pyfunction]
+fn observation_names() -> Vec<&'static str> {
+    std::iter::once("state")
+        .chain(Encoding::NAMES.into_iter().filter(|&n| n != "raw"))
+        .collect()
+}
+
+/// The length of an observation of (N, M): the state vector's 2 + 2N, or the encoding's.
+#[pyfunction]
+fn observation_len(objects: i64, locations: i64, observation: &str) -> PyResult<usize> {
+    Ok(Spec::parse(objects, locations, "shaped", 1, observation)?.obs_len())
+}
+
+/// The lengths of the goal view's observation and of each goal: (2 + N, N) for "state",
+/// the one-hot goal layout's for "one-hot" (`pick_place::goal_one_hot`).
+#[pyfunction]
+fn goal_lens(objects: i64, locations: i64, observation: &str) -> PyResult<(usize, usize)> {
+    let spec = Spec::parse(objects, locations, "shaped", 1, observation)?;
+    Ok(goal_layout(&spec))
+}
+
+fn goal_layout(spec: &Spec) -> (usize, usize) {
+    let n = spec.task.objects();
     if spec.one_hot() {
-        (m + (n + 1) + n * (m + 1), n * (m + 1))
+        goal_one_hot::lens(spec.task)
     } else {
         (2 + n, n)
     }
+}
+
+/// The positions one-hot goals name (one row per goal; `pick_place::goal_one_hot::decode`):
+/// an int64 array of shape (rows, N); a row whose codes are not one slot at 1 per object is a
+/// `ValueError` naming `name`, the row and the object.
+#[pyfunction]
+fn decode_goals<'py>(
+    py: Python<'py>,
+    objects: i64,
+    locations: i64,
+    name: &str,
+    codes: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, numpy::PyArray2<i64>>> {
+    let task = Task::from_i64(objects, locations).map_err(value_error)?;
+    let codes = codes.as_array();
+    let n = task.objects();
+    let mut out = ndarray::Array2::<i64>::zeros((codes.nrows(), n));
+    for (r, row) in codes.rows().into_iter().enumerate() {
+        let row: Vec<f64> = row.iter().copied().collect();
+        let goal = goal_one_hot::decode(task, &row)
+            .map_err(|e| value_error(format!("{name} row {r}, {e}")))?;
+        for i in 0..n {
+            out[(r, i)] = goal[i] as i64;
+        }
+    }
+    Ok(numpy::PyArray2::from_owned_array(py, out))
 }
 
 /// `PickPlace` with its time limit, as one Gymnasium environment (the Python class
@@ -162,18 +211,13 @@ impl EnvCore {
         let task = self.spec.task;
         if self.goal {
             let n = task.objects();
-            let m = task.locations();
             let dict = PyDict::new(py);
             if self.spec.one_hot() {
-                let (obs_len, goal_len) = goal_lens(&self.spec);
+                let (obs_len, goal_len) = goal_layout(&self.spec);
                 let mut obs = vec![0.0f32; obs_len];
-                obs[s.arm_pos as usize - 1] = 1.0;
-                obs[m + s.arm_state as usize] = 1.0;
-                write_positions_one_hot(&s.objects_pos[..n], m, &mut obs[m + n + 1..]);
                 let mut achieved = vec![0.0f32; goal_len];
-                write_positions_one_hot(&s.objects_pos[..n], m, &mut achieved);
                 let mut desired = vec![0.0f32; goal_len];
-                write_positions_one_hot(&s.target_pos[..n], m, &mut desired);
+                goal_one_hot::encode(task, s, &mut obs, &mut achieved, &mut desired);
                 dict.set_item("observation", PyArray1::from_slice(py, &obs))?;
                 dict.set_item("achieved_goal", PyArray1::from_slice(py, &achieved))?;
                 dict.set_item("desired_goal", PyArray1::from_slice(py, &desired))?;
@@ -741,6 +785,12 @@ fn _pickplace(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(training::config_toml, m)?)?;
     m.add_function(wrap_pyfunction!(training::presets, m)?)?;
     m.add_function(wrap_pyfunction!(training::seed_table, m)?)?;
+    m.add_function(wrap_pyfunction!(training::parse_seeds, m)?)?;
+    m.add_function(wrap_pyfunction!(training::finished_run, m)?)?;
+    m.add_function(wrap_pyfunction!(observation_names, m)?)?;
+    m.add_function(wrap_pyfunction!(observation_len, m)?)?;
+    m.add_function(wrap_pyfunction!(goal_lens, m)?)?;
+    m.add_function(wrap_pyfunction!(decode_goals, m)?)?;
     m.add("MAX_OBJECTS", MAX_OBJECTS)?;
     m.add("MAX_LOCATIONS", MAX_LOCATIONS)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

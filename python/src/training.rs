@@ -9,12 +9,12 @@ use std::time::{Duration, Instant};
 
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict};
-use serde::Deserialize as _;
 
 use pickplace_rl::aggregate::SeedTable;
 use pickplace_rl::config::{TrainConfig, preset_names};
 use pickplace_rl::report::RunPlots;
-use pickplace_rl::run::RunSummary;
+use pickplace_rl::experiment::SeedList;
+use pickplace_rl::run::{FolderContents, PrepareError, RunFolder, RunSummary};
 use pickplace_rl::session::{self, Note, Observer, RunOptions};
 use pickplace_rl::train::{Event, StopFlag};
 
@@ -37,7 +37,7 @@ pub fn resolve(
     seed: Option<i64>,
     episodes: Option<i64>,
 ) -> PyResult<TrainConfig> {
-    let mut resolved = match (preset, config) {
+    let base = match (preset, config) {
         (Some(_), Some(_)) => {
             return Err(value_error(
                 "give preset or config, not both (a preset's resolved config is \
@@ -51,36 +51,27 @@ pub fn resolve(
             )));
         }
         (Some(name), None) => TrainConfig::preset(name).map_err(value_error)?,
-        (None, Some(dict)) => {
-            let table = table(dict, "")?;
-            TrainConfig::deserialize(toml::Value::Table(table)).map_err(|e| {
-                let e = e.to_string().trim().replace('\n', " ");
-                value_error(format!("cannot parse the config: {e}"))
-            })?
-        }
+        (None, Some(dict)) => TrainConfig::from_table(table(dict, "")?).map_err(value_error)?,
     };
-    if !overrides.is_empty() {
-        resolved = resolved.with_overrides(overrides).map_err(value_error)?;
-    }
-    if let Some(seed) = seed {
-        if seed < 0 {
+    let seed = match seed {
+        Some(s) if s < 0 => {
             return Err(value_error(format!(
-                "seed = {seed} is invalid: expected 0..={}",
+                "seed = {s} is invalid: expected 0..={}",
                 i64::MAX
             )));
         }
-        resolved.seed = seed as u64;
-    }
-    if let Some(episodes) = episodes {
-        if episodes < 1 {
+        other => other.map(|s| s as u64),
+    };
+    let episodes = match episodes {
+        Some(e) if e < 1 => {
             return Err(value_error(format!(
-                "episodes = {episodes} is invalid: expected a positive count"
+                "episodes = {e} is invalid: expected a positive count"
             )));
         }
-        resolved.training.max_episodes = episodes as u64;
-    }
-    resolved.validate().map_err(value_error)?;
-    Ok(resolved)
+        other => other.map(|e| e as u64),
+    };
+    base.resolved(overrides, seed, episodes)
+        .map_err(value_error)
 }
 
 /// The resolved config as the nested dict of its TOML file.
@@ -175,13 +166,14 @@ impl Observer for PythonWatch {
     }
 }
 
-/// Trains the resolved config into the run folder `out` (prepared by the caller: new or
-/// empty) with `holdout` held-out starts after training, calling `callback(record)` after every
+/// Trains the resolved config into the run folder `out` — a new or empty folder as it is, one
+/// holding a run only with `force` (which clears it), anything else refused
+/// (`RunFolder::prepare`) — with `holdout` held-out starts after training, calling `callback(record)` after every
 /// evaluation. Returns `summary.json` as a dict. An exception of the callback (or a
 /// `KeyboardInterrupt`) stops the run at the next episode boundary and is raised again once the
 /// run folder is complete.
 #[pyfunction]
-#[pyo3(signature = (out, preset=None, config=None, overrides=Vec::new(), seed=None, episodes=None, holdout=1000, callback=None))]
+#[pyo3(signature = (out, preset=None, config=None, overrides=Vec::new(), seed=None, episodes=None, holdout=1000, callback=None, force=false))]
 #[allow(clippy::too_many_arguments)]
 pub fn train<'py>(
     py: Python<'py>,
@@ -193,6 +185,7 @@ pub fn train<'py>(
     episodes: Option<i64>,
     holdout: i64,
     callback: Option<Py<PyAny>>,
+    force: bool,
 ) -> PyResult<Bound<'py, PyAny>> {
     let config = resolve(preset, config, &overrides, seed, episodes)?;
     if !(0..=MAX_HOLDOUT).contains(&holdout) {
@@ -213,8 +206,8 @@ pub fn train<'py>(
     let options = RunOptions {
         holdout: holdout as usize,
         keep_state: true,
-        replace: false,
-        ..RunOptions::new(out)
+        replace: force,
+        ..RunOptions::new(&out)
     };
     let mut watch = PythonWatch {
         callback,
@@ -231,7 +224,20 @@ pub fn train<'py>(
     if let Some(e) = watch.error {
         return Err(e);
     }
-    let summary = serde_json::to_value(&report.map_err(run_error)?.summary).map_err(value_error)?;
+    let report = report.map_err(|e| match e.downcast_ref::<PrepareError>() {
+        Some(PrepareError::HoldsRun(_)) => value_error(format!(
+            "out = {:?} already holds a run; give another folder, or force=True to clear it and \
+             train anew",
+            out.display().to_string()
+        )),
+        Some(PrepareError::Refused { what, .. }) => value_error(format!(
+            "out = {:?}: the folder is not empty and holds no run ({what}); give a new or empty \
+             folder",
+            out.display().to_string()
+        )),
+        _ => run_error(e),
+    })?;
+    let summary = serde_json::to_value(&report.summary).map_err(value_error)?;
     from_json(py, &summary)
 }
 
@@ -250,4 +256,36 @@ pub fn seed_table(summaries: Vec<String>) -> PyResult<(String, String)> {
     let table = SeedTable::from_summaries(&summaries);
     let json = serde_json::to_string_pretty(&table).map_err(value_error)?;
     Ok((table.markdown(), json))
+}
+
+/// Training seeds as `pickplace experiment seeds --seeds` reads them (`0-9`, `0,3,5-7`:
+/// sorted, each once), or a `ValueError` saying what is expected.
+#[pyfunction]
+pub fn parse_seeds(text: &str) -> PyResult<Vec<u64>> {
+    text.parse::<SeedList>().map(|s| s.0).map_err(value_error)
+}
+
+/// `summary.json` of the run folder `root` as a dict when it holds a finished run of exactly
+/// the config `config` (a dict of the TOML file's structure) whose held-out evaluation covered
+/// `holdout` starts — the run `pickplace experiment` reads back rather than trains again
+/// (`RunFolder::finished_run_of`); `None` otherwise, or when there is no run there.
+#[pyfunction]
+pub fn finished_run<'py>(
+    py: Python<'py>,
+    root: PathBuf,
+    config: &Bound<'py, PyDict>,
+    holdout: i64,
+) -> PyResult<Option<Bound<'py, PyAny>>> {
+    let config = TrainConfig::from_table(table(config, "")?).map_err(value_error)?;
+    let Ok(FolderContents::Run(run)) = RunFolder::inspect(&root) else {
+        return Ok(None);
+    };
+    let holdout = usize::try_from(holdout).map_err(value_error)?;
+    match run.finished_run_of(&config, holdout) {
+        Ok(Some(summary)) => {
+            let value = serde_json::to_value(&summary).map_err(value_error)?;
+            Ok(Some(from_json(py, &value)?))
+        }
+        Ok(None) | Err(_) => Ok(None),
+    }
 }

@@ -62,12 +62,13 @@ def test_a_trial_reads_back_only_a_run_of_its_config_that_ran_to_its_end(tmp_pat
     """What a restarted trial keeps: the run of exactly its config, not interrupted."""
     config = pickplace_rl.resolve_config("fast-1obj", seed=2)
     summary = pickplace_rl.train(config=config, out=tmp_path / "done", holdout=0)
-    assert sweep._finished(tmp_path / "done", config) == summary
+    assert sweep._finished(tmp_path / "done", config, 0) == summary
+    assert sweep._finished(tmp_path / "done", config, 1000) is None, "another held-out count"
     other = pickplace_rl.resolve_config("fast-1obj", seed=3)
-    assert sweep._finished(tmp_path / "done", other) is None
+    assert sweep._finished(tmp_path / "done", other, 0) is None
     pickplace_rl.train(config=config, out=tmp_path / "stopped", holdout=0, callback=lambda r: False)
-    assert sweep._finished(tmp_path / "stopped", config) is None
-    assert sweep._finished(tmp_path / "missing", config) is None
+    assert sweep._finished(tmp_path / "stopped", config, 0) is None
+    assert sweep._finished(tmp_path / "missing", config, 0) is None
 
 
 # The sweeps themselves.

@@ -706,6 +706,103 @@ fn one_hot(n: usize, m: usize, s: &State, object: impl Fn(usize) -> usize, out: 
     }
 }
 
+/// The lesson's state vector of a `one-hot` encoding ([`Encoding::OneHot`] of `task`: `values`
+/// of its length), or `None` unless every field has exactly one slot at 1 and the rest at 0.
+/// (The vector may still not be a valid state: check it with [`Task::state_from_slice`].)
+pub fn decode_one_hot(task: Task, values: &[f64]) -> Option<Vec<i64>> {
+    let (n, m) = (task.objects(), task.locations());
+    if values.len() != Encoding::OneHot.len(task) {
+        return None;
+    }
+    let mut v = vec![0i64; task.state_len()];
+    v[0] = one_slot(&values[..m])? as i64 + 1;
+    let mut base = m;
+    v[1] = one_slot(&values[base..base + n + 1])? as i64;
+    base += n + 1;
+    for i in 0..n {
+        v[2 + i] = one_slot(&values[base..base + m + 1])? as i64;
+        base += m + 1;
+    }
+    for i in 0..n {
+        v[2 + n + i] = one_slot(&values[base..base + m])? as i64 + 1;
+        base += m;
+    }
+    Some(v)
+}
+
+/// The one slot of a one-hot code at 1, the others at 0; `None` otherwise.
+fn one_slot(slots: &[f64]) -> Option<usize> {
+    let mut found = None;
+    for (i, &v) in slots.iter().enumerate() {
+        match v {
+            1.0 if found.is_none() => found = Some(i),
+            0.0 => {}
+            _ => return None,
+        }
+    }
+    found
+}
+
+/// The goal view's one-hot observations (the lesson's `goalConditionInfo` as a network reads
+/// it): the observation is the arm over 1..M, the arm state over 0..N and each object over
+/// 0..M (0 = carried); the achieved goal is each object over 0..M, the desired goal each
+/// target over 0..M, `M + 1` slots per object in both.
+pub mod goal_one_hot {
+    use super::{MAX_OBJECTS, State, Task};
+
+    /// The lengths of the observation and of each goal.
+    pub fn lens(task: Task) -> (usize, usize) {
+        let (n, m) = (task.objects(), task.locations());
+        (m + (n + 1) + n * (m + 1), n * (m + 1))
+    }
+
+    /// The observation, achieved goal and desired goal of `s` (each of its length, [`lens`]).
+    pub fn encode(
+        task: Task,
+        s: &State,
+        obs: &mut [f32],
+        achieved: &mut [f32],
+        desired: &mut [f32],
+    ) {
+        let (n, m) = (task.objects(), task.locations());
+        obs.fill(0.0);
+        obs[s.arm_pos as usize - 1] = 1.0;
+        obs[m + s.arm_state as usize] = 1.0;
+        positions(&s.objects_pos[..n], m, &mut obs[m + n + 1..]);
+        positions(&s.objects_pos[..n], m, achieved);
+        positions(&s.target_pos[..n], m, desired);
+    }
+
+    /// One-hot positions `0..=M` of `values`, `M + 1` slots each, into `out`.
+    fn positions(values: &[u8], m: usize, out: &mut [f32]) {
+        out.fill(0.0);
+        for (i, &p) in values.iter().enumerate() {
+            out[i * (m + 1) + p as usize] = 1.0;
+        }
+    }
+
+    /// The positions a goal's one-hot codes name (`codes` of one goal's length); an error
+    /// naming the object whose code is not one slot at 1 and the rest at 0.
+    pub fn decode(task: Task, codes: &[f64]) -> Result<[u8; MAX_OBJECTS], String> {
+        let (n, m) = (task.objects(), task.locations());
+        if codes.len() != n * (m + 1) {
+            return Err(format!(
+                "{} values, expected {} ({n} objects × {} slots)",
+                codes.len(),
+                n * (m + 1),
+                m + 1
+            ));
+        }
+        let mut out = [0u8; MAX_OBJECTS];
+        for (i, code) in codes.chunks_exact(m + 1).enumerate() {
+            out[i] = super::one_slot(code).ok_or_else(|| {
+                format!("object {}: not a one-hot code over 0..{m}: {code:?}", i + 1)
+            })? as u8;
+        }
+        Ok(out)
+    }
+}
+
 impl std::str::FromStr for Encoding {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
@@ -1278,6 +1375,49 @@ mod tests {
                 .map(|s| t.state_vec(&s)),
             Ok(vec![1, 2, 3, 0, 4, 5])
         );
+    }
+
+    #[test]
+    fn one_hot_decodes_back_to_the_state_and_refuses_other_codes() {
+        let task = Task::new(2, 6).unwrap();
+        let state = task.state_from_slice(&[3, 2, 4, 0, 1, 6]).unwrap();
+        let mut code = vec![0.0f32; Encoding::OneHot.len(task)];
+        Encoding::OneHot.encode(task, &state, &mut code);
+        let values: Vec<f64> = code.iter().map(|&v| v as f64).collect();
+        assert_eq!(decode_one_hot(task, &values), Some(task.state_vec(&state)));
+        let mut two = values.clone();
+        two[1] = 1.0; // a second arm position
+        assert_eq!(decode_one_hot(task, &two), None);
+        let mut half = values.clone();
+        half[2] = 0.5;
+        assert_eq!(decode_one_hot(task, &half), None);
+        assert_eq!(decode_one_hot(task, &values[1..]), None);
+    }
+
+    /// The goal view's one-hot codes by hand on (2,6) for the state [3, 2, 4, 0, 1, 6]: the
+    /// observation sets arm slot 2, arm-state slot 6 + 2 and the objects' slots 4 and 0 of
+    /// their 7 each; the goals decode back to the positions (4, 0) and targets (1, 6).
+    #[test]
+    fn the_goal_view_encodes_and_decodes_positions() {
+        let task = Task::new(2, 6).unwrap();
+        let state = task.state_from_slice(&[3, 2, 4, 0, 1, 6]).unwrap();
+        let (obs_len, goal_len) = goal_one_hot::lens(task);
+        assert_eq!((obs_len, goal_len), (6 + 3 + 14, 14));
+        let (mut obs, mut achieved, mut desired) =
+            (vec![0.0; obs_len], vec![0.0; goal_len], vec![0.0; goal_len]);
+        goal_one_hot::encode(task, &state, &mut obs, &mut achieved, &mut desired);
+        let ones = |v: &[f32]| -> Vec<usize> { (0..v.len()).filter(|&i| v[i] == 1.0).collect() };
+        assert_eq!(ones(&obs), [2, 6 + 2, 9 + 4, 9 + 7]);
+        let decode = |v: &[f32]| {
+            let v: Vec<f64> = v.iter().map(|&x| x as f64).collect();
+            goal_one_hot::decode(task, &v).unwrap()[..2].to_vec()
+        };
+        assert_eq!(decode(&achieved), [4, 0]);
+        assert_eq!(decode(&desired), [1, 6]);
+        let mut bad: Vec<f64> = achieved.iter().map(|&x| x as f64).collect();
+        bad[8] = 1.0;
+        let e = goal_one_hot::decode(task, &bad).unwrap_err();
+        assert!(e.contains("object 2: not a one-hot code over 0..6"), "{e}");
     }
 
     #[test]

@@ -104,15 +104,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(root) = &args.resume {
         return resume(root, &args);
     }
-    let mut config = load_config(args.preset.as_deref(), args.config.as_deref())?;
-    if let Some(seed) = args.seed {
-        config.seed = seed;
-    }
-    if let Some(episodes) = args.episodes {
-        config.training.max_episodes = episodes;
-    }
+    let mut config = load_config(args.preset.as_deref(), args.config.as_deref())?.resolved(
+        &[],
+        args.seed,
+        args.episodes,
+    )?;
     config.training.verbose |= args.verbose;
-    config.validate()?;
     if args.print_config {
         write!(std::io::stdout(), "{}", config.to_toml())?;
         return Ok(());
