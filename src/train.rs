@@ -19,7 +19,7 @@ use crate::learner::dqn::Dqn;
 use crate::learner::qnet::Mlp;
 use crate::policy::{Greedy, greedy_index, random_index};
 use crate::replay::hindsight::{Memory, StateTransition};
-use crate::replay::{Batch, ReplayBuffer};
+use crate::replay::{Batch, ReplayBuffer, StoredReplay};
 use crate::seed::{self, Stream};
 
 /// One row of `episodes.csv`: what MATLAB's training monitor shows, and a little more.
@@ -257,10 +257,49 @@ pub struct TrainSnapshot<'a> {
     pub hindsight: Cow<'a, seed::Rng>,
     /// The environment's own generator (the next starts), if it has one.
     pub env: Option<seed::Rng>,
-    /// The replay buffer: contents and write position.
-    pub replay: Cow<'a, ReplayBuffer>,
+    /// The replay buffer: its filled part and write position.
+    pub replay: SnapshotReplay<'a>,
     /// The last evaluation, if any.
     pub last_evaluation: Option<EvaluationRecord>,
+}
+
+/// The replay buffer of a [`TrainSnapshot`]: the live buffer while a run is going (borrowed;
+/// copied into its stored form only when written), or the stored form read from a file
+/// ([`StoredReplay`]: the filled part, checked against the config when restored).
+#[derive(Clone, Debug)]
+pub enum SnapshotReplay<'a> {
+    /// The running buffer.
+    Live(&'a ReplayBuffer),
+    /// As a training state stored it.
+    Stored(Box<StoredReplay>),
+}
+
+impl SnapshotReplay<'_> {
+    /// The stored form (a copy of the filled part when live).
+    pub fn stored(&self) -> std::borrow::Cow<'_, StoredReplay> {
+        match self {
+            SnapshotReplay::Live(b) => std::borrow::Cow::Owned(b.stored()),
+            SnapshotReplay::Stored(s) => std::borrow::Cow::Borrowed(&**s),
+        }
+    }
+}
+
+impl PartialEq for SnapshotReplay<'_> {
+    fn eq(&self, other: &Self) -> bool {
+        self.stored() == other.stored()
+    }
+}
+
+impl Serialize for SnapshotReplay<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.stored().serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for SnapshotReplay<'_> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        StoredReplay::deserialize(d).map(|s| SnapshotReplay::Stored(Box::new(s)))
+    }
 }
 
 impl<E: GoalEnv> TrainState<E> {
@@ -341,16 +380,15 @@ impl<E: GoalEnv> TrainState<E> {
         }
         let agent = &config.agent;
         let (obs_len, n) = (state.env.obs_len(), state.env.num_actions());
-        snapshot
-            .replay
-            .check(
-                agent.experience_buffer_length,
-                obs_len,
-                n,
-                agent.mask_invalid_actions,
-                agent.num_steps_to_look_ahead > 1,
-            )
-            .map_err(bad)?;
+        let replay = ReplayBuffer::restore(
+            &snapshot.replay.stored(),
+            agent.experience_buffer_length,
+            obs_len,
+            n,
+            agent.mask_invalid_actions,
+            agent.num_steps_to_look_ahead > 1,
+        )
+        .map_err(bad)?;
         let window = config.training.score_averaging_window_length;
         if snapshot.window.len() > window || snapshot.window.len() as u64 > snapshot.episodes {
             return Err(bad(format!(
@@ -388,7 +426,7 @@ impl<E: GoalEnv> TrainState<E> {
         state.dqn.adam.v.copy_from_slice(&snapshot.adam_v);
         state.dqn.updates = snapshot.updates;
         state.last_finite.params.copy_from_slice(&snapshot.online);
-        state.memory.replay = snapshot.replay.into_owned();
+        state.memory.replay = replay;
         state.memory.set_generator(snapshot.hindsight.into_owned());
         state.explore = snapshot.explore.into_owned();
         state.sampler = snapshot.sampler.into_owned();
@@ -423,7 +461,7 @@ impl<E: GoalEnv> TrainState<E> {
             sampler: Cow::Borrowed(&self.sampler),
             hindsight: Cow::Borrowed(self.memory.generator()),
             env,
-            replay: Cow::Borrowed(&self.memory.replay),
+            replay: SnapshotReplay::Live(&self.memory.replay),
             last_evaluation: self.last_evaluation.clone(),
         }
     }

@@ -77,24 +77,53 @@ fn every_vintage_opens_and_reads() {
     }
 }
 
-/// The training state this wave's first build wrote (state format 1) is read and resumed: the
-/// run of 12 episodes trains on to 15, its records extended, its first 12 rows kept.
+/// The training state this wave's first build wrote is of state format 1, which stored the
+/// replay memory's whole capacity; this build writes format 2 (its filled part) and refuses
+/// format 1 with a message naming both formats — the run's agents and records still load.
 #[test]
-fn the_training_state_of_this_waves_start_resumes() {
-    let scratch = common::scratch("fixtures", "resume");
+fn a_training_state_of_format_1_is_refused_naming_its_format() {
+    let scratch = common::scratch("fixtures", "state1");
     let root = copy_of("format1-878142c-fixture-fast-1obj-12ep", &scratch);
-    let run = RunFolder::open(&root).unwrap();
-    let config = run.config().unwrap();
-    let state = RunState::read(&root.join(STATE_FILE), &config).unwrap();
-    assert_eq!(state.train.episodes, 12);
-    let before = run.episodes(Some(&config)).unwrap();
-    let from = session::Resume::open(&root, Some(15)).unwrap();
-    assert_eq!(from.done, 12);
+    let config = RunFolder::open(&root).unwrap().config().unwrap();
+    let e = RunState::read(&root.join(STATE_FILE), &config)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("a training state of format 1; this build reads format 2"),
+        "{e}"
+    );
+    let e = format!(
+        "{:#}",
+        session::Resume::open(&root, Some(15)).err().unwrap()
+    );
+    assert!(e.contains("format 1"), "{e}");
+    Agent::load(&root).unwrap();
+    fs::remove_dir_all(scratch).unwrap();
+}
+
+/// A state of this build's format resumes: a fresh 12-episode run of the fixture's config
+/// trains on to 15, its first 12 rows kept.
+#[test]
+fn a_training_state_of_this_build_resumes() {
+    let scratch = common::scratch("fixtures", "resume");
+    let root = scratch.join("run");
+    let config = RunFolder::open(&fixture("format1-878142c-fixture-fast-1obj-12ep"))
+        .unwrap()
+        .config()
+        .unwrap();
     let options = RunOptions {
         holdout: 0,
         keep_state: true,
         ..RunOptions::new(&root)
     };
+    session::run(&config, &options, &mut []).unwrap();
+    let run = RunFolder::open(&root).unwrap();
+    let before = run.episodes(Some(&config)).unwrap();
+    let state = RunState::read(&root.join(STATE_FILE), &config).unwrap();
+    assert_eq!(state.train.episodes, 12);
+    let from = session::Resume::open(&root, Some(15)).unwrap();
+    assert_eq!(from.done, 12);
     let report = session::resume(from, &options, &mut []).unwrap();
     assert_eq!(report.outcome.episodes, 15);
     let resumed = RunFolder::open(&root).unwrap();

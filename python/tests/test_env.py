@@ -182,6 +182,6 @@ def test_goal_observation_splits_the_state():
 
 
 def test_version_and_registry():
-    assert pickplace_rl.__version__ == "0.1.0"
+    assert pickplace_rl.__version__ == "0.2.0"
     assert "pickplace_rl/PickPlace-v0" in gym.registry
     assert "pickplace_rl/PickPlaceGoal-v0" in gym.registry

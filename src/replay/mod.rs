@@ -63,10 +63,10 @@ impl Batch {
     }
 }
 
-/// The ring buffer: once full, each push overwrites the oldest transition. It serialises whole
-/// (contents and write position) for a training checkpoint; [`ReplayBuffer::check`] verifies a
-/// deserialised one.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// The ring buffer: once full, each push overwrites the oldest transition. A training
+/// checkpoint stores its filled part ([`ReplayBuffer::stored`]), from which
+/// [`ReplayBuffer::restore`] rebuilds it after checking it against the config.
+#[derive(Clone, Debug, PartialEq)]
 pub struct ReplayBuffer {
     capacity: usize,
     obs_len: usize,
@@ -82,6 +82,177 @@ pub struct ReplayBuffer {
     next_valid: Vec<bool>,
     /// Per-transition discounts (n-step returns), empty unless [`ReplayBuffer::keep_discounts`].
     discounts: Vec<f32>,
+}
+
+/// A replay buffer as a training state stores it: its shape, count and write position, and the
+/// filled part of each array as little-endian bytes, one byte string per array (written and
+/// hashed in one piece each). A buffer that is not yet full holds its transitions at `0..len`
+/// (its write position is `len`), so only those are stored: a run with a memory of 10⁷
+/// transitions that has seen 300 stores 300.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StoredReplay {
+    capacity: usize,
+    obs_len: usize,
+    num_actions: usize,
+    keep_masks: bool,
+    keep_discounts: bool,
+    len: usize,
+    head: usize,
+    #[serde(with = "serde_bytes")]
+    obs: Vec<u8>,
+    #[serde(with = "serde_bytes")]
+    next_obs: Vec<u8>,
+    #[serde(with = "serde_bytes")]
+    actions: Vec<u8>,
+    #[serde(with = "serde_bytes")]
+    rewards: Vec<u8>,
+    #[serde(with = "serde_bytes")]
+    terminated: Vec<u8>,
+    #[serde(with = "serde_bytes")]
+    next_valid: Vec<u8>,
+    #[serde(with = "serde_bytes")]
+    discounts: Vec<u8>,
+}
+
+/// The little-endian bytes of `values`.
+fn le_bytes<T: Copy, const N: usize>(values: &[T], bytes: fn(T) -> [u8; N]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(values.len() * N);
+    for &v in values {
+        out.extend_from_slice(&bytes(v));
+    }
+    out
+}
+
+/// `bytes` as `count` values of `N` bytes each into `out`, or an error naming `what` when it
+/// holds another number of bytes.
+fn from_le_bytes<T, const N: usize>(
+    bytes: &[u8],
+    out: &mut [T],
+    what: &str,
+    value: fn([u8; N]) -> Result<T, String>,
+) -> Result<(), String> {
+    if bytes.len() != out.len() * N {
+        return Err(format!(
+            "replay buffer holds {} bytes of {what}, expected {} ({} values)",
+            bytes.len(),
+            out.len() * N,
+            out.len()
+        ));
+    }
+    for (o, chunk) in out.iter_mut().zip(bytes.chunks_exact(N)) {
+        *o = value(chunk.try_into().expect("chunks of N bytes"))?;
+    }
+    Ok(())
+}
+
+/// A stored flag: 0 or 1.
+fn flag([b]: [u8; 1]) -> Result<bool, String> {
+    match b {
+        0 => Ok(false),
+        1 => Ok(true),
+        other => Err(format!(
+            "replay buffer holds the flag byte {other}, expected 0 or 1"
+        )),
+    }
+}
+
+impl ReplayBuffer {
+    /// The filled part of the buffer, for a training state (see [`StoredReplay`]).
+    pub fn stored(&self) -> StoredReplay {
+        let (n, d, a) = (self.len, self.obs_len, self.num_actions);
+        let masks = if self.keep_masks { n * a } else { 0 };
+        StoredReplay {
+            capacity: self.capacity,
+            obs_len: d,
+            num_actions: a,
+            keep_masks: self.keep_masks,
+            keep_discounts: self.keeps_discounts(),
+            len: n,
+            head: self.head,
+            obs: le_bytes(&self.obs[..n * d], f32::to_le_bytes),
+            next_obs: le_bytes(&self.next_obs[..n * d], f32::to_le_bytes),
+            actions: le_bytes(&self.actions[..n], u32::to_le_bytes),
+            rewards: le_bytes(&self.rewards[..n], f32::to_le_bytes),
+            terminated: le_bytes(&self.terminated[..n], |b| [b as u8]),
+            next_valid: le_bytes(&self.next_valid[..masks], |b| [b as u8]),
+            discounts: if self.keeps_discounts() {
+                le_bytes(&self.discounts[..n], f32::to_le_bytes)
+            } else {
+                Vec::new()
+            },
+        }
+    }
+
+    /// The buffer a training state stored, for a run whose config makes buffers of these
+    /// arguments: its shape is checked against them before anything is allocated (a state may
+    /// come from anywhere), then its arrays, count, write position and actions
+    /// ([`ReplayBuffer::check`]). An error names the first problem.
+    pub fn restore(
+        stored: &StoredReplay,
+        capacity: usize,
+        obs_len: usize,
+        num_actions: usize,
+        keep_masks: bool,
+        keep_discounts: bool,
+    ) -> Result<ReplayBuffer, String> {
+        let shape = (
+            stored.capacity,
+            stored.obs_len,
+            stored.num_actions,
+            stored.keep_masks,
+            stored.keep_discounts,
+        );
+        let expected = (capacity, obs_len, num_actions, keep_masks, keep_discounts);
+        if shape != expected {
+            return Err(format!(
+                "replay buffer of (capacity, observation length, actions, masks, discounts) \
+                 {shape:?}, expected {expected:?}"
+            ));
+        }
+        let n = stored.len;
+        if n > capacity || stored.head >= capacity || (n < capacity && stored.head != n) {
+            return Err(format!(
+                "replay buffer count {n} and write position {} do not fit its capacity \
+                 {capacity}",
+                stored.head
+            ));
+        }
+        let mut buf = ReplayBuffer::new(capacity, obs_len, num_actions, keep_masks);
+        if keep_discounts {
+            buf.keep_discounts();
+        }
+        let f32_value = |b: [u8; 4]| Ok(f32::from_le_bytes(b));
+        from_le_bytes(
+            &stored.obs,
+            &mut buf.obs[..n * obs_len],
+            "observations",
+            f32_value,
+        )?;
+        let next = &mut buf.next_obs[..n * obs_len];
+        from_le_bytes(&stored.next_obs, next, "next observations", f32_value)?;
+        from_le_bytes(&stored.actions, &mut buf.actions[..n], "actions", |b| {
+            Ok(u32::from_le_bytes(b))
+        })?;
+        from_le_bytes(&stored.rewards, &mut buf.rewards[..n], "rewards", f32_value)?;
+        from_le_bytes(
+            &stored.terminated,
+            &mut buf.terminated[..n],
+            "termination flags",
+            flag,
+        )?;
+        let masks = if keep_masks { n * num_actions } else { 0 };
+        let valid = &mut buf.next_valid[..masks];
+        from_le_bytes(&stored.next_valid, valid, "valid-action flags", flag)?;
+        if keep_discounts {
+            let discounts = &mut buf.discounts[..n];
+            from_le_bytes(&stored.discounts, discounts, "discounts", f32_value)?;
+        } else if !stored.discounts.is_empty() {
+            return Err("replay buffer holds discounts, expected none".into());
+        }
+        (buf.len, buf.head) = (n, stored.head);
+        buf.check(capacity, obs_len, num_actions, keep_masks, keep_discounts)?;
+        Ok(buf)
+    }
 }
 
 impl ReplayBuffer {
@@ -266,6 +437,68 @@ impl ReplayBuffer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A buffer of `capacity` with masks and discounts after `pushes` distinct transitions.
+    fn filled(capacity: usize, pushes: usize) -> ReplayBuffer {
+        let mut buf = ReplayBuffer::new(capacity, 2, 3, true);
+        buf.keep_discounts();
+        for k in 0..pushes {
+            let (o, n) = ([k as f32, 0.5], [k as f32 + 1.0, -0.5]);
+            let mask = [k % 2 == 0, true, k % 3 == 0];
+            buf.push(TransitionRef {
+                obs: &o,
+                action: k % 3,
+                reward: -(k as f32),
+                next_obs: &n,
+                terminated: k % 4 == 0,
+                next_valid: Some(&mask),
+                discount: Some(0.5 + k as f32),
+            });
+        }
+        buf
+    }
+
+    /// The stored form holds the filled part only (3 of 8 transitions: 3 · 2 observations of
+    /// 4 bytes) and restores to the same buffer, partial or full and wrapped around.
+    #[test]
+    fn a_stored_buffer_holds_its_filled_part_and_restores_to_itself() {
+        for pushes in [0, 3, 8, 11] {
+            let buf = filled(8, pushes);
+            let stored = buf.stored();
+            assert_eq!(stored.obs.len(), 4 * 2 * pushes.min(8), "{pushes}");
+            let back = ReplayBuffer::restore(&stored, 8, 2, 3, true, true).unwrap();
+            assert_eq!(back, buf, "{pushes} pushes");
+        }
+    }
+
+    /// A stored buffer of another shape is refused before anything is allocated (a capacity of
+    /// 2⁶⁰ would not fit in memory); so are cut arrays, a flag byte that is not 0 or 1, and a
+    /// write position that does not fit.
+    #[test]
+    fn a_stored_buffer_that_does_not_fit_is_refused_by_name() {
+        let good = filled(8, 5).stored();
+        let mut huge = good.clone();
+        huge.capacity = 1 << 60;
+        let e = ReplayBuffer::restore(&huge, 8, 2, 3, true, true).unwrap_err();
+        assert!(e.contains("expected (8, 2, 3, true, true)"), "{e}");
+        let e = ReplayBuffer::restore(&good, 8, 2, 3, true, false).unwrap_err();
+        assert!(e.contains("discounts"), "{e}");
+        let mut cut = good.clone();
+        cut.rewards.pop();
+        let e = ReplayBuffer::restore(&cut, 8, 2, 3, true, true).unwrap_err();
+        assert!(
+            e.contains("19 bytes of rewards, expected 20 (5 values)"),
+            "{e}"
+        );
+        let mut flag = good.clone();
+        flag.terminated[1] = 2;
+        let e = ReplayBuffer::restore(&flag, 8, 2, 3, true, true).unwrap_err();
+        assert!(e.contains("flag byte 2"), "{e}");
+        let mut head = good;
+        head.head = 2;
+        let e = ReplayBuffer::restore(&head, 8, 2, 3, true, true).unwrap_err();
+        assert!(e.contains("write position 2"), "{e}");
+    }
 
     fn push_n(buf: &mut ReplayBuffer, from: usize, to: usize) {
         for k in from..to {

@@ -18,8 +18,9 @@ use crate::train::TrainSnapshot;
 /// The training-state checkpoint of a run folder, from which `pickplace train --resume`
 /// continues.
 pub const STATE_FILE: &str = "training-state.bin";
-/// The training-state format this build writes and reads.
-pub const STATE_FORMAT: u32 = 1;
+/// The training-state format this build writes and reads: 2, whose replay memory is its filled
+/// part as byte strings ([`crate::replay::StoredReplay`]; format 1 stored the whole capacity).
+pub const STATE_FORMAT: u32 = 2;
 /// The first bytes of a training-state file.
 const STATE_MAGIC: &[u8; 16] = b"pickplace-state\n";
 /// Magic, format, then the payload, then the SHA-256 of everything before it.
@@ -40,8 +41,9 @@ pub enum StateError {
     )]
     Corrupt { path: String, detail: String },
     #[error(
-        "{path} is a training state of format {found}; this build reads format {STATE_FORMAT}: \
-         resume with the build that wrote it"
+        "{path} is a training state of format {found}; this build reads format {STATE_FORMAT} \
+         (format 1, pickplace-rl 0.1, stored the replay memory's whole capacity): resume with \
+         the build that wrote it, or train anew — the run's agents and records stay usable"
     )]
     Version { path: String, found: u32 },
 }
@@ -100,6 +102,13 @@ pub fn state_bound(config: &TrainConfig) -> u64 {
 impl RunState<'_> {
     /// Writes the state to `path` atomically (streamed, through a temporary file and a rename).
     pub fn write(&self, path: &Path) -> Result<(), WriteError> {
+        write_atomic_with(path, |out| self.write_to(out))
+    }
+
+    /// The file's bytes into `out`: magic, format, the postcard encoding, the SHA-256 of
+    /// everything before it. A failed write is the system's error (a full disk: "No space left
+    /// on device"), not postcard's.
+    fn write_to(&self, out: &mut dyn std::io::Write) -> std::io::Result<()> {
         use sha2::{Digest, Sha256};
         struct Hashing<'w> {
             out: &'w mut dyn std::io::Write,
@@ -119,7 +128,7 @@ impl RunState<'_> {
                 self.out.flush()
             }
         }
-        write_atomic_with(path, |out| {
+        {
             let mut w = Hashing {
                 out,
                 hash: Sha256::new(),
@@ -137,7 +146,7 @@ impl RunState<'_> {
             }
             let digest = w.hash.finalize();
             w.out.write_all(&digest)
-        })
+        }
     }
 
     /// Reads and verifies the training state at `path`, written for a run of `config` (which
@@ -200,5 +209,57 @@ impl RunState<'_> {
             return Err(corrupt(format!("{} bytes after its contents", rest.len())));
         }
         Ok(state)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A writer that takes `room` bytes, then fails as a full disk does.
+    struct Full {
+        room: usize,
+    }
+
+    impl std::io::Write for Full {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            if self.room == 0 {
+                return Err(std::io::Error::from_raw_os_error(28)); // ENOSPC
+            }
+            let n = buf.len().min(self.room);
+            self.room -= n;
+            Ok(n)
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    /// A disk that fills up in the middle of the state says so, whatever postcard makes of it.
+    #[test]
+    fn a_full_disk_is_named_as_such() {
+        let config = TrainConfig::preset("fast-1obj").unwrap();
+        let mut env = config.env.pick_place().unwrap();
+        let mut state = crate::train::TrainState::new(&config, {
+            use crate::env::Env as _;
+            env.reset(Some(1));
+            env
+        });
+        let snapshot = state.snapshot(std::time::Duration::ZERO);
+        let run_state = RunState {
+            config: config.to_toml().into(),
+            train: snapshot,
+            best: None,
+            finished: None,
+        };
+        for room in [0, 100, 5_000] {
+            let e = run_state.write_to(&mut Full { room }).unwrap_err();
+            assert_eq!(e.kind(), std::io::ErrorKind::StorageFull, "{room}: {e}");
+            assert!(
+                e.to_string().contains("No space left on device")
+                    && !e.to_string().contains("buffer"),
+                "{room}: {e}"
+            );
+        }
     }
 }

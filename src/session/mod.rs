@@ -813,6 +813,30 @@ mod tests {
         }
     }
 
+    /// The training state holds the replay memory's filled part, not its capacity: a memory of
+    /// 10⁷ transitions after 20 episodes of (1,3) (a few hundred transitions) writes a state of
+    /// well under a megabyte (format 1 wrote 1.07 GB of zeros).
+    #[test]
+    fn the_training_state_stores_the_filled_part_of_the_memory() {
+        let root = tmp("big-memory");
+        let mut config = TrainConfig::preset("fast-1obj").unwrap();
+        config.agent.experience_buffer_length = 10_000_000;
+        config.training.stop_training_criteria = crate::config::Criterion::None;
+        config.training.max_episodes = 20;
+        let options = RunOptions {
+            holdout: 0,
+            keep_state: true,
+            ..RunOptions::new(&root)
+        };
+        let report = run(&config, &options, &mut []).unwrap();
+        let size = std::fs::metadata(root.join(STATE_FILE)).unwrap().len();
+        assert!(report.outcome.total_steps > 100);
+        assert!(size < 1 << 20, "{size} bytes");
+        let from = Resume::open(&root, Some(21)).unwrap();
+        assert_eq!(from.done, 20);
+        std::fs::remove_dir_all(root).unwrap();
+    }
+
     /// Without `keep_state` a finished run deletes its training state (the agents stay); an
     /// interrupted one keeps it.
     #[test]
