@@ -5,15 +5,13 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-fn pickplace(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pickplace"))
-        .args(args)
-        .output()
-        .expect("the binary starts")
-}
+mod common;
 
+use common::pickplace;
+
+/// A fresh scratch path for one test (the folder itself not created).
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("pickplace-cli-{name}-{}", std::process::id()));
+    let dir = common::scratch("cli", name);
     let _ = fs::remove_dir_all(&dir);
     dir
 }

@@ -20,6 +20,10 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+mod common;
+
+use common::{Fnv, cpu_features};
+
 const EPISODE_COLUMNS: &[&str] = &[
     "episode",
     "reward",
@@ -56,41 +60,6 @@ const EXPECTED: &[(&str, u64, &str, [u64; 3])] = &[
         [0x912d8cbbfe81eaa2, 0xbb90ec94e8bf34ba, 0xf37bd95a48d7c78f],
     ),
 ];
-
-struct Fnv(u64);
-
-impl Fnv {
-    fn new() -> Self {
-        Fnv(0xcbf2_9ce4_8422_2325)
-    }
-    fn bytes(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 ^= b as u64;
-            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    }
-}
-
-fn cpu_features() -> String {
-    #[cfg(target_arch = "x86_64")]
-    {
-        let mut f = Vec::new();
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            f.push("avx512f");
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            f.push("avx2");
-        }
-        if std::arch::is_x86_feature_detected!("fma") {
-            f.push("fma");
-        }
-        f.join("+")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        std::env::consts::ARCH.to_string()
-    }
-}
 
 fn csv_digest(path: &Path, columns: &[&str]) -> u64 {
     let text = fs::read_to_string(path).unwrap();

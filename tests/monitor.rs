@@ -2,6 +2,8 @@
 //! URL serves the runs' records, and bad folders and busy ports are errors exiting with 2.
 //! (The page itself is tested in a real browser: `scripts/browser-test.sh`.)
 
+mod common;
+
 use std::fs;
 use std::io::{BufRead as _, BufReader, Read as _, Write as _};
 use std::net::{TcpListener, TcpStream};
@@ -14,10 +16,7 @@ fn bin() -> Command {
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "pickplace-monitor-cli-{name}-{}",
-        std::process::id()
-    ));
+    let dir = common::scratch("monitor-cli", name);
     let _ = fs::remove_dir_all(&dir);
     dir
 }

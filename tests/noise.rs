@@ -2,6 +2,10 @@
 //! the true step's reward and done, and relabelling recomputes both with the pure functions —
 //! on a noisy transition exactly as the step computed them when fully observed.
 
+mod common;
+
+use common::pickplace;
+
 use pickplace_rl::env::pick_place::transition;
 use pickplace_rl::env::policy::Policy;
 use pickplace_rl::env::{
@@ -149,13 +153,6 @@ fn relabelling_under_sensor_noise_reads_the_observed_transitions() {
 }
 
 // ---- `pickplace eval` under noise, through the binary ----
-
-fn pickplace(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_pickplace"))
-        .args(args)
-        .output()
-        .expect("the binary starts")
-}
 
 fn json(args: &[&str]) -> serde_json::Value {
     let o = pickplace(args);

@@ -1,6 +1,8 @@
 //! report: the pictures, decoded and sampled — frames (PNG and SVG) and episode GIFs — and the
 //! picture commands' refusal of output folders that do not exist.
 
+mod common;
+
 use std::fs;
 use std::path::PathBuf;
 
@@ -14,10 +16,7 @@ use pickplace_rl::report::{
 };
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("pickplace-report-{name}-{}", std::process::id()));
-    let _ = fs::remove_dir_all(&dir);
-    fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch("report", name)
 }
 
 fn state(task: Task, v: &[i64]) -> State {

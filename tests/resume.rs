@@ -2,6 +2,8 @@
 //! and resumed with `pickplace train --resume` each time ends with the same `episodes.csv`,
 //! `evaluations.csv` (wall times aside) and agents as the same run never interrupted.
 
+mod common;
+
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -10,7 +12,7 @@ use std::time::Duration;
 use pickplace_rl::config::TrainConfig;
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("pickplace-resume-{name}-{}", std::process::id()));
+    let dir = common::scratch("resume", name);
     let _ = fs::remove_dir_all(&dir);
     dir
 }

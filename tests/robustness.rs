@@ -26,6 +26,8 @@
 //! PICKPLACE_ROBUSTNESS_CONFIGS=20000 PICKPLACE_ROBUSTNESS_CHECKPOINTS=50000 cargo test --release --test robustness -- --ignored --nocapture
 //! ```
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::fs;
 use std::panic::{AssertUnwindSafe, catch_unwind};
@@ -56,13 +58,7 @@ const PRESETS: &[&str] = &[
 ];
 
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "pickplace-robustness-{name}-{}",
-        std::process::id()
-    ));
-    let _ = fs::remove_dir_all(&dir);
-    fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch("robustness", name)
 }
 
 fn count_from_env(var: &str, default: usize) -> usize {
