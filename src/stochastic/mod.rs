@@ -39,9 +39,11 @@
 //! observation the true dynamics cannot reach, or a step past T). [`PlanningPolicy`] is any of
 //! the three, chosen by [`PolicyKind`], for the commands that take `--policy`.
 
+mod exact;
 mod policies;
 mod solver;
 
+pub use exact::{ActionSet, Objective, PolicyFigures};
 pub use policies::*;
 pub use solver::*;
 

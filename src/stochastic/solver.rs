@@ -212,22 +212,29 @@ pub struct Optimum {
 
 /// The reachable part of the MDP: states in discovery order (the starts first), and per state
 /// and action the range of its outcomes.
-struct Graph {
-    states: Vec<State>,
-    index: HashMap<State, u32>,
-    done: Vec<bool>,
+pub(super) struct Graph {
+    pub(super) states: Vec<State>,
+    pub(super) index: HashMap<State, u32>,
+    pub(super) done: Vec<bool>,
     /// `offsets[i · A + a] .. offsets[i · A + a + 1]`: the outcomes of action a in state i
     /// (empty for solved states, which end the episode).
-    offsets: Vec<u32>,
-    next: Vec<u32>,
-    prob: Vec<f64>,
+    pub(super) offsets: Vec<u32>,
+    pub(super) next: Vec<u32>,
+    pub(super) prob: Vec<f64>,
     /// The reward of each outcome.
-    reward: Vec<f64>,
+    pub(super) reward: Vec<f64>,
+}
+
+impl Graph {
+    /// The outcomes (edge indices) of action `a` in state `i`, of `actions` per state.
+    pub(super) fn edges(&self, i: usize, a: usize, actions: usize) -> std::ops::Range<usize> {
+        self.offsets[i * actions + a] as usize..self.offsets[i * actions + a + 1] as usize
+    }
 }
 
 /// Tolerance of the ties of the expected steps and returns, and of value iteration's
 /// convergence.
-const TIE: f64 = 1e-12;
+pub(super) const TIE: f64 = 1e-12;
 
 /// Success probabilities closer than this are a tie, which fewer expected steps break: the
 /// issue's definition of the optimum (success first, strictly, up to rounding). It has a price
@@ -390,12 +397,12 @@ impl StochasticSolver {
         let discounted = gamma
             .map(|g| discounted(&graph, self.task.num_actions(), g))
             .transpose()?;
-        Ok(self.finite_horizon(graph, horizon, discounted))
+        Ok(self.finite_horizon(graph, horizon, discounted, None))
     }
 
     /// Breadth-first enumeration of the states reachable from `roots` (sizes checked by the
     /// caller).
-    fn graph(&self, roots: &[State]) -> Graph {
+    pub(super) fn graph(&self, roots: &[State]) -> Graph {
         let actions = self.task.num_actions();
         let mut g = Graph {
             states: Vec::new(),
@@ -439,7 +446,16 @@ impl StochasticSolver {
         g
     }
 
-    fn finite_horizon(&self, g: Graph, horizon: u32, discounted: Option<Vec<f64>>) -> Solution {
+    /// The lexicographic optimum (success, then fewer expected steps, then return) of `g`
+    /// within `horizon` steps, over the actions `allowed` lets a state take (flags per state
+    /// and action, `states × actions`; `None`: every action; a state allowed none takes any).
+    pub(super) fn finite_horizon(
+        &self,
+        g: Graph,
+        horizon: u32,
+        discounted: Option<Vec<f64>>,
+        allowed: Option<&[bool]>,
+    ) -> Solution {
         let n = g.states.len();
         let actions = self.task.num_actions();
         // The values with k − 1 steps left; solved states count as success with no further
@@ -479,15 +495,21 @@ impl StochasticSolver {
                         expected_return: ret,
                     };
                 }
+                let row = allowed
+                    .map(|f| &f[i * actions..(i + 1) * actions])
+                    .filter(|row| row.iter().any(|&x| x));
+                let allows = |a: usize| row.is_none_or(|row| row[a]);
                 let best_p = q
                     .iter()
-                    .map(|x| x.success_probability)
+                    .enumerate()
+                    .filter(|&(a, _)| allows(a))
+                    .map(|(_, x)| x.success_probability)
                     .fold(f64::NEG_INFINITY, f64::max);
                 // Among the actions reaching the best success probability: the fewest
                 // expected steps, then the largest expected return, then the lowest index.
                 let mut best = usize::MAX;
                 for (a, v) in q.iter().enumerate() {
-                    if v.success_probability < best_p - SUCCESS_TIE {
+                    if !allows(a) || v.success_probability < best_p - SUCCESS_TIE {
                         continue;
                     }
                     let better = best == usize::MAX || {
@@ -524,7 +546,7 @@ impl StochasticSolver {
     }
 }
 
-fn check_discount(gamma: f64) -> Result<(), SolveError> {
+pub(super) fn check_discount(gamma: f64) -> Result<(), SolveError> {
     if (0.0..=1.0).contains(&gamma) {
         Ok(())
     } else {
