@@ -232,7 +232,7 @@ fn backward(
         .collect();
     let mut cur = prev.clone();
     for k in 1..=horizon as usize {
-        for i in 0..n {
+        for (i, slot) in cur.iter_mut().enumerate() {
             if g.done[i] {
                 continue;
             }
@@ -249,7 +249,7 @@ fn backward(
                 v.expected_discounted_return +=
                     p * (g.reward[e] + gamma * next.expected_discounted_return);
             }
-            cur[i] = v;
+            *slot = v;
         }
         std::mem::swap(&mut prev, &mut cur);
     }
