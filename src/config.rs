@@ -5,6 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::env::policy::AgentView;
 use crate::env::{BitFlip, Encoding, Noise, PickPlace, RewardKind, Task};
 use crate::error::ConfigError;
 use crate::learner::dqn::{DqnSettings, Loss, ThresholdMethod};
@@ -122,6 +123,17 @@ pub struct AgentConfig {
     /// Exclude invalid actions from exploration, the greedy argmax and the target's max
     /// (ours; off keeps the lesson's runs faithful).
     pub mask_invalid_actions: bool,
+    /// Ours: with masking, keep one action that changes nothing — the move to the arm's own
+    /// location — so that the agent can wait (under push noise the optimum waits for a push
+    /// that does its work). Without masking every action is open anyway.
+    pub mask_keeps_wait: bool,
+    /// Ours: a time-aware agent (Pardo et al., "Time Limits in Reinforcement Learning", 2018;
+    /// SB3-contrib's `TimeFeatureWrapper`): its observation gains the fraction of the episode's
+    /// steps still left, (T − t)/T with T = `training.max_steps_per_episode`, and the step that
+    /// reaches T ends the episode for its targets (no bootstrap past T): it learns the
+    /// finite-horizon optimum, where an agent without it bootstraps at T and learns the
+    /// stationary one.
+    pub time_aware: bool,
     /// `EpsilonGreedyExploration`.
     pub epsilon_greedy: EpsilonGreedy,
     /// Hindsight experience replay (`rlHindsightReplayMemory`); absent: a plain replay memory.
@@ -145,6 +157,8 @@ impl Default for AgentConfig {
             mini_batch_size: 64,
             loss: Loss::Mse,
             mask_invalid_actions: false,
+            mask_keeps_wait: false,
+            time_aware: false,
             epsilon_greedy: EpsilonGreedy::default(),
             hindsight: None,
             optimizer: OptimizerOptions::default(),
@@ -806,9 +820,23 @@ impl TrainConfig {
         Ok(Task::new(self.env.objects, self.env.locations)?)
     }
 
-    /// The critic's layer widths: the observation length, the hidden widths, the actions.
+    /// How its agent sees the environment: its mask (with the wait action when kept) and, when
+    /// time-aware, its step limit.
+    pub fn agent_view(&self) -> AgentView {
+        let agent = &self.agent;
+        AgentView {
+            mask_invalid: agent.mask_invalid_actions,
+            keep_wait: agent.mask_keeps_wait,
+            time_limit: agent
+                .time_aware
+                .then_some(self.training.max_steps_per_episode),
+        }
+    }
+
+    /// The critic's layer widths: the observation length (with a time-aware agent's time
+    /// feature), the hidden widths, the actions.
     pub fn critic_sizes(&self) -> Result<Vec<usize>, ConfigError> {
-        let mut sizes = vec![self.env.obs_len()?];
+        let mut sizes = vec![self.env.obs_len()? + self.agent.time_aware as usize];
         sizes.extend(&self.agent.hidden);
         sizes.push(self.env.num_actions()?);
         Ok(sizes)

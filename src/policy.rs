@@ -4,7 +4,7 @@
 //! from one place.
 
 use crate::env::Env;
-pub use crate::env::policy::{Policy, Random, random_index};
+pub use crate::env::policy::{AgentView, Policy, Random, random_index};
 use crate::learner::dqn::argmax_where;
 use crate::learner::qnet::Mlp;
 
@@ -18,11 +18,11 @@ pub fn greedy_index(q: &[f32], valid: Option<&[bool]>) -> usize {
         .expect("at least one action")
 }
 
-/// Greedy with respect to a Q-network, optionally masking invalid actions. It keeps no
-/// per-episode state and ignores the step index.
+/// Greedy with respect to a Q-network, through an agent's view (its mask and observation). It
+/// keeps no per-episode state.
 pub struct Greedy<'a> {
     net: &'a Mlp,
-    mask_invalid: bool,
+    view: AgentView,
     obs: Vec<f32>,
     q: Vec<f32>,
     valid: Vec<bool>,
@@ -30,11 +30,23 @@ pub struct Greedy<'a> {
 }
 
 impl<'a> Greedy<'a> {
-    /// The greedy policy of `net`.
+    /// The greedy policy of `net`, masking invalid actions when `mask_invalid` (and nothing
+    /// else of a view).
     pub fn new(net: &'a Mlp, mask_invalid: bool) -> Self {
+        Greedy::with_view(
+            net,
+            AgentView {
+                mask_invalid,
+                ..AgentView::default()
+            },
+        )
+    }
+
+    /// The greedy policy of `net` through `view`.
+    pub fn with_view(net: &'a Mlp, view: AgentView) -> Self {
         Greedy {
             net,
-            mask_invalid,
+            view,
             obs: vec![0.0; net.inputs()],
             q: vec![0.0; net.outputs()],
             valid: vec![true; net.outputs()],
@@ -42,32 +54,30 @@ impl<'a> Greedy<'a> {
         }
     }
 
-    /// Q(obs, ·).
-    pub fn q_values<E: Env>(&mut self, env: &E, obs: &E::State) -> &[f32] {
-        env.encode(obs, &mut self.obs);
+    /// Q(obs, ·) after `t` steps of the episode.
+    pub fn q_values<E: Env>(&mut self, env: &E, obs: &E::State, t: u32) -> &[f32] {
+        self.view.encode(env, obs, t, &mut self.obs);
         self.net
             .forward_one(&self.obs, &mut self.scratch, &mut self.q);
         &self.q
     }
 
-    /// max over (valid) actions of Q(obs, ·): MATLAB's "Episode Q0" at a start.
+    /// max over the agent's actions of Q(obs, ·) at the episode's start: MATLAB's "Episode Q0".
     pub fn max_q<E: Env>(&mut self, env: &E, obs: &E::State) -> f32 {
-        let a = self.choose(env, obs);
+        let a = self.choose(env, obs, 0);
         self.q[a]
     }
 
-    fn choose<E: Env>(&mut self, env: &E, obs: &E::State) -> usize {
-        self.q_values(env, obs);
-        if self.mask_invalid {
-            env.valid_actions(obs, &mut self.valid);
-        }
-        greedy_index(&self.q, self.mask_invalid.then_some(&self.valid[..]))
+    fn choose<E: Env>(&mut self, env: &E, obs: &E::State, t: u32) -> usize {
+        self.q_values(env, obs, t);
+        let valid = self.view.mask(env, obs, &mut self.valid);
+        greedy_index(&self.q, valid)
     }
 }
 
 impl<E: Env> Policy<E> for Greedy<'_> {
-    fn act(&mut self, env: &E, obs: &E::State, _t: u32) -> usize {
-        self.choose(env, obs)
+    fn act(&mut self, env: &E, obs: &E::State, t: u32) -> usize {
+        self.choose(env, obs, t)
     }
 }
 

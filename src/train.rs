@@ -307,7 +307,8 @@ impl<E: GoalEnv> TrainState<E> {
     /// init stream, an empty memory, every generator at the start of its named stream.
     pub fn new(config: &TrainConfig, env: E) -> TrainState<E> {
         let agent = &config.agent;
-        let (obs_len, n) = (env.obs_len(), env.num_actions());
+        let view = config.agent_view();
+        let (obs_len, n) = (view.obs_len(&env), env.num_actions());
         let dqn = Dqn::new(
             config.dqn_settings(obs_len, n),
             agent.mini_batch_size,
@@ -327,6 +328,7 @@ impl<E: GoalEnv> TrainState<E> {
             n,
             agent.mask_invalid_actions,
         )
+        .with_view(view)
         .with_n_step(agent.num_steps_to_look_ahead, agent.discount_factor);
         TrainState {
             env: TimeLimit::new(env, config.training.max_steps_per_episode),
@@ -379,7 +381,10 @@ impl<E: GoalEnv> TrainState<E> {
             )));
         }
         let agent = &config.agent;
-        let (obs_len, n) = (state.env.obs_len(), state.env.num_actions());
+        let (obs_len, n) = (
+            config.agent_view().obs_len(&state.env),
+            state.env.num_actions(),
+        );
         let replay = ReplayBuffer::restore(
             &snapshot.replay.stored(),
             agent.experience_buffer_length,
@@ -589,7 +594,7 @@ struct Scratch {
 
 impl Scratch {
     fn new<E: GoalEnv + Clone>(s: &TrainState<E>) -> Scratch {
-        let (obs_len, n) = (s.env.obs_len(), s.env.num_actions());
+        let (obs_len, n) = (s.dqn.online.inputs(), s.env.num_actions());
         Scratch {
             obs: vec![0.0; obs_len],
             valid: vec![true; n],
@@ -626,7 +631,7 @@ fn play_episode<E: GoalEnv + Clone>(
     start: Option<u64>,
 ) -> Result<EpisodeTally, StopReason> {
     let agent = &config.agent;
-    let mask = agent.mask_invalid_actions;
+    let view = config.agent_view();
     let n = w.q.len();
     let mut state = s.env.reset(start);
     let mut tally = EpisodeTally {
@@ -638,14 +643,11 @@ fn play_episode<E: GoalEnv + Clone>(
         losses: 0,
     };
     loop {
-        if mask {
-            s.env.valid_actions(&state, &mut w.valid);
-        }
-        let valid_only = mask.then_some(&w.valid[..]);
+        let valid_only = view.mask(&s.env, &state, &mut w.valid);
         let exploring = s.explore.random::<f64>() < s.epsilon;
         // The critic runs only when its answer is used: the greedy action, or Q0.
         if !exploring || tally.q0.is_none() {
-            s.env.encode(&state, &mut w.obs);
+            view.encode(&s.env, &state, tally.steps, &mut w.obs);
             s.dqn.q_values(&w.obs, &mut w.q);
             tally.q0.get_or_insert(w.q[greedy_index(&w.q, valid_only)]);
         }
@@ -661,6 +663,7 @@ fn play_episode<E: GoalEnv + Clone>(
             next: step.state,
             reward: step.reward,
             terminated: step.terminated,
+            t: tally.steps,
         };
         s.memory.record(&s.env.env, t);
         learn(config, s, &mut w.batch, &mut tally).map_err(|detail| StopReason::Diverged {
@@ -724,7 +727,7 @@ fn evaluate_if_due<E: GoalEnv + Clone>(
         .evaluator
         .as_ref()
         .filter(|ev| episode.is_multiple_of(ev.evaluation_frequency))?;
-    let mut greedy = Greedy::new(&s.dqn.online, config.agent.mask_invalid_actions);
+    let mut greedy = Greedy::with_view(&s.dqn.online, config.agent_view());
     let summary = evaluate(
         eval_env,
         &mut greedy,

@@ -33,6 +33,7 @@ fn episodes(env: &mut PickPlace, count: u64) -> Vec<Vec<StateTransition<State>>>
                     next: step.state,
                     reward: step.reward,
                     terminated: step.terminated,
+                    t,
                 });
                 obs = step.state;
                 if step.terminated {

@@ -869,11 +869,13 @@ proptest! {
 }
 
 /// A planted invalid value that a later mutation deletes or replaces no longer makes the
-/// config one that must be refused (three mutants of the long campaign, found by it: an unknown
-/// field added then deleted, a value of another kind deleted, then replaced by a valid one).
+/// config one that must be refused: mutants of the long campaign's stream where an unknown
+/// field is added then deleted (2355, 3962) and a value past its bound is deleted (2962). (The
+/// indices moved when `agent.mask_keeps_wait` and `agent.time_aware` joined the fields the
+/// mutations pick from; found again by searching the stream for such logs.)
 #[test]
 fn the_expectation_follows_later_mutations() {
-    for k in [3542, 3962, 5948] {
+    for k in [2355, 3962, 2962] {
         let m = mutant(20_260_101, k);
         assert!(
             m.must_refuse.is_none(),

@@ -60,8 +60,11 @@ impl AgentCore {
             World::PickPlace(env) => {
                 let task = self.task().expect("a PickPlace agent has a task");
                 let state = self.state_of(task, r, values)?;
-                env.encode(&state, &mut input);
-                env.valid_actions(&state, &mut valid);
+                let view = self.agent.view();
+                view.encode(env, &state, 0, &mut input);
+                if view.mask(env, &state, &mut valid).is_none() {
+                    env.valid_actions(&state, &mut valid);
+                }
             }
             World::BitFlip(env) => {
                 let n = env.bits() as usize;
@@ -199,6 +202,14 @@ impl AgentCore {
     #[new]
     fn new(path: PathBuf) -> PyResult<AgentCore> {
         let agent = Agent::load(&path).map_err(checkpoint_error)?;
+        if agent.config.agent.time_aware {
+            return Err(value_error(format!(
+                "{}: a time-aware agent (agent.time_aware) reads the steps left in its episode \
+                 beside the observation, which load_agent does not take yet; evaluate it with \
+                 `pickplace eval --agent`",
+                path.display()
+            )));
+        }
         let world = match agent.config.env.kind {
             EnvKind::PickPlace => World::PickPlace(agent.pick_place().map_err(checkpoint_error)?),
             EnvKind::BitFlip => World::BitFlip(

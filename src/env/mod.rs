@@ -89,6 +89,12 @@ pub trait Env {
     /// external disturbance that does not depend on the action (PickPlace's push noise).
     fn valid_actions(&self, state: &Self::State, mask: &mut [bool]);
 
+    /// An action that leaves `state` as it is — waiting, for an agent whose mask keeps one —
+    /// if the environment has one (the default: none).
+    fn wait_action(&self, _state: &Self::State) -> Option<usize> {
+        None
+    }
+
     /// Writes the network observation of `state` into `out` (length `obs_len()`).
     fn encode(&self, state: &Self::State, out: &mut [f32]);
 
@@ -186,6 +192,9 @@ impl<E: Env> Env for TimeLimit<E> {
     }
     fn valid_actions(&self, state: &Self::State, mask: &mut [bool]) {
         self.env.valid_actions(state, mask)
+    }
+    fn wait_action(&self, state: &Self::State) -> Option<usize> {
+        self.env.wait_action(state)
     }
     fn encode(&self, state: &Self::State, out: &mut [f32]) {
         self.env.encode(state, out)

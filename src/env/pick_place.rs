@@ -1037,6 +1037,11 @@ impl Env for PickPlace {
         }
     }
 
+    /// The move to the arm's own location: it changes nothing (but what push noise does).
+    fn wait_action(&self, state: &State) -> Option<usize> {
+        Some(Action::MoveTo(state.arm_pos).index())
+    }
+
     fn encode(&self, state: &State, out: &mut [f32]) {
         self.encoding.encode(self.task, state, out)
     }

@@ -73,6 +73,64 @@ impl<E: Env> Policy<E> for Random {
     }
 }
 
+/// How an agent sees an environment: its mask (none, the valid actions, or those and one no-op)
+/// and its observation (the environment's encoding, and for a time-aware agent the fraction of
+/// the step limit still left). Training, its replay memory and every greedy policy of the agent
+/// see it through this one view.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct AgentView {
+    /// Actions that change nothing are masked out.
+    pub mask_invalid: bool,
+    /// With `mask_invalid`: the environment's no-op ([`Env::wait_action`]) stays open.
+    pub keep_wait: bool,
+    /// A time-aware agent's step limit T: the observation ends with (T − t)/T, and the step
+    /// that reaches T ends the episode for its targets.
+    pub time_limit: Option<u32>,
+}
+
+impl AgentView {
+    /// The observation's length in `env`.
+    pub fn obs_len<E: Env>(&self, env: &E) -> usize {
+        env.obs_len() + self.time_limit.is_some() as usize
+    }
+
+    /// The observation of `state` after `t` steps of the episode into `out` (of
+    /// [`AgentView::obs_len`]).
+    pub fn encode<E: Env>(&self, env: &E, state: &E::State, t: u32, out: &mut [f32]) {
+        let n = env.obs_len();
+        env.encode(state, &mut out[..n]);
+        if let Some(limit) = self.time_limit {
+            out[n] = limit.saturating_sub(t) as f32 / limit as f32;
+        }
+    }
+
+    /// The actions the agent may take in `state` into `mask`, when it masks at all (`None`:
+    /// every action).
+    pub fn mask<'m, E: Env>(
+        &self,
+        env: &E,
+        state: &E::State,
+        mask: &'m mut [bool],
+    ) -> Option<&'m [bool]> {
+        if !self.mask_invalid {
+            return None;
+        }
+        env.valid_actions(state, mask);
+        if self.keep_wait
+            && let Some(a) = env.wait_action(state)
+        {
+            mask[a] = true;
+        }
+        Some(mask)
+    }
+
+    /// Whether the step to step index `next_t` ends the episode for the agent's targets: a
+    /// time-aware agent's at its step limit.
+    pub fn ends_at(&self, next_t: u32) -> bool {
+        self.time_limit.is_some_and(|limit| next_t >= limit)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

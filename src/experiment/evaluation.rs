@@ -21,7 +21,7 @@ use crate::optimum::{
     evaluate_under_noise, optimality_gap, seeded_starts, solve_exact_figures,
 };
 use crate::plan::{Objective, Planner, PlannerPolicy};
-use crate::policy::{Greedy, Policy};
+use crate::policy::Policy;
 use crate::run::Agent;
 use crate::stochastic::{PlanningPolicy, PolicyKind, SolveError, StochasticSolver, Tables};
 
@@ -350,7 +350,7 @@ fn starts(
 fn critic(a: &Agent) -> Critic<'_> {
     Critic {
         net: &a.net,
-        mask_invalid: a.mask_invalid_actions(),
+        view: a.view(),
         discount: a.discount(),
     }
 }
@@ -370,7 +370,7 @@ fn noise_free(
         starts,
     } = match (agent, &spec.who) {
         (Some(a), _) => {
-            let mut policy = Greedy::new(&a.net, a.mask_invalid_actions());
+            let mut policy = a.policy();
             evaluate_against_optimum(
                 env,
                 &mut policy,
@@ -441,7 +441,7 @@ fn noisy(
     let mut replans = None;
     let (evaluation, us_per_decision) = match (agent, &spec.who) {
         (Some(a), _) => {
-            let greedy = Greedy::new(&a.net, a.mask_invalid_actions());
+            let greedy = a.policy();
             let (e, us, _) =
                 timed_under_noise(env, greedy, starts, max_steps, table_ref, Some(critic(a)));
             (e, us)
@@ -519,7 +519,7 @@ fn evaluate_bit_flip(spec: &EvalSpec, agent: &Agent) -> Result<EvalReport> {
         })
         .sum::<f64>()
         / seeds.len() as f64;
-    let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
+    let mut policy = agent.policy();
     let summary = run_evaluation(&mut env, &mut policy, &seeds, max_steps);
     let gap = optimality_gap(summary.mean_steps, optimal_mean_steps);
     let who = match &spec.who {

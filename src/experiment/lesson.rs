@@ -143,7 +143,7 @@ fn lesson_run(
         every: spec.checkpoint,
         next: spec.checkpoint,
         env: PickPlace::new(config.task()?, v.reward, config.env.encoding),
-        mask: config.agent.mask_invalid_actions,
+        view: config.agent_view(),
         held_out,
         max_steps,
         points: Vec::new(),
@@ -229,7 +229,7 @@ struct Curve<'a> {
     every: u64,
     next: u64,
     env: PickPlace,
-    mask: bool,
+    view: crate::policy::AgentView,
     held_out: &'a [u64],
     max_steps: u32,
     points: Vec<(f64, f64)>,
@@ -243,7 +243,7 @@ impl Observer for Curve<'_> {
             self.next += self.every;
             let s = evaluate(
                 &mut self.env,
-                &mut Greedy::new(agent, self.mask),
+                &mut Greedy::with_view(agent, self.view),
                 self.held_out,
                 self.max_steps,
             );

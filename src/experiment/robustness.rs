@@ -21,7 +21,7 @@ use crate::config::TrainConfig;
 use crate::env::{Noise, PickPlace, State, Task};
 use crate::eval::{EpisodeResult, EvalSummary, Timed, holdout_seeds, run_episode};
 use crate::optimum::{Start, all_starts, exact_figures};
-use crate::policy::{Greedy, Policy};
+use crate::policy::Policy;
 use crate::run::Agent;
 use crate::stats::{self, Estimate};
 use crate::stochastic::{OpenLoop, OptimalPolicy, Replan, StochasticSolver};
@@ -333,12 +333,7 @@ fn evaluate_agents(
     agents
         .iter()
         .map(|a| {
-            let (results, timed) = sample(
-                env,
-                Greedy::new(&a.net, a.mask_invalid_actions()),
-                seeds,
-                max_steps,
-            );
+            let (results, timed) = sample(env, a.policy(), seeds, max_steps);
             (EvalSummary::new(results), timed.us_per_decision())
         })
         .collect()

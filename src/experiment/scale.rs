@@ -19,7 +19,7 @@ use crate::config::EnvKind;
 use crate::env::{Env, PickPlace};
 use crate::eval::holdout_seeds;
 use crate::plan::{Objective, Planner};
-use crate::policy::{Greedy, Policy};
+use crate::policy::Policy;
 use crate::run::Agent;
 use crate::stats;
 
@@ -152,7 +152,7 @@ pub fn run(spec: &ScaleSpec, command: &str, log: Log<'_>) -> Result<ExperimentRe
 /// µs per greedy decision of `agent` from each of `starts` (its first action, the network's
 /// forward pass and the mask), the median of five passes over them.
 fn decision_us(agent: &Agent, env: &PickPlace, starts: &[crate::env::State]) -> f64 {
-    let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
+    let mut policy = agent.policy();
     let mut passes: Vec<f64> = (0..5)
         .map(|_| {
             let clock = Instant::now();

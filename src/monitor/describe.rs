@@ -138,7 +138,7 @@ pub fn greedy_frames(config: &TrainConfig, net: &Mlp, after_episode: u64) -> Opt
         return None;
     }
     let seed = reference_seeds(config).0[0];
-    let mut policy = Greedy::new(net, config.agent.mask_invalid_actions);
+    let mut policy = Greedy::with_view(net, config.agent_view());
     let start = env.reset(Some(seed));
     let mut frames = EpisodeFrames {
         objects: task.objects(),

@@ -75,8 +75,8 @@ pub fn all_starts(task: Task, limit: usize) -> Option<Vec<Start>> {
 pub struct Critic<'a> {
     /// The Q-network.
     pub net: &'a Mlp,
-    /// The agent masks invalid actions (its Q0 is the max over valid ones).
-    pub mask_invalid: bool,
+    /// How the agent sees states (its Q0 is the max over the actions its mask leaves).
+    pub view: crate::policy::AgentView,
     /// The training discount γ that V* is computed under.
     pub discount: f64,
 }
@@ -161,7 +161,7 @@ pub fn evaluate_against_optimum(
 ) -> Result<OptimumEvaluation, PlanError> {
     let mut results = Vec::with_capacity(starts.len());
     let mut reports = Vec::with_capacity(starts.len());
-    let mut q_policy = critic.map(|c| Greedy::new(c.net, c.mask_invalid));
+    let mut q_policy = critic.map(|c| Greedy::with_view(c.net, c.view));
     let value_planner = Planner {
         max_states: 200_000,
         ..planner.clone()
@@ -326,7 +326,7 @@ pub fn evaluate_under_noise(
 ) -> NoisyEvaluation {
     let mut results = Vec::with_capacity(starts.len());
     let mut reports = Vec::with_capacity(starts.len());
-    let mut q_policy = critic.map(|c| Greedy::new(c.net, c.mask_invalid));
+    let mut q_policy = critic.map(|c| Greedy::with_view(c.net, c.view));
     for start in starts {
         let (r, first) = run_noisy_start(env, policy, start, max_steps);
         let table = reference.and_then(|t| t.get(&start.state));

@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{ReplayBuffer, TransitionRef};
 use crate::env::GoalEnv;
+use crate::env::policy::AgentView;
 use crate::seed;
 
 /// Where a relabelled goal comes from.
@@ -63,6 +64,9 @@ pub struct StateTransition<S> {
     pub reward: f64,
     /// s' solved the task.
     pub terminated: bool,
+    /// The step index of s in its episode (0 for the first): what a time-aware agent's
+    /// observation reads.
+    pub t: u32,
 }
 
 /// Appends to `out` the relabelled copies of every transition of `episode`: for each
@@ -106,6 +110,7 @@ pub fn relabel<E: GoalEnv>(
                 next,
                 reward: env.reward(&state, tr.action, &next),
                 terminated: env.is_done(&state, tr.action, &next),
+                t: tr.t,
             });
         }
     }
@@ -130,7 +135,8 @@ pub struct Memory<S> {
     obs: Vec<f32>,
     next_obs: Vec<f32>,
     next_valid: Vec<bool>,
-    keep_masks: bool,
+    /// How the agent sees states: its encodings (with a time feature), masks and step limit.
+    view: AgentView,
     /// n of n-step returns (1: one-step transitions).
     n_step: usize,
     /// γ of n-step sums.
@@ -159,11 +165,23 @@ impl<S: Copy> Memory<S> {
             obs: vec![0.0; obs_len],
             next_obs: vec![0.0; obs_len],
             next_valid: vec![true; num_actions],
-            keep_masks,
+            view: AgentView {
+                mask_invalid: keep_masks,
+                ..AgentView::default()
+            },
             n_step: 1,
             discount: 1.0,
             window: VecDeque::new(),
         }
+    }
+
+    /// The memory seeing states through `view` (its masks, encodings and step limit; the
+    /// observation length given to [`Memory::new`] must be the view's, and masks kept in the
+    /// replay buffer exactly when the view masks).
+    pub fn with_view(mut self, view: AgentView) -> Self {
+        debug_assert_eq!(view.mask_invalid, self.view.mask_invalid);
+        self.view = view;
+        self
     }
 
     /// The memory with n-step returns under discount γ (n = 1: one-step transitions, as
@@ -234,8 +252,11 @@ impl<S: Copy> Memory<S> {
             next: last.next,
             reward,
             terminated: last.terminated,
+            t: first.t,
         };
-        self.store(env, &t, Some(scale as f32));
+        // The window's last state is `k` steps after its first.
+        let steps = self.window.len() as u32;
+        self.store_span(env, &t, steps, Some(scale as f32));
         self.window.pop_front();
     }
 
@@ -265,18 +286,30 @@ impl<S: Copy> Memory<S> {
         t: &StateTransition<S>,
         discount: Option<f32>,
     ) {
-        env.encode(&t.state, &mut self.obs);
-        env.encode(&t.next, &mut self.next_obs);
-        if self.keep_masks {
-            env.valid_actions(&t.next, &mut self.next_valid);
-        }
+        self.store_span(env, t, 1, discount)
+    }
+
+    /// Stores `t`, whose next state is `steps` steps after its state, through the agent's view:
+    /// encodings at their step indices, the mask of s', and the end of the episode for the
+    /// targets (s' solved the task, or reached a time-aware agent's step limit).
+    fn store_span<E: GoalEnv<State = S>>(
+        &mut self,
+        env: &E,
+        t: &StateTransition<S>,
+        steps: u32,
+        discount: Option<f32>,
+    ) {
+        let next_t = t.t + steps;
+        self.view.encode(env, &t.state, t.t, &mut self.obs);
+        self.view.encode(env, &t.next, next_t, &mut self.next_obs);
+        let masked = self.view.mask(env, &t.next, &mut self.next_valid).is_some();
         self.replay.push(TransitionRef {
             obs: &self.obs,
             action: t.action,
             reward: t.reward as f32,
             next_obs: &self.next_obs,
-            terminated: t.terminated,
-            next_valid: self.keep_masks.then_some(&self.next_valid[..]),
+            terminated: t.terminated || self.view.ends_at(next_t),
+            next_valid: masked.then_some(&self.next_valid[..]),
             discount,
         });
     }
@@ -295,12 +328,15 @@ mod tests {
         let env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
         let mut s = task.state_from_slice(&[1, 0, 2, 3]).unwrap();
         let mut ep = Vec::new();
-        for a in [
+        for (t, a) in [
             Action::MoveTo(2),
             Action::Pick,
             Action::MoveTo(1),
             Action::Place,
-        ] {
+        ]
+        .into_iter()
+        .enumerate()
+        {
             let next = transition(&s, a);
             ep.push(StateTransition {
                 state: s,
@@ -308,6 +344,7 @@ mod tests {
                 next,
                 reward: shaped_reward(&s, a, &next),
                 terminated: false,
+                t: t as u32,
             });
             s = next;
         }
@@ -599,7 +636,7 @@ mod tests {
             for strategy in [Strategy::Final, Strategy::Future, Strategy::Episode] {
                 let mut s = env.reset(Some(4));
                 let mut ep = Vec::new();
-                for _ in 0..40 {
+                for t in 0..40 {
                     let a = rng.random_range(0..task.num_actions());
                     let step = env.step(a);
                     ep.push(StateTransition {
@@ -608,6 +645,7 @@ mod tests {
                         next: step.state,
                         reward: step.reward,
                         terminated: step.terminated,
+                        t,
                     });
                     s = step.state;
                 }

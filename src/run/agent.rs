@@ -14,6 +14,7 @@ use crate::config::{EnvConfig, EnvKind, TrainConfig};
 use crate::env::{PickPlace, Task};
 use crate::error::{CheckpointError, WriteError};
 use crate::learner::qnet::Mlp;
+use crate::policy::{AgentView, Greedy};
 
 /// What a checkpoint says about its agent, besides the weights: its format, the episode after
 /// which it was saved, its layer sizes, the run's resolved config (the one source of truth for
@@ -76,6 +77,16 @@ impl Agent {
     /// The task it was trained on (PickPlace agents; bit-flip agents have no `Task`).
     pub fn env_config(&self) -> &EnvConfig {
         &self.config.env
+    }
+
+    /// How it sees the environment: its mask and its observation (`TrainConfig::agent_view`).
+    pub fn view(&self) -> AgentView {
+        self.config.agent_view()
+    }
+
+    /// Its greedy policy, through its own view.
+    pub fn policy(&self) -> Greedy<'_> {
+        Greedy::with_view(&self.net, self.view())
     }
 
     /// Whether it acts only among valid actions.

@@ -23,7 +23,6 @@ use crate::env::Env as _;
 use crate::eval::{EvalSummary, HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
 use crate::optimum::{optimality_gap, stop_bound, unreachable_warning};
 use crate::plan::{Objective, Planner};
-use crate::policy::Greedy;
 use crate::run::{
     Agent, FolderContents, HoldoutOptimum, HoldoutSummary, RunDir, RunFolder, RunLock, RunState,
     RunSummary, STATE_FILE, clean_leftovers,
@@ -509,7 +508,7 @@ fn holdout_summary(config: &TrainConfig, agent: &Agent, count: usize) -> Holdout
 fn evaluate_holdout(config: &TrainConfig, agent: &Agent, count: usize) -> EvalSummary {
     let seeds = holdout_seeds(None, count);
     let max_steps = config.training.max_steps_per_episode;
-    let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
+    let mut policy = agent.policy();
     let env = config
         .env
         .build()

@@ -12,7 +12,7 @@ use pickplace_rl::config::EnvKind;
 use pickplace_rl::env::{Action, BitFlip, Encoding, Noise, PickPlace, RewardKind, State, Task};
 use pickplace_rl::eval::{EpisodeResult, StepInfo, run_episode};
 use pickplace_rl::plan::{Objective, Planner, PlannerPolicy};
-use pickplace_rl::policy::{Greedy, Policy, Random};
+use pickplace_rl::policy::{Policy, Random};
 use pickplace_rl::run::{Agent, write_atomic};
 use pickplace_rl::seed;
 use pickplace_rl::stochastic::{PlanningPolicy, PolicyKind, StochasticSolver};
@@ -108,7 +108,7 @@ pub fn run(args: SimArgs) -> Result<()> {
     };
     match &agent {
         Some(agent) => {
-            let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
+            let mut policy = agent.policy();
             let max_steps = args.max_steps.unwrap_or(agent.max_steps());
             simulate(&args, env, &mut policy, &policy_name, max_steps)
         }
@@ -379,7 +379,7 @@ fn sim_bit_flip(args: &SimArgs, agent: &Agent) -> Result<()> {
             .collect()
     };
     let mut out = BufWriter::new(io::stdout().lock());
-    let mut policy = Greedy::new(&agent.net, agent.mask_invalid_actions());
+    let mut policy = agent.policy();
     let (mut solved, mut lines) = (0u64, String::new());
     writeln!(
         out,
