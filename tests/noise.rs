@@ -211,6 +211,71 @@ fn eval_gives_the_optimal_policys_exact_figures_by_hand() {
     }
 }
 
+/// An agent's exact figures and gap split, by hand: the fast-1obj fixture agent (optimal on
+/// every (1,3) start without noise) under grasp failure 1/2 with T = 10 picks again after a
+/// failed pick — the state it fails into is the one it picked from — so it is the optimal
+/// policy of the test above: success 1 − 2⁻⁷, E[min(τ, 10)] = 4.984375, every gap zero; an
+/// agent evaluated under sensor noise has no exact figures, and says why.
+#[test]
+fn eval_gives_an_agents_exact_figures_and_gap_split_by_hand() {
+    let agent = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/runs/format1-94d868a-fast-1obj"
+    );
+    let v = json(&[
+        "eval",
+        "--agent",
+        agent,
+        "--noise",
+        "grasp=0.5",
+        "--all-starts",
+        "--max-steps",
+        "10",
+        "--json",
+    ]);
+    let x = &v["exact"];
+    assert_eq!(x["starts"], 12, "{v}");
+    assert_eq!(x["actions"], "valid");
+    assert_eq!(x["objective"], "shaped reward, γ 0.99, stationary");
+    for who in [
+        "agent",
+        "objective_optimum",
+        "optimum_over_actions",
+        "task_optimum",
+    ] {
+        assert!(
+            (f(&x[who], "success_rate") - 0.9921875).abs() < 1e-12,
+            "{who}: {x}"
+        );
+        assert!(
+            (f(&x[who], "mean_steps") - 4.984375).abs() < 1e-12,
+            "{who}: {x}"
+        );
+    }
+    for gap in ["mask_gap", "objective_gap", "learning_gap"] {
+        assert!(f(&x[gap], "success_points").abs() < 1e-9, "{gap}: {x}");
+        assert!(f(&x[gap], "steps").abs() < 1e-9, "{gap}: {x}");
+    }
+    let v = json(&[
+        "eval",
+        "--agent",
+        agent,
+        "--noise",
+        "sensor=0.2",
+        "--episodes",
+        "20",
+        "--json",
+    ]);
+    assert!(v["exact"].is_null(), "{v}");
+    assert!(
+        v["exact_unavailable"]
+            .as_str()
+            .unwrap()
+            .contains("sensor noise"),
+        "{v}"
+    );
+}
+
 /// The open loop under grasp failure 1/2 on (1,3) succeeds exactly when its one pick does: a
 /// success probability of 1/2 per start, here sampled on 2,000 held-out starts (within 4
 /// standard errors, 4·√(1/4/2000) ≈ 0.045); the reference is the stochastic optimum's exact

@@ -15,6 +15,7 @@ use crate::env::{BitFlip, Encoding, Env, Noise, PickPlace, RewardKind, Task};
 use crate::eval::{
     EvalSummary, HOLDOUT_SEED_BASE, Timed, evaluate as run_evaluation, holdout_seeds,
 };
+use crate::optimum::split::{GapSplit, gap_split};
 use crate::optimum::{
     Critic, ExactFigures, NoisyEvaluation, NoisyOptimumSummary, NoisyStartReport,
     OptimumEvaluation, OptimumSummary, Start, StartReport, all_starts, evaluate_against_optimum,
@@ -59,6 +60,8 @@ pub struct EvalSpec {
     pub state: Option<Vec<i64>>,
     /// Step limit per episode (default: the agent's; planner: 10·N + 10).
     pub max_steps: Option<u32>,
+    /// An agent's exact figures and gap split ([`ExactSplit`]), where the tables fit.
+    pub split: bool,
 }
 
 /// Most starts `all_starts` enumerates for the optimal policy's exact figures (every (3,8)
@@ -133,6 +136,18 @@ pub enum EvalBody {
     },
 }
 
+/// An agent's exact figures and its gap to the task optimum split in three
+/// ([`crate::optimum::split`]), when they could be computed.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ExactSplit {
+    /// Not an agent of PickPlace, or not asked for.
+    NotAsked,
+    /// Every reachable state evaluated, no sampling.
+    Split(GapSplit),
+    /// Why not (sensor noise, or a task too large for the tables).
+    Unavailable(String),
+}
+
 /// The result of `pickplace eval`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EvalReport {
@@ -140,6 +155,8 @@ pub struct EvalReport {
     pub head: EvalHead,
     /// The figures.
     pub body: EvalBody,
+    /// An agent's exact figures and gap split.
+    pub split: ExactSplit,
 }
 
 impl EvalReport {
@@ -153,8 +170,23 @@ impl EvalReport {
         }
     }
 
-    /// `eval --json`: one object (keys sorted), with every start when `per_start`.
+    /// `eval --json`: one object (keys sorted), with every start when `per_start`; an agent's
+    /// exact split under `"exact"` (`null` with `"exact_unavailable"` when it could not be
+    /// computed).
     pub fn json(&self, per_start: bool) -> Result<serde_json::Value> {
+        let mut v = self.body_json(per_start)?;
+        match &self.split {
+            ExactSplit::NotAsked => {}
+            ExactSplit::Split(s) => v["exact"] = serde_json::to_value(s)?,
+            ExactSplit::Unavailable(why) => {
+                v["exact"] = serde_json::Value::Null;
+                v["exact_unavailable"] = why.as_str().into();
+            }
+        }
+        Ok(v)
+    }
+
+    fn body_json(&self, per_start: bool) -> Result<serde_json::Value> {
         let head = &self.head;
         let mut v = match &self.body {
             EvalBody::NoiseFree {
@@ -298,7 +330,33 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
     } else {
         noisy(spec, &mut env, agent.as_ref(), &starts, max_steps)?
     };
-    Ok(EvalReport { head, body })
+    let split = match &agent {
+        Some(a) if spec.split => exact_split(&env, a, &starts, max_steps)?,
+        _ => ExactSplit::NotAsked,
+    };
+    Ok(EvalReport { head, body, split })
+}
+
+/// The agent's exact figures and gap split over `starts` in `env` (its encoding and reward,
+/// the evaluation's noise), or why there are none.
+pub fn exact_split(
+    env: &PickPlace,
+    agent: &Agent,
+    starts: &[Start],
+    max_steps: u32,
+) -> Result<ExactSplit> {
+    if env.noise().has_sensor() {
+        return Ok(ExactSplit::Unavailable(
+            "sensor noise: the agent acts on observations the exact figures do not model"
+                .to_string(),
+        ));
+    }
+    let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
+    match gap_split(&solver, env, &critic(agent), env.reward, starts, max_steps) {
+        Ok(s) => Ok(ExactSplit::Split(s)),
+        Err(e @ SolveError::TooLarge { .. }) => Ok(ExactSplit::Unavailable(e.to_string())),
+        Err(e) => Err(e.into()),
+    }
 }
 
 /// The starts `spec` asks for in `env`, and the first reset seed when they are seeded.
@@ -541,6 +599,7 @@ fn evaluate_bit_flip(spec: &EvalSpec, agent: &Agent) -> Result<EvalReport> {
             optimal_mean_steps,
             optimality_gap: gap,
         },
+        split: ExactSplit::NotAsked,
     })
 }
 
@@ -559,6 +618,7 @@ mod tests {
             all_starts: false,
             state: None,
             max_steps: None,
+            split: true,
         }
     }
 

@@ -14,6 +14,7 @@
 //! shortest plans' without noise, the optimal policy's expected steps E[min(τ, T)] with.
 
 pub mod reference;
+pub mod split;
 
 use serde::Serialize;
 

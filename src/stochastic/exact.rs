@@ -12,7 +12,7 @@
 //! the most success in fewest steps); the **learning gap** is the rest: what the agent misses of
 //! its own objective's optimum.
 
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 
 use serde::{Deserialize, Serialize};
 
@@ -87,7 +87,7 @@ impl From<StateValue> for PolicyFigures {
 /// `starts` grouped by their targets (one reachable graph each), with each start's position.
 fn groups(starts: &[State]) -> Vec<(Vec<State>, Vec<usize>)> {
     let mut out: Vec<(Vec<State>, Vec<usize>)> = Vec::new();
-    let mut of: HashMap<[u8; MAX_OBJECTS], usize> = HashMap::new();
+    let mut of: HashMap<[u8; MAX_OBJECTS], usize> = HashMap::default();
     for (k, s) in starts.iter().enumerate() {
         let g = *of.entry(s.target_pos).or_insert_with(|| {
             out.push((Vec::new(), Vec::new()));
@@ -195,22 +195,104 @@ impl StochasticSolver {
         let gamma = objective.discount;
         solver.per_group(starts, horizon, |_, g, roots| {
             let flags = allowed(&g, actions, objective.actions);
-            let choice: Vec<Vec<u8>> = if objective.time_aware {
-                time_indexed_optimum(&g, horizon, gamma, actions, &flags)
-            } else {
-                vec![stationary_optimum(&g, gamma, actions, &flags)?]
-            };
-            let values = backward(&g, horizon, gamma, actions, |i, k| {
-                let table = if objective.time_aware {
-                    &choice[k - 1]
-                } else {
-                    &choice[0]
-                };
-                table[i] as usize
-            });
+            let own = objective_policy(&g, horizon, objective, actions, &flags)?;
+            let values = backward(&g, horizon, gamma, actions, own);
             Ok(roots.iter().map(|r| values[g.index[r] as usize]).collect())
         })
     }
+}
+
+/// The four figures an agent's gap split compares, from one start.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SplitFigures {
+    /// The policy evaluated (the agent's greedy one).
+    pub policy: PolicyFigures,
+    /// The optimal policy of its objective over its action set.
+    pub objective_optimum: PolicyFigures,
+    /// The task optimum over its action set.
+    pub optimum_over_actions: PolicyFigures,
+    /// The task optimum over every action.
+    pub task_optimum: PolicyFigures,
+}
+
+impl StochasticSolver {
+    /// What [`StochasticSolver::evaluate_policy`], [`StochasticSolver::objective_optimum`] and
+    /// [`StochasticSolver::optimum_over`] (the objective's action set, and every action) give
+    /// from each of `starts`, each reachable graph built once for the four (the solver's
+    /// reward is the objective's: the task optima break their last ties by its return).
+    pub fn split_figures(
+        &self,
+        starts: &[State],
+        horizon: u32,
+        objective: &Objective,
+        policy: &mut dyn FnMut(&State, u32) -> usize,
+    ) -> Result<Vec<SplitFigures>, SolveError> {
+        check_discount(objective.discount)?;
+        let solver = StochasticSolver {
+            reward: objective.reward,
+            ..self.clone()
+        };
+        let actions = self.task.num_actions();
+        let gamma = objective.discount;
+        solver.per_group(starts, horizon, |solver, g, roots| {
+            let at = |values: &[PolicyFigures]| -> Vec<PolicyFigures> {
+                roots.iter().map(|r| values[g.index[r] as usize]).collect()
+            };
+            let agent = at(&backward(&g, horizon, 1.0, actions, |i, k| {
+                let a = policy(&g.states[i], horizon - k as u32);
+                assert!(a < actions, "the policy chose action {a} of {actions}");
+                a
+            }));
+            let flags = allowed(&g, actions, objective.actions);
+            let own = objective_policy(&g, horizon, objective, actions, &flags)?;
+            let own = at(&backward(&g, horizon, gamma, actions, own));
+            let lexicographic = |flags: Option<&[bool]>| {
+                let (_, values) = solver.lexicographic(&g, horizon, flags);
+                at(&values
+                    .into_iter()
+                    .map(PolicyFigures::from)
+                    .collect::<Vec<_>>())
+            };
+            let over_all = lexicographic(None);
+            let over_set = if objective.actions == ActionSet::All {
+                over_all.clone()
+            } else {
+                lexicographic(Some(&flags))
+            };
+            Ok((0..roots.len())
+                .map(|k| SplitFigures {
+                    policy: agent[k],
+                    objective_optimum: own[k],
+                    optimum_over_actions: over_set[k],
+                    task_optimum: over_all[k],
+                })
+                .collect())
+        })
+    }
+}
+
+/// The optimal policy of `objective` on `g` as `(state index, steps left) → action`.
+fn objective_policy(
+    g: &Graph,
+    horizon: u32,
+    objective: &Objective,
+    actions: usize,
+    flags: &[bool],
+) -> Result<impl Fn(usize, usize) -> usize, SolveError> {
+    let tables: Vec<Vec<u8>> = if objective.time_aware {
+        time_indexed_optimum(g, horizon, objective.discount, actions, flags)
+    } else {
+        vec![stationary_optimum(g, objective.discount, actions, flags)?]
+    };
+    let time_aware = objective.time_aware;
+    Ok(move |i: usize, k: usize| {
+        let table = if time_aware {
+            &tables[k - 1]
+        } else {
+            &tables[0]
+        };
+        table[i] as usize
+    })
 }
 
 /// Backward induction of a given policy (`choose(state index, steps left k) → action`) over

@@ -43,7 +43,7 @@ mod exact;
 mod policies;
 mod solver;
 
-pub use exact::{ActionSet, Objective, PolicyFigures};
+pub use exact::{ActionSet, Objective, PolicyFigures, SplitFigures};
 pub use policies::*;
 pub use solver::*;
 

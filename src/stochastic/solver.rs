@@ -2,7 +2,7 @@
 //! value iteration over the states reachable from a start (success first, then expected
 //! steps, then return), V* under a discount, and the tables solved once per target tuple.
 
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 
 use crate::env::noise::{self, Noise, NoiseError};
 use crate::env::pick_place::{Action, MAX_OBJECTS, State, Task, is_done};
@@ -360,7 +360,7 @@ impl StochasticSolver {
         gamma: Option<f64>,
     ) -> Result<Tables, SolveError> {
         let mut groups: Vec<([u8; MAX_OBJECTS], Vec<State>)> = Vec::new();
-        let mut group_of: HashMap<[u8; MAX_OBJECTS], usize> = HashMap::new();
+        let mut group_of: HashMap<[u8; MAX_OBJECTS], usize> = HashMap::default();
         for s in starts {
             let k = *group_of.entry(s.target_pos).or_insert_with(|| {
                 groups.push((s.target_pos, Vec::new()));
@@ -406,7 +406,7 @@ impl StochasticSolver {
         let actions = self.task.num_actions();
         let mut g = Graph {
             states: Vec::new(),
-            index: HashMap::new(),
+            index: HashMap::default(),
             done: Vec::new(),
             offsets: vec![0],
             next: Vec::new(),
@@ -456,6 +456,34 @@ impl StochasticSolver {
         discounted: Option<Vec<f64>>,
         allowed: Option<&[bool]>,
     ) -> Solution {
+        let (policy, values) = self.lexicographic(&g, horizon, allowed);
+        let first = values[0];
+        Solution {
+            success_probability: first.success_probability,
+            expected_steps: first.expected_steps,
+            expected_return: first.expected_return,
+            horizon,
+            states: g.states.len(),
+            transitions: g.next.len(),
+            upper_bound: self.noise.has_sensor(),
+            targets: g.states[0].target_pos,
+            index: g.index,
+            done: g.done,
+            policy,
+            values,
+            discounted,
+        }
+    }
+
+    /// [`StochasticSolver::finite_horizon`]'s backward induction: the policy
+    /// (`policy[(k − 1) · states + i]`, k steps left) and every state's value with the whole
+    /// horizon ahead.
+    pub(super) fn lexicographic(
+        &self,
+        g: &Graph,
+        horizon: u32,
+        allowed: Option<&[bool]>,
+    ) -> (Vec<u8>, Vec<StateValue>) {
         let n = g.states.len();
         let actions = self.task.num_actions();
         // The values with k − 1 steps left; solved states count as success with no further
@@ -527,22 +555,7 @@ impl StochasticSolver {
             }
             std::mem::swap(&mut prev, &mut cur);
         }
-        let first = prev[0];
-        Solution {
-            success_probability: first.success_probability,
-            expected_steps: first.expected_steps,
-            expected_return: first.expected_return,
-            horizon,
-            states: n,
-            transitions: g.next.len(),
-            upper_bound: self.noise.has_sensor(),
-            targets: g.states[0].target_pos,
-            index: g.index,
-            done: g.done,
-            policy,
-            values: prev,
-            discounted,
-        }
+        (policy, prev)
     }
 }
 
@@ -612,7 +625,7 @@ mod tests {
         let mut weighted = 0.0;
         // A table holds the values of every state it reaches: starts with the same targets
         // share one (30 solves for the 2,520 starts).
-        let mut tables: HashMap<[u8; 8], Solution> = HashMap::new();
+        let mut tables: HashMap<[u8; 8], Solution> = HashMap::default();
         for (k, (start, p)) in s.task.starts(10_000).unwrap().into_iter().enumerate() {
             let table = tables
                 .entry(start.target_pos)

@@ -11,10 +11,13 @@ use clap::Args;
 use crate::common::{TaskArgs, choice};
 use pickplace_rl::env::{Noise, RewardKind};
 use pickplace_rl::eval::EvalSummary;
-use pickplace_rl::experiment::evaluation::{EvalBody, EvalReport, EvalSpec, Who, evaluate};
+use pickplace_rl::experiment::evaluation::{
+    EvalBody, EvalReport, EvalSpec, ExactSplit, Who, evaluate,
+};
+use pickplace_rl::optimum::split::{ExactPoint, Gap, GapSplit};
 use pickplace_rl::optimum::{ExactFigures, NoisyOptimumSummary, OptimumSummary};
 use pickplace_rl::plan::Objective;
-use pickplace_rl::stochastic::PolicyKind;
+use pickplace_rl::stochastic::{ActionSet, PolicyKind};
 
 #[derive(Args)]
 #[command(group(clap::ArgGroup::new("who").required(true).args(["agent", "planner", "policy"])))]
@@ -63,6 +66,10 @@ pub struct EvalArgs {
     /// Step limit per episode (default: the agent's max_steps_per_episode; planner: 10·N + 10).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     max_steps: Option<u32>,
+    /// Agents: skip their exact figures and gap split (every state reachable from the starts
+    /// evaluated, no sampling; computed wherever the noise is fully observed and the tables fit).
+    #[arg(long)]
+    no_exact: bool,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -95,6 +102,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         all_starts: args.all_starts,
         state: args.state.clone(),
         max_steps: args.max_steps,
+        split: !args.no_exact,
     })?;
     let mut out = std::io::stdout().lock();
     if args.json {
@@ -136,6 +144,66 @@ fn print(out: &mut impl std::io::Write, report: &EvalReport) -> Result<()> {
             "starts:              all {episodes} possible, weighted by reset probability, at most {max_steps} steps",
         )?,
     }
+    print_body(out, report)?;
+    match &report.split {
+        ExactSplit::NotAsked => Ok(()),
+        ExactSplit::Split(s) => print_split(out, s),
+        ExactSplit::Unavailable(why) => {
+            writeln!(
+                out,
+                "exact figures:       none ({why}); the figures above are sampled"
+            )?;
+            Ok(())
+        }
+    }
+}
+
+/// The agent's exact figures and its gap to the task optimum split in three.
+fn print_split(out: &mut impl std::io::Write, s: &GapSplit) -> Result<()> {
+    let actions = match s.actions {
+        ActionSet::All => "every action",
+        ActionSet::Valid => "the valid actions",
+        ActionSet::ValidAndWait => "the valid actions and a wait",
+    };
+    writeln!(
+        out,
+        "exact figures:       every state reachable from the {} starts, no sampling",
+        s.starts
+    )?;
+    let row = |out: &mut dyn std::io::Write, name: &str, p: &ExactPoint| {
+        writeln!(
+            out,
+            "  {name:<46} {:>7} % success, {:>7.3} expected steps",
+            percent2(p.success_rate),
+            p.mean_steps
+        )
+    };
+    row(out, "agent", &s.agent)?;
+    row(out, "its objective's optimum", &s.objective_optimum)?;
+    row(
+        out,
+        &format!("task optimum over {actions}"),
+        &s.optimum_over_actions,
+    )?;
+    row(out, "task optimum", &s.task_optimum)?;
+    writeln!(out, "  objective: {}", s.objective)?;
+    let gap = |out: &mut dyn std::io::Write, name: &str, g: &Gap| {
+        writeln!(
+            out,
+            "  {name:<46} {:>+7.2} points, {:>+7.3} steps",
+            g.success_points, g.steps
+        )
+    };
+    gap(out, "mask gap (the action set)", &s.mask_gap)?;
+    gap(out, "objective gap (reward, γ, horizon)", &s.objective_gap)?;
+    gap(out, "learning gap (the rest)", &s.learning_gap)?;
+    Ok(())
+}
+
+/// The report's figures.
+fn print_body(out: &mut impl std::io::Write, report: &EvalReport) -> Result<()> {
+    let max_steps = report.head.max_steps;
+    let sampled = matches!(report.split, ExactSplit::Split(_));
     match &report.body {
         EvalBody::NoiseFree {
             summary, optimum, ..
@@ -157,6 +225,12 @@ fn print(out: &mut impl std::io::Write, report: &EvalReport) -> Result<()> {
                 no_reference.as_deref(),
                 max_steps,
             )?;
+            if sampled {
+                writeln!(
+                    out,
+                    "                     (one sampled episode per start; exact figures below)"
+                )?;
+            }
             writeln!(
                 out,
                 "invalid-action rate: {:.2} %",
