@@ -133,6 +133,31 @@ pub(crate) struct RunBoard {
     pub frames: Option<(u64, EpisodeFrames)>,
 }
 
+/// What the server has met since it started: every client it accepted, and each one it dropped
+/// or refused and why, so a page (or a test) can see an attack or a failing `accept`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct ServerStats {
+    /// Connections open now.
+    pub open: usize,
+    /// Connections accepted.
+    pub accepted: u64,
+    /// Requests answered (any status).
+    pub answered: u64,
+    /// Request heads refused: malformed (400), a request line too long (414), headers too long
+    /// or too many (431).
+    pub refused_heads: u64,
+    /// Connections closed because their request head was not complete in time (idle or slow).
+    pub head_timeouts: u64,
+    /// Connections dropped because their client did not read the answer in time.
+    pub write_timeouts: u64,
+    /// Connections closed to make room for a new one (the cap was reached).
+    pub evicted: u64,
+    /// Failed `accept` calls (e.g. out of descriptors); each is retried, none ends the server.
+    pub accept_errors: u64,
+    /// The last failure of `accept` or of the event loop, as the system worded it.
+    pub last_error: Option<String>,
+}
+
 /// Everything the page shows.
 #[derive(Debug, Default)]
 pub(crate) struct Board {
@@ -144,6 +169,10 @@ pub(crate) struct Board {
     /// The sequence number the last state answer reached (lets the process wait briefly for
     /// an open page to see a run's end); 0 until a page has asked.
     pub last_served: u64,
+    /// A line the page shows above the runs (e.g. that the page is kept open after training).
+    pub notice: Option<String>,
+    /// The server's counters.
+    pub server: ServerStats,
 }
 
 /// What a state request answers: every change after `since`.
@@ -152,6 +181,9 @@ pub(crate) struct Snapshot {
     pub seq: u64,
     /// A live run can still be stopped from the page.
     pub can_stop: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub notice: Option<String>,
+    pub server: ServerStats,
     pub runs: Vec<RunDelta>,
 }
 
@@ -256,6 +288,8 @@ impl Board {
         Snapshot {
             seq: self.seq,
             can_stop: self.any_live() && !self.stop_requested,
+            notice: self.notice.clone(),
+            server: self.server.clone(),
             runs: self
                 .runs
                 .iter()

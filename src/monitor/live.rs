@@ -47,14 +47,6 @@ impl LiveRun {
     }
 }
 
-/// The `kind` of a stop reason as `summary.json` writes it ("max-episodes", "interrupted", ...).
-fn stop_kind(report: &RunReport) -> String {
-    serde_json::to_value(&report.summary.stop)
-        .ok()
-        .and_then(|v| v.get("kind").and_then(|k| k.as_str()).map(String::from))
-        .unwrap_or_else(|| format!("{:?}", report.summary.stop))
-}
-
 impl Observer for LiveRun {
     fn on_event(&mut self, event: &Event<'_>) -> Result<()> {
         match *event {
@@ -86,7 +78,8 @@ impl Observer for LiveRun {
         }
         self.feed
             .set_summary(serde_json::to_value(&report.summary).ok());
-        self.feed.finish(RunStatus::Finished(stop_kind(report)));
+        self.feed
+            .finish(RunStatus::Finished(report.summary.stop.kind().to_string()));
         Ok(())
     }
 }
@@ -112,6 +105,7 @@ mod tests {
         let monitor = Monitor::start(MonitorOptions {
             port: 0,
             stop: options.stop.clone(),
+            ..Default::default()
         })
         .unwrap();
         let mut live = LiveRun::new(&monitor, &config, &root);

@@ -8,7 +8,10 @@
 //! must present, and requests whose `Host` is not this address are refused (so a web page on
 //! another origin, even through DNS rebinding, can neither read nor drive it). The training
 //! thread only pushes records into a bounded, mutex-guarded [`board`]; the server thread copies
-//! what a page has not seen out of it and does all network work. The page (`page.html`,
+//! what a page has not seen out of it and does all network work, in one event loop over
+//! non-blocking sockets whose every connection is bounded in size and time ([`Limits`]; the
+//! design and its reasons are in the `http` module): no client, however slow, hostile or
+//! numerous, can block the training thread, another client, or [`Monitor::close`]. The page (`page.html`,
 //! `page.js`, the vendored uPlot chart library) is compiled into the binary: no network is
 //! needed to view it.
 //!
@@ -27,11 +30,13 @@
 
 pub mod board;
 pub mod describe;
+mod http;
 mod live;
 pub mod runs;
 mod server;
 
-use std::net::{SocketAddr, TcpListener};
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -39,8 +44,9 @@ use std::time::{Duration, Instant};
 use crate::config::TrainConfig;
 use crate::train::{EpisodeRecord, EvaluationRecord, StopFlag};
 
-pub use board::{EpisodeFrames, Reference, RunStatus};
+pub use board::{EpisodeFrames, Reference, RunStatus, ServerStats};
 pub use describe::{greedy_frames, reference, stop_rule};
+pub use http::Limits;
 pub use live::LiveRun;
 pub use runs::{FinishedRun, read_run, read_runs};
 
@@ -54,6 +60,8 @@ pub struct MonitorOptions {
     /// Raised by the page's Stop button: pass the run's own flag (`RunOptions::stop`) so the
     /// training loop ends at the next episode boundary, as an interrupt.
     pub stop: StopFlag,
+    /// The server's bounds on connections, request heads and the time clients may take.
+    pub limits: Limits,
 }
 
 /// Why the monitor could not start or a run could not be shown.
@@ -93,7 +101,9 @@ pub struct Monitor {
     stop: StopFlag,
     addr: SocketAddr,
     token: String,
-    server: Arc<tiny_http::Server>,
+    /// Raised to end the server's loop, which [`Monitor::waker`] wakes to see it.
+    quit: Arc<AtomicBool>,
+    waker: Arc<mio::Waker>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -109,23 +119,24 @@ impl Monitor {
     /// own. A busy port is [`MonitorError::PortInUse`], naming it.
     pub fn start(options: MonitorOptions) -> Result<Monitor, MonitorError> {
         let port = options.port;
-        let listener = TcpListener::bind(("127.0.0.1", port)).map_err(|source| {
-            if source.kind() == std::io::ErrorKind::AddrInUse {
-                MonitorError::PortInUse { port }
-            } else {
-                MonitorError::Bind { port, source }
-            }
-        })?;
+        let listener = mio::net::TcpListener::bind(SocketAddr::from(([127, 0, 0, 1], port)))
+            .map_err(|source| {
+                if source.kind() == std::io::ErrorKind::AddrInUse {
+                    MonitorError::PortInUse { port }
+                } else {
+                    MonitorError::Bind { port, source }
+                }
+            })?;
         let addr = listener
             .local_addr()
             .map_err(|source| MonitorError::Bind { port, source })?;
         let token = new_token()?;
-        let server = Arc::new(
-            tiny_http::Server::from_listener(listener, None)
-                .map_err(|e| MonitorError::Server(e.to_string()))?,
-        );
+        let server_error = |e: std::io::Error| MonitorError::Server(e.to_string());
+        let poll = mio::Poll::new().map_err(server_error)?;
+        let waker = Arc::new(mio::Waker::new(poll.registry(), http::WAKER).map_err(server_error)?);
         let board: SharedBoard = Arc::default();
         let stop = options.stop;
+        let quit = Arc::new(AtomicBool::new(false));
         let thread = {
             let ctx = server::Context {
                 board: board.clone(),
@@ -133,18 +144,19 @@ impl Monitor {
                 port: addr.port(),
                 token: token.clone(),
             };
-            let server = server.clone();
+            let (limits, quit) = (options.limits, quit.clone());
             std::thread::Builder::new()
                 .name("pickplace-monitor".into())
-                .spawn(move || server::serve(&server, &ctx))
-                .map_err(|e| MonitorError::Server(e.to_string()))?
+                .spawn(move || http::serve(poll, listener, &ctx, &limits, &quit))
+                .map_err(server_error)?
         };
         Ok(Monitor {
             board,
             stop,
             addr,
             token,
-            server,
+            quit,
+            waker,
             thread: Some(thread),
         })
     }
@@ -191,11 +203,27 @@ impl Monitor {
         self.shutdown();
     }
 
+    /// Ends the server's loop and waits for its thread: at once, whatever the clients do (no
+    /// socket operation of the loop ever waits on a client).
     fn shutdown(&mut self) {
-        self.server.unblock();
+        self.quit.store(true, Ordering::SeqCst);
+        // A failed wake leaves the loop to see the flag at its next deadline or event.
+        let _ = self.waker.wake();
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+    }
+
+    /// Shows `notice` above the runs (`None`: nothing), e.g. that the page is kept open.
+    pub fn set_notice(&self, notice: Option<String>) {
+        let mut b = lock(&self.board);
+        b.notice = notice;
+        b.next_seq();
+    }
+
+    /// The server's counters: connections accepted, dropped and refused, and why.
+    pub fn server_stats(&self) -> ServerStats {
+        lock(&self.board).server.clone()
     }
 
     /// A stop was requested (from the page, or by whoever else holds the flag).

@@ -19,6 +19,8 @@
   const main = document.getElementById("runs");
   const conn = document.getElementById("conn");
   const stopButton = document.getElementById("stop");
+  const notice = document.getElementById("notice");
+  const serverNote = document.getElementById("server-note");
 
   // ---- numbers ----------------------------------------------------------------------------
   function fmt(x, digits) {
@@ -302,7 +304,10 @@
             chart.setSize({ width: Math.max(280, width), height: CHART_HEIGHT });
           }).observe(plot);
         } else {
-          this.charts[name].setData(data);
+          const chart = this.charts[name];
+          chart.setData(data);
+          // Not hovered: show the new latest values.
+          if (chart.cursor.idx === null || chart.cursor.idx === undefined) chart.setLegend({ idx: null });
         }
       }
     }
@@ -346,10 +351,23 @@
     }
   }
 
+  // The last value of a column that is not null (what the legend shows when not hovered).
+  function latest(column) {
+    for (let i = column.length - 1; i >= 0; i--) if (column[i] !== null && column[i] !== undefined) return column[i];
+    return null;
+  }
+
+  // The legend shows the hovered point's values, and the latest values when nothing is
+  // hovered (uPlot's own legend shows "--" then).
+  function legendValue(u, v, si, idx) {
+    const x = idx === null || idx === undefined ? latest(u.data[si]) : v;
+    return si === 0 ? (x === null ? "–" : String(x)) : fmt(x);
+  }
+
   function chartOptions(spec, width) {
-    const series = [{ label: "Episode" }];
+    const series = [{ label: "Episode", value: legendValue }];
     for (const s of spec.series) {
-      const o = { label: s.label, stroke: s.stroke, width: s.width, spanGaps: false };
+      const o = { label: s.label, stroke: s.stroke, width: s.width, spanGaps: false, value: legendValue };
       if (s.dash) o.dash = s.dash;
       o.points = { show: s.points ? true : false, size: 5, fill: s.stroke };
       series.push(o);
@@ -386,8 +404,26 @@
     stopButton.hidden = !sawLive;
     stopButton.disabled = !state.can_stop || stopping;
     if (!live && sawLive) stopButton.textContent = "Training ended";
+    notice.hidden = !state.notice;
+    notice.textContent = state.notice || "";
+    document.body.dataset.notice = state.notice ? "shown" : "";
     conn.classList.remove("lost");
-    conn.textContent = live ? "live · updated " + new Date().toLocaleTimeString() : "all runs finished";
+    conn.textContent = live ? "live · updated " + new Date().toLocaleTimeString()
+      : state.notice ? "training ended · kept open until Ctrl-C" : "all runs finished";
+    showServer(state.server);
+  }
+
+  // A line under the page when the server has turned clients away (an attack, or a client
+  // gone wrong) or could not accept connections.
+  function showServer(sv) {
+    if (!sv) return;
+    const turned = sv.refused_heads + sv.write_timeouts + sv.evicted;
+    const parts = [];
+    if (turned > 0) parts.push("the server has turned away " + turned + " connection" + (turned === 1 ? "" : "s") +
+      " (oversized requests, clients that did not read, or past " + "its cap)");
+    if (sv.accept_errors > 0) parts.push("accepting a connection failed " + sv.accept_errors + " time" +
+      (sv.accept_errors === 1 ? "" : "s") + " (" + (sv.last_error || "") + "), retried");
+    serverNote.textContent = parts.length ? "Note: " + parts.join("; ") + "." : "";
   }
 
   async function poll() {

@@ -1,13 +1,15 @@
 //! monitor › runs: finished run folders read back for `pickplace monitor RUN_DIR ...` —
-//! `config.toml`, `episodes.csv` and `evaluations.csv` (through the record structs), and
-//! `summary.json` — and replayed onto the board as a live run would have fed it.
+//! `config.toml`, `episodes.csv`, `evaluations.csv` and `summary.json`, each through
+//! [`RunFolder`]: a regular file inside the folder (the folder's own path may be a link;
+//! nothing in it may lead out of it, nor be a device or a FIFO), read up to a bound derived from
+//! the run (1 MiB for the config and the summary; the config's `max_episodes` rows of at most
+//! 512 bytes for each CSV) — and replayed onto the board as a live run would have fed it.
 
 use std::fs;
 use std::path::{Path, PathBuf};
 
 use crate::config::TrainConfig;
-use crate::records::{read_episodes, read_evaluations};
-use crate::run::Agent;
+use crate::run::{Agent, RunFolder, RunFolderError, RunSummary};
 use crate::train::{EpisodeRecord, EvaluationRecord};
 
 use super::board::RunStatus;
@@ -30,7 +32,10 @@ pub struct FinishedRun {
     /// `evaluations.csv`.
     pub evaluations: Vec<EvaluationRecord>,
     /// `summary.json`, absent while a run is still going (or after a crash).
-    pub summary: Option<serde_json::Value>,
+    pub summary: Option<RunSummary>,
+    /// The final agent's checkpoint (`agent/agent.safetensors`), when it is a regular file
+    /// inside the folder.
+    agent: Option<PathBuf>,
 }
 
 fn run_error(path: &Path, detail: impl Into<String>) -> MonitorError {
@@ -40,59 +45,75 @@ fn run_error(path: &Path, detail: impl Into<String>) -> MonitorError {
     }
 }
 
-/// Reads the run folder `dir`. A missing folder, CSV or config, or a row that is not a
+/// Reads the run folder `dir`. A missing folder, CSV or config, a file that is not a regular
+/// file inside the folder or is larger than the run can have written, or a row that is not a
 /// record, is an error naming the file (and line); a missing `summary.json` is not (the run
 /// may still be going).
 pub fn read_run(dir: &Path) -> Result<FinishedRun, MonitorError> {
     if !dir.is_dir() {
         return Err(run_error(dir, "not a folder: expected a run folder"));
     }
-    crate::run::RunFolder::open(dir).map_err(|e| run_error(dir, e.to_string()))?;
-    let config_path = dir.join("config.toml");
-    let config_text = fs::read_to_string(&config_path)
-        .map_err(|e| run_error(&config_path, format!("cannot read: {e}")))?;
+    let folder_error = |e| folder_error(dir, e);
+    let folder = RunFolder::open(dir).map_err(folder_error)?;
+    let config_text = folder.config_text().map_err(folder_error)?;
     let config = TrainConfig::from_toml(&config_text).ok();
-    // The run folder's own schema (`records`): the same reader as `pickplace plot`.
-    let record_error = |e: crate::records::RecordError| run_error(dir, format!("{e:#}"));
-    let episodes = read_episodes(&dir.join("episodes.csv")).map_err(record_error)?;
-    let evaluations = read_evaluations(&dir.join("evaluations.csv")).map_err(record_error)?;
-    let summary_path = dir.join("summary.json");
-    let summary = match fs::read_to_string(&summary_path) {
-        Ok(text) => Some(
-            serde_json::from_str(&text)
-                .map_err(|e| run_error(&summary_path, format!("not JSON: {e}")))?,
-        ),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
-        Err(e) => return Err(run_error(&summary_path, format!("cannot read: {e}"))),
-    };
-    let folder = dir
+    // The run folder's own schema (`records`), bounded by the run's own config.
+    let episodes = folder.episodes(config.as_ref()).map_err(folder_error)?;
+    let evaluations = folder.evaluations(config.as_ref()).map_err(folder_error)?;
+    let summary = folder.summary().map_err(folder_error)?;
+    let name = dir
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| dir.display().to_string());
     Ok(FinishedRun {
         dir: dir.to_path_buf(),
-        name: config.as_ref().map_or(folder, |c| c.name.clone()),
+        name: config.as_ref().map_or(name, |c| c.name.clone()),
         config_text,
         config,
         episodes,
         evaluations,
         summary,
+        agent: agent_inside(dir)?,
     })
+}
+
+/// A run folder's error as the monitor's: naming the file when it is about one.
+fn folder_error(dir: &Path, e: RunFolderError) -> MonitorError {
+    match e {
+        RunFolderError::File { path, detail } => MonitorError::Run { path, detail },
+        RunFolderError::Records(e) => run_error(dir, format!("{e:#}")),
+        other => run_error(dir, other.to_string()),
+    }
+}
+
+/// `dir/agent/agent.safetensors` when `agent/` is a folder and the checkpoint a regular file
+/// (neither a link); `None` when either is missing; an error when either is something else.
+fn agent_inside(dir: &Path) -> Result<Option<PathBuf>, MonitorError> {
+    let folder = dir.join("agent");
+    let file = folder.join("agent.safetensors");
+    for (path, want_dir) in [(&folder, true), (&file, false)] {
+        match fs::symlink_metadata(path) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(run_error(path, format!("cannot read: {e}"))),
+            Ok(m) if (want_dir && m.is_dir()) || (!want_dir && m.is_file()) => {}
+            Ok(_) => {
+                return Err(run_error(
+                    path,
+                    "not a regular file or folder (a link, a device or a FIFO): a run folder's \
+                     files are read only when they lie inside it",
+                ));
+            }
+        }
+    }
+    Ok(Some(file))
 }
 
 impl FinishedRun {
     /// How the run ended: `summary.json`'s stop reason, or a note when there is none.
     pub fn status(&self) -> RunStatus {
-        let kind = self
-            .summary
-            .as_ref()
-            .and_then(|s| s.get("stop"))
-            .and_then(|s| s.get("kind"))
-            .and_then(|k| k.as_str());
-        RunStatus::Finished(match (kind, &self.summary) {
-            (Some(k), _) => k.to_string(),
-            (None, Some(_)) => "unknown (summary.json has no stop reason)".into(),
-            (None, None) => "unfinished (no summary.json)".into(),
+        RunStatus::Finished(match &self.summary {
+            Some(s) => s.stop.kind().to_string(),
+            None => "unfinished (no summary.json)".into(),
         })
     }
 
@@ -115,7 +136,7 @@ impl FinishedRun {
             feed.on_episode(e);
         }
         let frames = self.config.as_ref().and_then(|c| {
-            let agent = Agent::load(&self.dir).ok()?;
+            let agent = Agent::load(self.agent.as_ref()?).ok()?;
             greedy_frames(c, &agent.net, agent.meta.episode)
         });
         let last = self.evaluations.len().saturating_sub(1);
@@ -125,7 +146,11 @@ impl FinishedRun {
         if self.evaluations.is_empty() && frames.is_some() {
             feed.set_frames(frames);
         }
-        feed.set_summary(self.summary.clone());
+        feed.set_summary(
+            self.summary
+                .as_ref()
+                .and_then(|s| serde_json::to_value(s).ok()),
+        );
         feed.finish(self.status());
     }
 }
@@ -142,6 +167,16 @@ pub fn read_runs(dirs: &[PathBuf]) -> Result<Vec<FinishedRun>, MonitorError> {
 mod tests {
     use super::*;
     use crate::run::RunDir;
+
+    /// A committed fixture's `summary.json` (run format 1), its stop reason made `kind`.
+    fn summary_text(kind: &str) -> String {
+        let fixture = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/runs/format1-94d868a-fast-1obj/summary.json");
+        let mut v: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(fixture).unwrap()).unwrap();
+        v["stop"] = serde_json::json!({ "kind": kind });
+        v.to_string()
+    }
 
     fn tmp(name: &str) -> PathBuf {
         let dir =
@@ -200,14 +235,12 @@ mod tests {
             read.status(),
             RunStatus::Finished("unfinished (no summary.json)".into())
         );
-        fs::write(
-            dir.join("summary.json"),
-            r#"{"stop": {"kind": "interrupted"}}"#,
-        )
-        .unwrap();
+        fs::write(dir.join("summary.json"), summary_text("interrupted")).unwrap();
+        let read = read_run(&dir).unwrap();
+        assert_eq!(read.status(), RunStatus::Finished("interrupted".into()));
         assert_eq!(
-            read_run(&dir).unwrap().status(),
-            RunStatus::Finished("interrupted".into())
+            read.summary.unwrap().stop,
+            crate::train::StopReason::Interrupted
         );
         fs::remove_dir_all(dir).unwrap();
     }
@@ -235,15 +268,117 @@ mod tests {
         fs::write(&episodes, &good).unwrap();
         fs::write(dir.join("summary.json"), "{").unwrap();
         let e = read_run(&dir).unwrap_err().to_string();
-        assert!(e.contains("summary.json") && e.contains("not JSON"), "{e}");
-
-        fs::remove_file(dir.join("config.toml")).unwrap();
-        let e = read_run(&dir).unwrap_err().to_string();
         assert!(
-            e.contains("config.toml") && e.contains("cannot read"),
+            e.contains("summary.json") && e.contains("not a run summary"),
             "{e}"
         );
+
+        fs::remove_file(dir.join("summary.json")).unwrap();
+        fs::remove_file(dir.join("config.toml")).unwrap();
+        let e = read_run(&dir).unwrap_err().to_string();
+        assert!(e.contains("config.toml") && e.contains("missing"), "{e}");
         assert!(matches!(read_runs(&[]), Err(MonitorError::NoRuns)));
+        fs::remove_dir_all(dir).unwrap();
+    }
+}
+
+#[cfg(all(test, unix))]
+mod hostile {
+    //! Run folders whose files lead out of them or never end (`/dev/zero`): each is refused,
+    //! naming the file, before anything unbounded is read.
+    use super::*;
+    use crate::run::RunDir;
+    use std::os::unix::fs::symlink;
+
+    fn run(name: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("pickplace-hostile-{name}-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        let config = TrainConfig::preset("fast-1obj").unwrap();
+        let mut run = RunDir::create(&dir, &config).unwrap();
+        run.record_episode(&EpisodeRecord {
+            episode: 1,
+            reward: 1.0,
+            steps: 2,
+            success: true,
+            average_reward: 1.0,
+            average_steps: 2.0,
+            total_steps: 2,
+            q0: 0.5,
+            epsilon: 0.5,
+            mean_loss: 0.1,
+            wall_seconds: 0.0,
+        });
+        run.flush().unwrap();
+        dir
+    }
+
+    fn refused(dir: &Path, file: &str, why: &str) {
+        let e = read_run(dir).unwrap_err().to_string();
+        assert!(e.contains(file) && e.contains(why), "{file}: {e}");
+    }
+
+    #[test]
+    fn links_out_and_endless_files_are_refused() {
+        let dir = run("links");
+        for (file, target) in [
+            ("episodes.csv", "/dev/zero"),
+            ("evaluations.csv", "/dev/zero"),
+            ("config.toml", "/dev/zero"),
+            ("summary.json", "/dev/zero"),
+            ("config.toml", "/etc/shadow"),
+            ("config.toml", "/etc/hostname"),
+        ] {
+            let path = dir.join(file);
+            let saved = fs::read(&path).ok();
+            let _ = fs::remove_file(&path);
+            symlink(target, &path).unwrap();
+            refused(&dir, file, "not a regular file");
+            fs::remove_file(&path).unwrap();
+            if let Some(bytes) = saved {
+                fs::write(&path, bytes).unwrap();
+            }
+        }
+        // The agent's folder or checkpoint as a link out: refused too.
+        let agent = dir.join("agent");
+        symlink("/etc", &agent).unwrap();
+        refused(&dir, "agent", "not a regular file");
+        fs::remove_file(&agent).unwrap();
+        fs::create_dir(&agent).unwrap();
+        symlink("/dev/zero", agent.join("agent.safetensors")).unwrap();
+        refused(&dir, "agent.safetensors", "not a regular file");
+        fs::remove_dir_all(&agent).unwrap();
+        // The folder's own path may be a link.
+        let link = dir.with_extension("link");
+        let _ = fs::remove_file(&link);
+        symlink(&dir, &link).unwrap();
+        assert_eq!(read_run(&link).unwrap().episodes.len(), 1);
+        fs::remove_file(link).unwrap();
+        fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn files_larger_than_the_run_can_write_are_refused() {
+        let dir = run("large");
+        let config = TrainConfig::preset("fast-1obj").unwrap();
+        // More rows than max_episodes allows: refused by size before it is read.
+        let bound = (config.training.max_episodes + 1) * 512;
+        let episodes = dir.join("episodes.csv");
+        let good = fs::read_to_string(&episodes).unwrap();
+        let mut text = good.clone();
+        while (text.len() as u64) <= bound {
+            text.push_str(&"9".repeat(4096));
+        }
+        fs::write(&episodes, &text).unwrap();
+        refused(&dir, "episodes.csv", "more than this run's file can be");
+        fs::write(&episodes, &good).unwrap();
+        // A summary or config past 1 MiB.
+        let big = "#".repeat((1 << 20) + 1);
+        fs::write(dir.join("summary.json"), &big).unwrap();
+        refused(&dir, "summary.json", "more than this run's file can be");
+        fs::remove_file(dir.join("summary.json")).unwrap();
+        fs::write(dir.join("config.toml"), &big).unwrap();
+        refused(&dir, "config.toml", "more than this run's file can be");
         fs::remove_dir_all(dir).unwrap();
     }
 }

@@ -1,6 +1,7 @@
-//! monitor › server: the HTTP side — routes, the token, the `Host` and `Origin` checks — on
-//! its own thread. A state request copies its answer out of the board under the lock and
-//! serialises and writes it after releasing it.
+//! monitor › server: the HTTP answers — routes, the token, the `Host` and `Origin` checks. The
+//! connections, limits and timeouts are [`super::http`]'s; a request reaches [`answer`] only
+//! once its head is complete and within bounds. A state request copies its answer out of the
+//! board under the lock and serialises it after releasing it.
 //!
 //! | route | method | token | answer |
 //! |---|---|---|---|
@@ -9,7 +10,7 @@
 //! | `/api/state?since=N` | GET | `X-Pickplace-Token` header or query | JSON: every change after N |
 //! | `/api/stop` | POST | `X-Pickplace-Token` header | sets the stop flag |
 
-use tiny_http::{Header, Method, Request, Response};
+use std::borrow::Cow;
 
 use super::{SharedBoard, lock};
 use crate::train::StopFlag;
@@ -32,51 +33,87 @@ pub(crate) struct Context {
     pub token: String,
 }
 
-/// Answers requests until the server is unblocked.
-pub(crate) fn serve(server: &tiny_http::Server, ctx: &Context) {
-    for request in server.incoming_requests() {
-        let reply = answer(&request, ctx);
-        // A page that went away mid-answer is no concern of the run.
-        let _ = request.respond(reply);
+/// A request head, parsed: its method, its target (path and query) and its header fields.
+pub(crate) struct Request<'a> {
+    pub method: &'a str,
+    pub target: &'a str,
+    pub headers: &'a [httparse::Header<'a>],
+}
+
+impl Request<'_> {
+    /// The value of the first header field `name` (any case), when it is UTF-8.
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|h| h.name.eq_ignore_ascii_case(name))
+            .and_then(|h| std::str::from_utf8(h.value).ok())
     }
 }
 
-type Reply = Response<std::io::Cursor<Vec<u8>>>;
-
-fn header(name: &str, value: &str) -> Header {
-    Header::from_bytes(name.as_bytes(), value.as_bytes()).expect("ASCII header")
+/// An answer: its status, its content type and its body (the page and assets are served from
+/// the binary without a copy).
+pub(crate) struct Reply {
+    pub status: u16,
+    pub content_type: &'static str,
+    pub body: Cow<'static, [u8]>,
 }
 
-fn reply(status: u16, content_type: &str, body: impl Into<Vec<u8>>) -> Reply {
-    // Every body is in memory: send its length rather than chunks.
-    Response::from_data(body.into())
-        .with_chunked_threshold(usize::MAX)
-        .with_status_code(status)
-        .with_header(header("Content-Type", content_type))
-        .with_header(header("Cache-Control", "no-store"))
-        .with_header(header("X-Content-Type-Options", "nosniff"))
-        .with_header(header("Referrer-Policy", "no-referrer"))
-        .with_header(header(
-            "Content-Security-Policy",
-            "default-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; \
-             frame-ancestors 'none'",
-        ))
+impl Reply {
+    /// The status line and header fields, ending in the blank line. Every answer is the last
+    /// on its connection (`Connection: close`) and says its length.
+    pub(crate) fn head(&self) -> Vec<u8> {
+        format!(
+            "HTTP/1.1 {} {}\r\nContent-Type: {}\r\nContent-Length: {}\r\nConnection: close\r\n\
+             Cache-Control: no-store\r\nX-Content-Type-Options: nosniff\r\n\
+             Referrer-Policy: no-referrer\r\nContent-Security-Policy: default-src 'self'; \
+             style-src 'self' 'unsafe-inline'; img-src 'self' data:; frame-ancestors 'none'\r\n\r\n",
+            self.status,
+            reason(self.status),
+            self.content_type,
+            self.body.len()
+        )
+        .into_bytes()
+    }
 }
 
-fn text(status: u16, body: &str) -> Reply {
-    reply(status, "text/plain; charset=utf-8", body)
+/// The reason phrase of each status this server sends.
+fn reason(status: u16) -> &'static str {
+    match status {
+        200 => "OK",
+        400 => "Bad Request",
+        403 => "Forbidden",
+        404 => "Not Found",
+        405 => "Method Not Allowed",
+        408 => "Request Timeout",
+        409 => "Conflict",
+        414 => "URI Too Long",
+        431 => "Request Header Fields Too Large",
+        _ => "Error",
+    }
+}
+
+fn reply(status: u16, content_type: &'static str, body: impl Into<Cow<'static, [u8]>>) -> Reply {
+    Reply {
+        status,
+        content_type,
+        body: body.into(),
+    }
+}
+
+fn asset(content_type: &'static str, body: &'static str) -> Reply {
+    reply(200, content_type, body.as_bytes())
+}
+
+pub(crate) fn text(status: u16, body: &str) -> Reply {
+    reply(
+        status,
+        "text/plain; charset=utf-8",
+        body.as_bytes().to_vec(),
+    )
 }
 
 fn json(body: Vec<u8>) -> Reply {
     reply(200, "application/json", body)
-}
-
-fn header_value<'a>(request: &'a Request, name: &str) -> Option<&'a str> {
-    request
-        .headers()
-        .iter()
-        .find(|h| h.field.as_str().as_str().eq_ignore_ascii_case(name))
-        .map(|h| h.value.as_str())
 }
 
 /// The value of `key` in the URL's query string.
@@ -114,21 +151,22 @@ pub(crate) fn origin_ok(origin: Option<&str>, port: u16) -> bool {
     })
 }
 
-fn answer(request: &Request, ctx: &Context) -> Reply {
-    if !host_ok(header_value(request, "Host"), ctx.port) {
+/// The answer to a complete, well-formed request head.
+pub(crate) fn answer(request: &Request<'_>, ctx: &Context) -> Reply {
+    if !host_ok(request.header("Host"), ctx.port) {
         return text(
             403,
             "refused: the Host header does not name this local server",
         );
     }
-    let url = request.url();
+    let url = request.target;
     let path = url.split('?').next().unwrap_or_default();
     let token_ok = |t: Option<&str>| t.is_some_and(|t| same(t, &ctx.token));
-    let api_token = header_value(request, TOKEN_HEADER).or_else(|| query(url, "token"));
-    match (request.method(), path) {
-        (Method::Get, "/" | "/index.html") => {
+    let api_token = request.header(TOKEN_HEADER).or_else(|| query(url, "token"));
+    match (request.method, path) {
+        ("GET", "/" | "/index.html") => {
             if token_ok(query(url, "token")) {
-                reply(200, "text/html; charset=utf-8", PAGE)
+                asset("text/html; charset=utf-8", PAGE)
             } else {
                 text(
                     403,
@@ -137,12 +175,12 @@ fn answer(request: &Request, ctx: &Context) -> Reply {
                 )
             }
         }
-        (Method::Get, "/assets/page.js") => reply(200, "text/javascript", PAGE_JS),
-        (Method::Get, "/assets/page.css") => reply(200, "text/css", PAGE_CSS),
-        (Method::Get, "/assets/uPlot.iife.min.js") => reply(200, "text/javascript", UPLOT_JS),
-        (Method::Get, "/assets/uPlot.min.css") => reply(200, "text/css", UPLOT_CSS),
-        (Method::Get, "/assets/uPlot-LICENSE") => text(200, UPLOT_LICENSE),
-        (Method::Get, "/api/state") => {
+        ("GET", "/assets/page.js") => asset("text/javascript", PAGE_JS),
+        ("GET", "/assets/page.css") => asset("text/css", PAGE_CSS),
+        ("GET", "/assets/uPlot.iife.min.js") => asset("text/javascript", UPLOT_JS),
+        ("GET", "/assets/uPlot.min.css") => asset("text/css", UPLOT_CSS),
+        ("GET", "/assets/uPlot-LICENSE") => asset("text/plain; charset=utf-8", UPLOT_LICENSE),
+        ("GET", "/api/state") => {
             if !token_ok(api_token) {
                 return text(403, "missing or wrong token");
             }
@@ -154,11 +192,11 @@ fn answer(request: &Request, ctx: &Context) -> Reply {
             let snapshot = lock(&ctx.board).snapshot(since);
             json(serde_json::to_vec(&snapshot).expect("the board serialises"))
         }
-        (Method::Post, "/api/stop") => {
-            if !token_ok(header_value(request, TOKEN_HEADER)) {
+        ("POST", "/api/stop") => {
+            if !token_ok(request.header(TOKEN_HEADER)) {
                 return text(403, "missing or wrong token");
             }
-            if !origin_ok(header_value(request, "Origin"), ctx.port) {
+            if !origin_ok(request.header("Origin"), ctx.port) {
                 return text(403, "refused: the request comes from another origin");
             }
             let mut board = lock(&ctx.board);

@@ -2,7 +2,8 @@
 //! API, the Stop button's request, and a busy port.
 
 use std::io::{Read as _, Write as _};
-use std::net::TcpStream;
+use std::net::{TcpListener, TcpStream};
+use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use super::*;
@@ -31,6 +32,7 @@ fn options(port: u16) -> MonitorOptions {
     MonitorOptions {
         port,
         stop: StopFlag::new(),
+        limits: Limits::default(),
     }
 }
 
@@ -210,4 +212,234 @@ fn close_waits_for_an_open_page_to_see_the_end() {
     assert!(t.elapsed() >= Duration::from_millis(250));
     assert!(t.elapsed() < Duration::from_secs(20));
     assert!(page.join().unwrap().contains("max-episodes"));
+}
+
+// ---- hostile clients -----------------------------------------------------------------------
+
+/// Sends `bytes` on a new connection (ignoring a reset once the server has answered) and reads
+/// the answer's status code, within 10 s.
+fn raw(addr: SocketAddr, bytes: &[u8]) -> u16 {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let _ = s.write_all(bytes);
+    status_of(&mut s)
+}
+
+/// The status code of the answer on `s` (0 when the connection ends without one).
+fn status_of(s: &mut TcpStream) -> u16 {
+    let mut head = [0u8; 12];
+    let mut got = 0;
+    while got < head.len() {
+        match s.read(&mut head[got..]) {
+            Ok(0) | Err(_) => break,
+            Ok(n) => got += n,
+        }
+    }
+    std::str::from_utf8(&head[..got])
+        .ok()
+        .and_then(|h| h.get(9..12))
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0)
+}
+
+/// Gets the page and presses Stop as the page does, each in a fresh connection; returns how
+/// long both took.
+fn page_and_stop(m: &Monitor) -> Duration {
+    let (addr, token) = (m.addr(), token_of(m));
+    let host = format!("127.0.0.1:{}", addr.port());
+    let t = Instant::now();
+    let (status, page) = request(addr, "GET", &format!("/?token={token}"), &host, "");
+    assert_eq!(status, 200);
+    assert!(page.contains("Stop training"));
+    let hdr = format!(
+        "{}: {token}\r\nOrigin: http://{host}\r\n",
+        server::TOKEN_HEADER
+    );
+    assert_eq!(request(addr, "POST", "/api/stop", &host, &hdr).0, 200);
+    assert!(m.stop_requested());
+    t.elapsed()
+}
+
+/// A request line, a header line, the header lines in all or their number past its bound is
+/// refused with 414 or 431 as soon as it is (not once the client stops); a malformed head is
+/// 400; and 64 MiB sent as one header line without an end is read no further than the bound.
+#[test]
+fn oversized_and_malformed_heads_are_refused() {
+    let m = Monitor::start(options(0)).unwrap();
+    let addr = m.addr();
+    let _feed = m.add_run("live");
+    let host = format!("Host: 127.0.0.1:{}\r\n", addr.port());
+    let limits = Limits::default();
+    let long = "a".repeat(limits.max_line + 1);
+    assert_eq!(
+        raw(addr, format!("GET /{long} HTTP/1.1\r\n").as_bytes()),
+        414
+    );
+    // No line end at all: refused all the same.
+    assert_eq!(raw(addr, format!("GET /{long}").as_bytes()), 414);
+    assert_eq!(
+        raw(
+            addr,
+            format!("GET / HTTP/1.1\r\n{host}X-Long: {long}").as_bytes()
+        ),
+        431
+    );
+    let many = "X-Header: 0123456789012345678901234567890123456789\r\n".repeat(400);
+    assert_eq!(
+        raw(
+            addr,
+            format!("GET / HTTP/1.1\r\n{host}{many}\r\n").as_bytes()
+        ),
+        431
+    );
+    let fields = "X: 1\r\n".repeat(limits.max_headers + 1);
+    assert_eq!(
+        raw(
+            addr,
+            format!("GET / HTTP/1.1\r\n{host}{fields}\r\n").as_bytes()
+        ),
+        431
+    );
+    assert_eq!(raw(addr, b"\x16\x03\x01 not http\r\n\r\n"), 400);
+    assert_eq!(raw(addr, b"GET / HTTP/9.9\r\n\r\n"), 400);
+
+    // The 800 MiB header line, scaled down: the writer is refused long before its end.
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let mut writer = s.try_clone().unwrap();
+    let sender = std::thread::spawn(move || {
+        let chunk = vec![b'a'; 64 << 10];
+        let mut sent = 0usize;
+        if writer.write_all(b"GET / HTTP/1.1\r\nX-Big: ").is_ok() {
+            while sent < 64 << 20 && writer.write_all(&chunk).is_ok() {
+                sent += chunk.len();
+            }
+        }
+        sent
+    });
+    assert_eq!(status_of(&mut s), 431);
+    drop(s);
+    let sent = sender.join().unwrap();
+    assert!(
+        sent < 64 << 20,
+        "the server read a 64 MiB header line to its end"
+    );
+    let stats = m.server_stats();
+    assert_eq!(stats.refused_heads, 8, "{stats:?}");
+    // The server is still there.
+    assert_eq!(page_and_stop(&m).as_secs(), 0);
+}
+
+/// A client that pipelines 200 requests for the largest answer and never reads holds its own
+/// connection only: another gets the page and stops the run meanwhile, the stalled one is
+/// dropped at its write deadline, and `close` returns at once while another stalls.
+#[test]
+fn a_client_that_never_reads_delays_no_one() {
+    let limits = Limits {
+        write_timeout: Duration::from_secs(1),
+        ..Limits::default()
+    };
+    let m = Monitor::start(MonitorOptions {
+        limits,
+        ..options(0)
+    })
+    .unwrap();
+    let (addr, token) = (m.addr(), token_of(&m));
+    // Four runs of 20,000 episodes: a state answer of some 16 MB, far more than the socket
+    // buffers of a client that does not read.
+    for k in 0..4 {
+        let feed = m.add_run(&format!("run {k}"));
+        for e in 1..=board::SERIES_CAP as u64 {
+            feed.on_episode(&record(e));
+        }
+    }
+    let stall = || {
+        let mut s = TcpStream::connect(addr).unwrap();
+        let one = format!(
+            "GET /api/state?since=0&token={token} HTTP/1.1\r\nHost: 127.0.0.1:{}\r\n\r\n",
+            addr.port()
+        );
+        s.write_all(one.repeat(200).as_bytes()).unwrap();
+        s
+    };
+    let first = stall();
+    std::thread::sleep(Duration::from_millis(300));
+    let took = page_and_stop(&m);
+    assert!(took < Duration::from_millis(500), "{took:?}");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while m.server_stats().write_timeouts == 0 {
+        assert!(Instant::now() < deadline, "{:?}", m.server_stats());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _second = stall();
+    std::thread::sleep(Duration::from_millis(300));
+    let t = Instant::now();
+    m.close(Duration::from_secs(5));
+    assert!(
+        t.elapsed() < Duration::from_millis(500),
+        "{:?}",
+        t.elapsed()
+    );
+    drop(first);
+}
+
+/// With the connections capped (16 here), 40 idle or trickling ones cannot lock a new client
+/// out: each new connection closes the oldest one without a complete head; those left are
+/// closed at their head deadline.
+#[test]
+fn idle_and_trickling_connections_cannot_lock_a_client_out() {
+    let limits = Limits {
+        max_connections: 16,
+        head_timeout: Duration::from_secs(1),
+        ..Limits::default()
+    };
+    let m = Monitor::start(MonitorOptions {
+        limits,
+        ..options(0)
+    })
+    .unwrap();
+    let addr = m.addr();
+    let _feed = m.add_run("live");
+    let mut idle: Vec<TcpStream> = (0..20).map(|_| TcpStream::connect(addr).unwrap()).collect();
+    let trickling: Vec<TcpStream> = (0..20).map(|_| TcpStream::connect(addr).unwrap()).collect();
+    let stop_trickling = Arc::new(AtomicBool::new(false));
+    let trickler = {
+        let stop = stop_trickling.clone();
+        std::thread::spawn(move || {
+            let mut streams = trickling;
+            let head = b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: ";
+            let mut k = 0;
+            while !stop.load(Ordering::SeqCst) {
+                for s in &mut streams {
+                    let _ = s.write(&[head.get(k).copied().unwrap_or(b'a')]);
+                }
+                k += 1;
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        })
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    let took = page_and_stop(&m);
+    assert!(took < Duration::from_secs(1), "{took:?}");
+    let stats = m.server_stats();
+    // The 40 and the two of the page and Stop, less the 16 kept (the two may have ended).
+    assert!(stats.evicted >= 40 - 16, "{stats:?}");
+    assert!(stats.open <= 16, "{stats:?}");
+    // The idle ones left are closed at their deadline (their reads end).
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(
+        m.server_stats().head_timeouts >= 1,
+        "{:?}",
+        m.server_stats()
+    );
+    for s in &mut idle {
+        s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        let mut buf = [0u8; 256];
+        // 0 (closed) or an error (reset); never a wait past the timeout.
+        let t = Instant::now();
+        let _ = s.read(&mut buf);
+        assert!(t.elapsed() < Duration::from_secs(4));
+    }
+    stop_trickling.store(true, Ordering::SeqCst);
+    trickler.join().unwrap();
 }

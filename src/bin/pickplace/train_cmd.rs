@@ -2,8 +2,9 @@
 //! run folder, a progress bar or MATLAB's verbose lines, and a held-out evaluation at the end.
 
 use std::fs;
-use std::io::Write as _;
+use std::io::{IsTerminal as _, Write as _};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
@@ -77,7 +78,18 @@ pub struct TrainArgs {
     /// The monitor's port (0: a free one).
     #[arg(long, requires = "monitor", default_value_t = 0)]
     port: u16,
+    /// After training, keep serving the finished run's page until Ctrl-C [default: when stdin
+    /// and stderr are terminals, as MATLAB's Training Monitor stays open].
+    #[arg(long, requires = "monitor", overrides_with = "no_monitor_keep")]
+    monitor_keep: bool,
+    /// Close the monitor as soon as training ends, even at a terminal.
+    #[arg(long, requires = "monitor", overrides_with = "monitor_keep")]
+    no_monitor_keep: bool,
 }
+
+/// How long the monitor waits after training for an open page to fetch the run's end (it
+/// polls every 500 ms), when the page is not kept open.
+const MONITOR_LINGER: Duration = Duration::from_secs(1);
 
 /// A number of seconds: finite, 0 to one day.
 fn parse_seconds(text: &str) -> Result<f64, String> {
@@ -119,42 +131,104 @@ pub fn run(args: TrainArgs) -> Result<()> {
         None => fresh_sibling(&PathBuf::from("runs").join(&config.name)),
     };
     let options = run_options(&args, root);
-    let report = observed(&args, &config, &options, |observers| {
+    observed(&args, &config, &options, |observers| {
         session::run(&config, &options, observers)
-    })?;
-    finish(&report)
+    })
 }
 
 /// Runs `go` (a run or a resume) with the progress display, the training-progress plots and,
 /// with `--monitor`, the live monitor as its observers, after installing the signal handlers
-/// that raise its stop flag.
+/// that raise its stop flag; then prints the summary and closes the monitor (or keeps its
+/// page open until Ctrl-C: [`close_monitor`]).
 fn observed(
     args: &TrainArgs,
     config: &TrainConfig,
     options: &RunOptions,
     go: impl FnOnce(&mut [&mut dyn Observer]) -> Result<RunReport>,
-) -> Result<RunReport> {
+) -> Result<()> {
     stop_on_signals(&options.stop)?;
     let mut progress = Progress::new(config, progress_mode(args, config));
     let mut plots = RunPlots::new();
-    let report = if args.monitor {
+    let monitor = if args.monitor {
         let monitor = Monitor::start(MonitorOptions {
             port: args.port,
             stop: options.stop.clone(),
+            ..Default::default()
         })?;
         eprintln!("monitor: {}", monitor.url());
-        let mut live = LiveRun::new(&monitor, config, &options.root);
-        let report = go(&mut [&mut progress, &mut plots, &mut live]);
-        // Let an open page fetch the run's end before the server goes.
-        monitor.close(Duration::from_secs(2));
-        report
+        Some(monitor)
     } else {
-        go(&mut [&mut progress, &mut plots])
+        None
+    };
+    let report = match &monitor {
+        Some(monitor) => {
+            let mut live = LiveRun::new(monitor, config, &options.root);
+            go(&mut [&mut progress, &mut plots, &mut live])
+        }
+        None => go(&mut [&mut progress, &mut plots]),
     };
     for warning in plots.take_warnings() {
         eprintln!("warning: {warning}");
     }
-    report
+    let ended = report.is_ok();
+    let result = report.and_then(|report| finish(&report));
+    if let Some(monitor) = monitor {
+        close_monitor(monitor, ended && keep_monitor(args), &result);
+    }
+    result
+}
+
+/// Whether the finished run's page is kept open: `--monitor-keep` / `--no-monitor-keep`, else
+/// when the command runs at a terminal (stdin and stderr both terminals).
+fn keep_monitor(args: &TrainArgs) -> bool {
+    if args.monitor_keep || args.no_monitor_keep {
+        return args.monitor_keep;
+    }
+    std::io::stdin().is_terminal() && std::io::stderr().is_terminal()
+}
+
+/// Closes the monitor once training has ended and its summary is printed. When `keep` (and
+/// no signal has come), the page goes on serving the finished run — saying so there and on the
+/// terminal — until Ctrl-C (or SIGTERM), then closes at once; otherwise it waits up to
+/// [`MONITOR_LINGER`] for an open page to fetch the run's end. Either way the process keeps the
+/// run's exit code (`result`'s).
+fn close_monitor(monitor: Monitor, keep: bool, result: &Result<()>) {
+    let signals = SIGNALS.load(Ordering::SeqCst);
+    if !keep || signals > 0 {
+        monitor.close(MONITOR_LINGER);
+        return;
+    }
+    KEPT_CODE.store(exit_code(result), Ordering::SeqCst);
+    KEEPING.store(true, Ordering::SeqCst);
+    monitor.set_notice(Some(
+        "Training has ended: this page is kept open until Ctrl-C in the terminal that runs \
+         pickplace train."
+            .into(),
+    ));
+    eprintln!(
+        "monitor: training has ended; its page stays open at {} until Ctrl-C",
+        monitor.url()
+    );
+    // A signal that came between the check above and KEEPING also counts.
+    while SIGNALS.load(Ordering::SeqCst) == signals {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    monitor.close(Duration::ZERO);
+}
+
+/// The exit code `main` gives `result` (`exit_for`'s), which a second Ctrl-C must keep.
+fn exit_code(result: &Result<()>) -> i32 {
+    match result {
+        Ok(()) => 0,
+        Err(e) if e.downcast_ref::<crate::Interrupted>().is_some() => 130,
+        Err(e)
+            if e.chain()
+                .any(|e| e.is::<pickplace_rl::error::WriteError>() || e.is::<crate::Failed>()) =>
+        {
+            1
+        }
+        Err(_) => 2,
+    }
 }
 
 /// The run options the flags ask for, into `root`.
@@ -186,10 +260,9 @@ fn resume(root: &Path, args: &TrainArgs) -> Result<()> {
         config.training.max_episodes
     );
     let options = run_options(args, root.to_path_buf());
-    let report = observed(args, &config, &options, |observers| {
+    observed(args, &config, &options, |observers| {
         session::resume(from, &options, observers)
-    })?;
-    finish(&report)
+    })
 }
 
 /// Prints the summary; a run that diverged or was interrupted is an error of its kind.
@@ -277,11 +350,30 @@ fn prepare_out(out: &Path, force: bool, config: Option<&Path>) -> Result<PathBuf
     Ok(out.to_path_buf())
 }
 
+/// Signals (Ctrl-C, SIGTERM) received so far.
+static SIGNALS: AtomicU64 = AtomicU64::new(0);
+/// Raised while the finished run's page is kept open ([`close_monitor`]).
+static KEEPING: AtomicBool = AtomicBool::new(false);
+/// A signal has come while the page was kept open.
+static LEAVING: AtomicBool = AtomicBool::new(false);
+/// The exit code of the run whose page is kept open.
+static KEPT_CODE: AtomicI32 = AtomicI32::new(0);
+
 /// Ctrl-C or SIGTERM once: finish the episode under way, save, exit with 130. Twice: exit at
-/// once (the last checkpoint written stays intact: every file is replaced atomically).
+/// once (the last checkpoint written stays intact: every file is replaced atomically). While
+/// the finished run's page is kept open: close it and exit with the run's code (at once, on a
+/// second signal).
 fn stop_on_signals(stop: &StopFlag) -> Result<()> {
     let stop = stop.clone();
     ctrlc::set_handler(move || {
+        SIGNALS.fetch_add(1, Ordering::SeqCst);
+        if KEEPING.load(Ordering::SeqCst) {
+            if LEAVING.swap(true, Ordering::SeqCst) {
+                std::process::exit(KEPT_CODE.load(Ordering::SeqCst));
+            }
+            eprintln!("monitor: closed");
+            return;
+        }
         if stop.is_requested() {
             eprintln!("interrupted again: exiting now");
             std::process::exit(130);
