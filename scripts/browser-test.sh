@@ -2,7 +2,8 @@
 # The training monitor in a real browser: headless Chromium (Debian's `chromium`) driven by
 # Debian's /usr/bin/chromedriver through selenium. Installs what is missing — the two Debian
 # packages, and a venv (target/browser-venv) with tests/browser/requirements.txt — builds the
-# release binary, and runs tests/browser/ with pytest. Extra arguments go to pytest.
+# release binary (into CARGO_TARGET_DIR when set; PICKPLACE_BIN, when set, names the binary to
+# test instead), and runs tests/browser/ with pytest. Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -28,7 +29,8 @@ fi
 "$venv/bin/python" -m pip install -q --disable-pip-version-check -r tests/browser/requirements.txt
 
 cargo build --release --bin pickplace
-export PICKPLACE_BIN="$PWD/target/release/pickplace"
+# The binary just built (in CARGO_TARGET_DIR when set), unless PICKPLACE_BIN names another.
+export PICKPLACE_BIN="${PICKPLACE_BIN:-${CARGO_TARGET_DIR:-$PWD/target}/release/pickplace}"
 export PICKPLACE_BROWSER_OUT="$PWD/target/browser-test"
 # Selenium must never look for a driver or a browser online.
 export SE_OFFLINE=true SE_AVOID_STATS=true

@@ -315,14 +315,15 @@ fn ask(
     token: &str,
     within: Duration,
 ) -> (u16, String) {
-    let mut s = TcpStream::connect_timeout(&addr, within).unwrap();
+    let mut s = TcpStream::connect_timeout(&addr, within)
+        .unwrap_or_else(|e| panic!("{method} {target}: cannot connect within {within:?}: {e}"));
     s.set_read_timeout(Some(within)).unwrap();
     s.set_write_timeout(Some(within)).unwrap();
     let host = format!("127.0.0.1:{}", addr.port());
     write!(
         s,
         "{method} {target} HTTP/1.1\r\nHost: {host}\r\nOrigin: http://{host}\r\n\
-         X-Pickplace-Token: {token}\r\nContent-Length: 0\r\n\r\n"
+         X-Pickplace-Token: {token}\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
     )
     .unwrap();
     let mut raw = Vec::new();
@@ -365,13 +366,15 @@ struct Attack {
     soak: Duration,
 }
 
-/// Opens up to `n` connections to `addr` (stopping early if this process runs out).
+/// Opens up to `n` connections to `addr`, giving up after 20 failed tries (e.g. this process
+/// ran out of descriptors).
 fn connections(addr: SocketAddr, n: usize) -> Vec<TcpStream> {
     let mut out = Vec::with_capacity(n);
-    for _ in 0..n {
-        match TcpStream::connect_timeout(&addr, Duration::from_secs(2)) {
+    let mut failed = 0;
+    while out.len() < n && failed < 20 {
+        match TcpStream::connect_timeout(&addr, Duration::from_secs(5)) {
             Ok(s) => out.push(s),
-            Err(_) => break,
+            Err(_) => failed += 1,
         }
     }
     out
@@ -460,15 +463,15 @@ fn attack_a_live_run(attack: &Attack) {
     let idle_n = attack.idle.min(room / 2);
     let trickle_n = attack.tricklers.min(room - idle_n);
     let idle = connections(addr, idle_n);
+    let trickling = connections(addr, trickle_n);
+    let opened = t0.elapsed();
     let stop_trickling = Arc::new(AtomicBool::new(false));
     let trickler = {
         let stop = stop_trickling.clone();
         let head = fixture("slowloris.http", port, &token);
         std::thread::spawn(move || {
-            let mut streams: Vec<(TcpStream, usize)> = connections(addr, trickle_n)
-                .into_iter()
-                .map(|s| (s, 0))
-                .collect();
+            let mut streams: Vec<(TcpStream, usize)> =
+                trickling.into_iter().map(|s| (s, 0)).collect();
             for (s, _) in &streams {
                 s.set_nonblocking(true).unwrap();
             }
@@ -512,6 +515,9 @@ fn attack_a_live_run(attack: &Attack) {
 
     // The second client: the page, the state, Stop — each within 2 s.
     let within = Duration::from_secs(2);
+    if let Ok(Some(status)) = run.child.try_wait() {
+        panic!("the run ended ({status}) under attack:\n{}", run.output());
+    }
     let t = Instant::now();
     let (status, page) = ask(addr, "GET", &format!("/?token={token}"), &token, within);
     assert!(status == 200 && page.contains("Stop training"), "{status}");
@@ -536,7 +542,8 @@ fn attack_a_live_run(attack: &Attack) {
     println!(
         "campaign: {} idle, {trickling} trickling ({reopened} reopened after the server closed \
          them, {trickled} bytes trickled), 1 pipelining {} requests without reading, 1 header \
-         line of {} MiB ({} MiB written before the refusal); soak {:?}",
+         line of {} MiB ({} MiB written before the refusal); opened in {opened:?}, then a soak \
+         of {:?}",
         idle.len(),
         attack.pipelined,
         attack.header_bytes >> 20,

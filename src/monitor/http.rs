@@ -4,7 +4,14 @@
 //!
 //! Why this design and not a thread per connection or a blocking server (as `tiny_http` was):
 //! a monitor has one or two real clients, so one thread is enough to serve them, and with it
-//! nothing a client does can block anything else. No read or write ever waits on a client: a
+//! nothing a client does can block anything else. `tiny_http` gives a thread to each
+//! connection and writes answers blocking on the one thread that takes requests, with no
+//! bound on a header line and no way to time a write out; `hyper` would bring an async
+//! runtime (tokio) and still leave the connection cap, the head deadline and the write
+//! deadline to be built around it. `mio` (the event loop under tokio) and `httparse` (the
+//! parser under hyper) are the widely used, well-kept pieces those are built from, and with
+//! them every bound below is a few lines of this module; `socket2` makes the listening socket
+//! with a larger backlog than std's. No read or write ever waits on a client: a
 //! client that never reads holds only its own connection until its write deadline, and the
 //! loop wakes for the next event, the next deadline or [`Monitor::close`](super::Monitor::close)
 //! (through a `mio::Waker`), whichever comes first. The guarantees, with the numbers of
@@ -61,6 +68,23 @@ const RETRY: Duration = Duration::from_millis(100);
 const ACCEPTS_PER_TURN: usize = 64;
 /// Bytes read from a socket at a time.
 const READ_CHUNK: usize = 4096;
+/// Connections the kernel queues for `accept` (std's and mio's 128 fill within milliseconds
+/// when a flood of connections meets a loop sharing the CPU with training; the kernel caps it
+/// at `net.core.somaxconn`).
+const BACKLOG: i32 = 1024;
+
+/// A non-blocking listening socket on `addr` with a backlog of [`BACKLOG`] (`SO_REUSEADDR`, as
+/// mio sets it: a port whose earlier connections linger can be listened on again at once; a
+/// port another socket listens on is still refused).
+pub(crate) fn listen(addr: std::net::SocketAddr) -> io::Result<TcpListener> {
+    use socket2::{Domain, Protocol, Socket, Type};
+    let socket = Socket::new(Domain::for_address(addr), Type::STREAM, Some(Protocol::TCP))?;
+    socket.set_reuse_address(true)?;
+    socket.bind(&addr.into())?;
+    socket.listen(BACKLOG)?;
+    socket.set_nonblocking(true)?;
+    Ok(TcpListener::from_std(socket.into()))
+}
 
 /// The server's bounds: how many connections, how long a request head may be, and how long a
 /// client may take to send it or to read its answer.

@@ -119,8 +119,8 @@ impl Monitor {
     /// own. A busy port is [`MonitorError::PortInUse`], naming it.
     pub fn start(options: MonitorOptions) -> Result<Monitor, MonitorError> {
         let port = options.port;
-        let listener = mio::net::TcpListener::bind(SocketAddr::from(([127, 0, 0, 1], port)))
-            .map_err(|source| {
+        let listener =
+            http::listen(SocketAddr::from(([127, 0, 0, 1], port))).map_err(|source| {
                 if source.kind() == std::io::ErrorKind::AddrInUse {
                     MonitorError::PortInUse { port }
                 } else {

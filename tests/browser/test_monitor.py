@@ -13,6 +13,7 @@ import io
 import json
 import os
 import re
+import signal
 import subprocess
 import threading
 import time
@@ -187,6 +188,14 @@ def test_finished_runs_side_by_side(tmp_path, browser):
         stop = browser.find_element(By.ID, "stop")
         assert not stop.is_displayed(), "finished runs offer no Stop button"
 
+        # Not hovered, every legend shows the latest values (uPlot's own shows "--"), and the
+        # steps panel says what it shows.
+        for run in runs:
+            values = [v.text for v in run.find_elements(By.CSS_SELECTOR, ".u-legend .u-value")]
+            assert values and all(v not in ("", "--") for v in values), values
+            caption = run.find_element(By.CSS_SELECTOR, '[data-chart="steps"] figcaption').text
+            assert caption == "Evaluation mean steps per episode", caption
+
         # The plot area of each run's reward chart holds drawn curves.
         browser.execute_script("window.scrollTo(0, 0)")
         for k, run in enumerate(runs):
@@ -258,3 +267,28 @@ def test_live_training_stopped_from_the_page(tmp_path, browser):
         assert (out / name).stat().st_size > 0, name
     assert (out / "evaluations.csv").read_text().count("\n") >= 2  # header and evaluations
     assert summary["holdout"]["episodes"] == 100
+
+
+def test_kept_page_after_training(tmp_path, browser):
+    """`pickplace train --monitor --monitor-keep` (as at a terminal): once training has ended
+    the page stays, saying it is kept open until Ctrl-C; Ctrl-C (SIGINT) then ends the process
+    at once with the run's exit code, 0, and the page shows the connection lost."""
+    out = tmp_path / "kept"
+    with Pickplace("train", "--preset", "fast-1obj", "--monitor", "--monitor-keep", "--port", "0",
+                   "--out", str(out), "--holdout", "0", "--quiet") as run:
+        browser.get(run.url())
+        page = wait_for(browser, lambda d: d.find_elements(By.CSS_SELECTOR, ".run"))[0]
+        wait_for(browser, lambda d: page.get_attribute("data-status") not in ("running", "stopping"),
+                 timeout=120)
+        notice = browser.find_element(By.ID, "notice")
+        wait_for(browser, lambda d: notice.is_displayed() and "Ctrl-C" in notice.text)
+        assert "stays open" in run.output()
+        assert run.proc.poll() is None, "the process waits for Ctrl-C"
+        time.sleep(0.6)
+        full_page_screenshot(browser, OUT / "kept-page.png")
+        run.proc.send_signal(signal.SIGINT)
+        sent = time.time()
+        assert run.wait(timeout=10) == 0, run.output()
+        assert time.time() - sent < 2
+        conn = browser.find_element(By.ID, "conn")
+        wait_for(browser, lambda d: "lost" in conn.get_attribute("class"), timeout=10)
