@@ -134,6 +134,13 @@ pub struct AgentConfig {
     /// finite-horizon optimum, where an agent without it bootstraps at T and learns the
     /// stationary one.
     pub time_aware: bool,
+    /// Ours: potential-based reward shaping (Ng, Harada & Russell, 1999), k ≥ 0: the agent
+    /// learns from r + γ·Φ(s') − Φ(s) with Φ(s) = −k × the objects not on their targets (bits
+    /// that differ, for bit flip), Φ = 0 where the episode ends for its targets. Its optimal
+    /// policy is that of the reward alone — a sparse reward keeps its optimum and gains the
+    /// shaped reward's dense signal. 0 (the default): none. Returns and records stay the
+    /// environment's rewards.
+    pub potential_shaping: f64,
     /// `EpsilonGreedyExploration`.
     pub epsilon_greedy: EpsilonGreedy,
     /// Hindsight experience replay (`rlHindsightReplayMemory`); absent: a plain replay memory.
@@ -159,6 +166,7 @@ impl Default for AgentConfig {
             mask_invalid_actions: false,
             mask_keeps_wait: false,
             time_aware: false,
+            potential_shaping: 0.0,
             epsilon_greedy: EpsilonGreedy::default(),
             hindsight: None,
             optimizer: OptimizerOptions::default(),
@@ -377,6 +385,9 @@ pub const MAX_LEARNING_FREQUENCY: u64 = 1_000_000;
 pub const MAX_GRADIENT_STEPS: usize = 64;
 /// Most steps of an n-step return (`agent.num_steps_to_look_ahead`).
 pub const MAX_LOOK_AHEAD: usize = 64;
+/// Largest k of `agent.potential_shaping` (the lesson's shaped reward costs 2 per misplaced
+/// object).
+pub const MAX_POTENTIAL_SHAPING: f64 = 1000.0;
 /// Largest experience buffer, in transitions.
 pub const MAX_BUFFER: usize = 10_000_000;
 /// Largest experience buffer, in bytes of stored observations.
@@ -564,6 +575,12 @@ impl AgentConfig {
             &format!("at most {MAX_HIDDEN_WEIGHTS} weights between hidden layers"),
         )?;
         in_range("agent.discount_factor", self.discount_factor, 0.0, 1.0)?;
+        in_range(
+            "agent.potential_shaping",
+            self.potential_shaping,
+            0.0,
+            MAX_POTENTIAL_SHAPING,
+        )?;
         f32_param(
             "agent.target_smooth_factor",
             self.target_smooth_factor,

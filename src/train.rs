@@ -329,7 +329,8 @@ impl<E: GoalEnv> TrainState<E> {
             agent.mask_invalid_actions,
         )
         .with_view(view)
-        .with_n_step(agent.num_steps_to_look_ahead, agent.discount_factor);
+        .with_n_step(agent.num_steps_to_look_ahead, agent.discount_factor)
+        .with_shaping(agent.potential_shaping);
         TrainState {
             env: TimeLimit::new(env, config.training.max_steps_per_episode),
             last_finite: dqn.online.clone(),

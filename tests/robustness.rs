@@ -868,14 +868,14 @@ proptest! {
     }
 }
 
-/// A planted invalid value that a later mutation deletes or replaces no longer makes the
-/// config one that must be refused: mutants of the long campaign's stream where an unknown
-/// field is added then deleted (2355, 3962) and a value past its bound is deleted (2962). (The
-/// indices moved when `agent.mask_keeps_wait` and `agent.time_aware` joined the fields the
-/// mutations pick from; found again by searching the stream for such logs.)
+/// A planted invalid value that a later mutation deletes no longer makes the config one that
+/// must be refused: mutants of the long campaign's stream where a value of the wrong kind is
+/// deleted (1952), an unknown field is added then deleted (3962) and a value past its bound is
+/// deleted (5003). (The indices move when fields join those the mutations pick from, as
+/// `agent.potential_shaping` did: `list_mutants_whose_planted_value_is_undone` finds them.)
 #[test]
 fn the_expectation_follows_later_mutations() {
-    for k in [2355, 3962, 2962] {
+    for k in [1952, 3962, 5003] {
         let m = mutant(20_260_101, k);
         assert!(
             m.must_refuse.is_none(),
@@ -938,4 +938,31 @@ fn long_checkpoint_campaign() {
         counts.keys().all(|(_, o)| *o <= LoadOutcome::SameContent),
         "{counts:?}"
     );
+}
+
+/// Lists the mutants of the long campaign's stream that plant a value a later mutation deletes
+/// (and no text edit): where [`the_expectation_follows_later_mutations`] finds its indices
+/// again when the fields the mutations pick from change. By hand: `cargo test --release --test
+/// robustness undone -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn list_mutants_whose_planted_value_is_undone() {
+    for k in 0..6000 {
+        let m = mutant(20_260_101, k);
+        let log = m.log.join("; ");
+        if log.contains("text edit") || m.must_refuse.is_some() {
+            continue;
+        }
+        let hit = m.log.iter().enumerate().any(|(i, l)| {
+            let path = l.strip_prefix("add unknown ").or_else(|| {
+                l.split(" = ")
+                    .next()
+                    .filter(|_| l.contains(" = ") && !l.starts_with("add "))
+            });
+            path.is_some_and(|p| m.log[i + 1..].iter().any(|d| d == &format!("delete {p}")))
+        });
+        if hit {
+            println!("{k}: {log}");
+        }
+    }
 }

@@ -142,6 +142,10 @@ impl GoalEnv for BitFlip {
     fn is_done(&self, _state: &Bits, _action: usize, next: &Bits) -> bool {
         next.bits == next.goal
     }
+
+    fn goal_distance(&self, state: &Bits) -> u32 {
+        (state.bits ^ state.goal).count_ones()
+    }
 }
 
 #[cfg(test)]

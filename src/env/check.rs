@@ -525,6 +525,9 @@ mod tests {
         fn is_done(&self, s: &State, a: usize, n: &State) -> bool {
             self.env.is_done(s, a, n)
         }
+        fn goal_distance(&self, s: &State) -> u32 {
+            self.env.goal_distance(s)
+        }
     }
 
     #[test]
@@ -610,6 +613,9 @@ mod tests {
         }
         fn is_done(&self, s: &State, a: usize, n: &State) -> bool {
             self.0.is_done(s, a, n)
+        }
+        fn goal_distance(&self, s: &State) -> u32 {
+            self.0.goal_distance(s)
         }
     }
 

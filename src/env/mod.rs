@@ -127,6 +127,11 @@ pub trait GoalEnv: Env {
     /// Whether `next` solves the task — the same function `step` uses for `terminated`.
     fn is_done(&self, state: &Self::State, action: usize, next: &Self::State) -> bool;
 
+    /// How far `state` is from its desired goal (PickPlace: the objects not on their targets,
+    /// a carried one included; bit flip: the bits that differ): the unit of potential-based
+    /// reward shaping's Φ(s) = −k · distance.
+    fn goal_distance(&self, state: &Self::State) -> u32;
+
     /// Whether an achieved goal is one the task could ask for (PickPlace: no object carried).
     /// Hindsight relabelling skips the others unless told to keep them.
     fn is_valid_goal(&self, _goal: &Self::Goal) -> bool {

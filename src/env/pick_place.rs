@@ -1079,6 +1079,10 @@ impl GoalEnv for PickPlace {
         is_done(next)
     }
 
+    fn goal_distance(&self, state: &State) -> u32 {
+        state.misplaced() as u32
+    }
+
     /// A goal with a 0 (an object carried) names no placement.
     fn is_valid_goal(&self, goal: &Self::Goal) -> bool {
         goal[..self.task.objects()].iter().all(|&p| p != 0)

@@ -410,6 +410,7 @@ fn critic(a: &Agent) -> Critic<'_> {
         net: &a.net,
         view: a.view(),
         discount: a.discount(),
+        potential_shaping: a.config.agent.potential_shaping,
     }
 }
 

@@ -80,6 +80,9 @@ pub struct Critic<'a> {
     pub view: crate::policy::AgentView,
     /// The training discount γ that V* is computed under.
     pub discount: f64,
+    /// k of its potential-based shaping (`agent.potential_shaping`; 0: none): its Q estimates
+    /// the shaped return, Q(s, a) − Φ(s) with Φ(s) = −k × the objects off target.
+    pub potential_shaping: f64,
 }
 
 /// One start of an evaluation against the optimum, as `eval --json --per-start` lists it.

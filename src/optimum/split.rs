@@ -90,7 +90,7 @@ pub fn objective_of(critic: &Critic<'_>, reward: RewardKind) -> Objective {
     }
 }
 
-fn describe(o: &Objective) -> String {
+fn describe(o: &Objective, potential_shaping: f64) -> String {
     let reward = match o.reward {
         RewardKind::Shaped => "shaped reward",
         RewardKind::Sparse => "sparse reward",
@@ -100,7 +100,12 @@ fn describe(o: &Objective) -> String {
     } else {
         "stationary"
     };
-    format!("{reward}, γ {}, {horizon}", o.discount)
+    let shaping = if potential_shaping > 0.0 {
+        format!(" + potential shaping {potential_shaping} (the same optimum)")
+    } else {
+        String::new()
+    };
+    format!("{reward}{shaping}, γ {}, {horizon}", o.discount)
 }
 
 /// The weighted means of `figures` over `starts`.
@@ -159,7 +164,7 @@ pub fn gap_split(
         optimum_over_actions,
         objective_optimum,
         actions: objective.actions,
-        objective: describe(&objective),
+        objective: describe(&objective, critic.potential_shaping),
         mask_gap: Gap::between(task_optimum, optimum_over_actions),
         objective_gap: Gap::between(optimum_over_actions, objective_optimum),
         learning_gap: Gap::between(objective_optimum, agent),
@@ -191,6 +196,7 @@ mod tests {
                 ..AgentView::default()
             },
             discount: 0.99,
+            potential_shaping: 0.0,
         };
         let starts = super::super::all_starts(task, 100).unwrap();
         for noise in ["grasp=0.3", "none"] {

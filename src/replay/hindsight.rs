@@ -143,6 +143,8 @@ pub struct Memory<S> {
     discount: f64,
     /// The last < n transitions, not yet stored (n-step returns).
     window: VecDeque<StateTransition<S>>,
+    /// k of potential-based shaping, Φ(s) = −k · [`GoalEnv::goal_distance`] (0: none).
+    shaping: f64,
 }
 
 impl<S: Copy> Memory<S> {
@@ -172,6 +174,7 @@ impl<S: Copy> Memory<S> {
             n_step: 1,
             discount: 1.0,
             window: VecDeque::new(),
+            shaping: 0.0,
         }
     }
 
@@ -199,6 +202,19 @@ impl<S: Copy> Memory<S> {
             self.replay.keep_discounts();
         }
         (self.n_step, self.discount) = (n, discount);
+        self
+    }
+
+    /// The memory with potential-based reward shaping (Ng, Harada & Russell 1999): every
+    /// stored reward gains γᵏ·Φ(s') − Φ(s), k the steps from s to s', with Φ(s) = −`k_shaping`
+    /// · [`GoalEnv::goal_distance`] on the (relabelled) goal and Φ(s') = 0 where the episode
+    /// ends for the targets (solved, or a time-aware agent's step limit). The optimal policy
+    /// of the discounted return is unchanged (the shaping telescopes to −Φ(s₀) along any
+    /// episode ending there, and shifts every Q(s, ·) alike where it bootstraps), so the
+    /// agent optimises its reward with a dense signal to learn from. Call after
+    /// [`Memory::with_n_step`] (its γ).
+    pub fn with_shaping(mut self, k_shaping: f64) -> Self {
+        self.shaping = k_shaping;
         self
     }
 
@@ -303,12 +319,24 @@ impl<S: Copy> Memory<S> {
         self.view.encode(env, &t.state, t.t, &mut self.obs);
         self.view.encode(env, &t.next, next_t, &mut self.next_obs);
         let masked = self.view.mask(env, &t.next, &mut self.next_valid).is_some();
+        let terminated = t.terminated || self.view.ends_at(next_t);
+        let mut reward = t.reward;
+        if self.shaping != 0.0 {
+            let phi = |s: &S| -self.shaping * f64::from(env.goal_distance(s));
+            let gamma = discount.map_or(self.discount, f64::from);
+            let next = if terminated {
+                0.0
+            } else {
+                gamma * phi(&t.next)
+            };
+            reward += next - phi(&t.state);
+        }
         self.replay.push(TransitionRef {
             obs: &self.obs,
             action: t.action,
-            reward: t.reward as f32,
+            reward: reward as f32,
             next_obs: &self.next_obs,
-            terminated: t.terminated || self.view.ends_at(next_t),
+            terminated,
             next_valid: masked.then_some(&self.next_valid[..]),
             discount,
         });
@@ -556,6 +584,61 @@ mod tests {
                 assert_eq!(&m.replay.next_obs[i * d..(i + 1) * d], &next[..]);
             }
         }
+    }
+
+    /// Potential shaping k = 2, γ = ½ over the hand-built episode with its target moved to 1,
+    /// so that the last step (place at 1) solves it. Φ = −2 · misplaced: −2 in s₀…s₃, and s₄
+    /// is terminal (Φ = 0). Derived by hand: one step stores r + ½·(−2) + 2 = r + 1 for steps
+    /// 0–2 and r + 2 for the last; three steps store the window's discounted sum plus
+    /// ⅛·(−2) + 2 = +1.75 where it bootstraps from s₃, and +2 where it ends at s₄.
+    #[test]
+    fn potential_shaping_adds_the_discounted_potential_difference() {
+        let (env, mut ep) = episode();
+        for t in &mut ep {
+            t.state.target_pos[0] = 1;
+            t.next.target_pos[0] = 1;
+            t.reward = shaped_reward(&t.state, Action::from_index(t.action), &t.next);
+            t.terminated = env.is_done(&t.state, t.action, &t.next);
+        }
+        assert_eq!(
+            ep.iter().map(|t| t.terminated).collect::<Vec<_>>(),
+            [false, false, false, true]
+        );
+        let r: Vec<f64> = ep.iter().map(|t| t.reward).collect();
+        let (d, a) = (env.obs_len(), env.num_actions());
+        let memory = |n| {
+            let replay = ReplayBuffer::new(16, d, a, true);
+            let m = Memory::new(
+                replay,
+                None,
+                seed::stream(0, seed::Stream::Replay),
+                d,
+                a,
+                true,
+            );
+            m.with_n_step(n, 0.5).with_shaping(2.0)
+        };
+        let store = |mut m: Memory<State>| {
+            for t in &ep {
+                m.record(&env, *t);
+            }
+            m.end_episode(&env);
+            m.replay.rewards[..m.replay.len()].to_vec()
+        };
+        let expected = |v: [f64; 4]| v.map(|x| x as f32).to_vec();
+        assert_eq!(
+            store(memory(1)),
+            expected([r[0] + 1.0, r[1] + 1.0, r[2] + 1.0, r[3] + 2.0])
+        );
+        assert_eq!(
+            store(memory(3)),
+            expected([
+                r[0] + 0.5 * r[1] + 0.25 * r[2] + 1.75,
+                r[1] + 0.5 * r[2] + 0.25 * r[3] + 2.0,
+                r[2] + 0.5 * r[3] + 2.0,
+                r[3] + 2.0,
+            ])
+        );
     }
 
     /// A hindsight memory is between episodes until a transition is recorded and again once the
