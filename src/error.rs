@@ -41,6 +41,16 @@ pub enum EnvError {
 
     #[error("arm_state = {arm_state} disagrees with objects_pos: {detail}")]
     CarryMismatch { arm_state: u8, detail: String },
+
+    #[error(
+        "unreachable goal: objects {first} and {second} both have target {location}, and two \
+         objects never lie on one location (a state the environment steps, but no plan solves)"
+    )]
+    UnreachableGoal {
+        first: usize,
+        second: usize,
+        location: u8,
+    },
 }
 
 /// Why a training configuration was rejected.

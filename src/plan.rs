@@ -53,6 +53,10 @@ pub enum PlanError {
          smaller task"
     )]
     TooLarge { state: String, limit: usize },
+
+    /// A start whose targets no state reaches ([`Task::check_goal`]).
+    #[error("no plan from {state}: {reason}")]
+    Unreachable { state: String, reason: String },
 }
 
 /// An optimal plan from a state.
@@ -178,6 +182,13 @@ impl Planner {
     /// An optimal plan from `start` (ties broken deterministically: lower f, then lower h, then
     /// earlier discovery). A start that is already solved gets the empty plan.
     pub fn plan(&self, start: &State, objective: Objective) -> Result<Plan, PlanError> {
+        let unreachable = |reason: String| PlanError::Unreachable {
+            state: format!("{:?}", self.task.state_vec(start)),
+            reason,
+        };
+        self.task
+            .check_goal(start)
+            .map_err(|e| unreachable(e.to_string()))?;
         let mut nodes = vec![Node {
             state: *start,
             parent: u32::MAX,
@@ -219,7 +230,11 @@ impl Planner {
                 open.push(Reverse((ng + h, h, nodes.len() as u32 - 1)));
             }
         }
-        unreachable!("with M ≥ N + 1 every PickPlace goal is reachable")
+        // With M ≥ N + 1 and distinct targets (checked above) every goal is reachable: the
+        // search ends on a solved state before the queue empties.
+        Err(unreachable(
+            "the search visited every reachable state and none solves the task".into(),
+        ))
     }
 
     fn reconstruct(&self, nodes: &[Node], mut idx: u32) -> Plan {
@@ -352,6 +367,31 @@ mod tests {
 
     fn planner(n: usize, m: usize) -> Planner {
         Planner::new(Task::new(n, m).unwrap(), RewardKind::Shaped)
+    }
+
+    /// Two objects with one target: the task accepts the state (the environment steps it), the
+    /// planner and the exact solver refuse it by name, at once, for both objectives.
+    #[test]
+    fn an_unreachable_goal_is_an_error_not_a_search() {
+        let p = planner(2, 6);
+        let s = p.task.state_from_slice(&[1, 0, 2, 3, 4, 4]).unwrap();
+        for objective in [Objective::Steps, Objective::Return] {
+            let err = p.plan(&s, objective).unwrap_err();
+            assert!(matches!(err, PlanError::Unreachable { .. }), "{err}");
+            assert!(
+                err.to_string()
+                    .contains("objects 1 and 2 both have target 4")
+            );
+        }
+        let noise: crate::env::noise::Noise = "push=0.3".parse().unwrap();
+        let solver = crate::stochastic::StochasticSolver::new(p.task, noise, p.reward).unwrap();
+        assert!(matches!(
+            solver.solve(&s, 30),
+            Err(crate::stochastic::SolveError::Goal(_))
+        ));
+        // Distinct targets plan as before.
+        let ok = p.task.state_from_slice(&[1, 0, 2, 3, 4, 5]).unwrap();
+        assert!(p.plan(&ok, Objective::Steps).is_ok());
     }
 
     /// Replaying a plan in the environment reaches done in its steps with its return.

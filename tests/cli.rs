@@ -191,6 +191,40 @@ fn bad_configs_and_checkpoints_exit_2_naming_the_problem() {
     fs::remove_dir_all(dir).unwrap();
 }
 
+/// Two objects with one target: a state every validator accepts (the environment steps it) but
+/// no plan solves. Every planner and solver says so with exit 2 (the planner hit
+/// `unreachable!` and exited 101).
+#[test]
+fn an_unreachable_goal_is_refused_by_every_planner_with_exit_2() {
+    let task = [
+        "--objects",
+        "2",
+        "--locations",
+        "6",
+        "--state",
+        "1,0,2,3,4,4",
+    ];
+    let cases: [&[&str]; 7] = [
+        &["plan"],
+        &["plan", "--objective", "return"],
+        &["plan", "--noise", "push=0.3"],
+        &["eval", "--planner"],
+        &["eval", "--policy", "replan", "--noise", "push=0.3"],
+        &["eval", "--policy", "open-loop", "--noise", "slip=0.1"],
+        &["eval", "--policy", "optimal", "--noise", "push=0.3"],
+    ];
+    for case in cases {
+        let args: Vec<&str> = case.iter().chain(&task).copied().collect();
+        let o = pickplace(&args);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains("unreachable goal: objects 1 and 2 both have target 4"),
+            "{args:?}: {stderr}"
+        );
+    }
+}
+
 #[test]
 fn plan_and_planner_evaluation_match_the_reference() {
     // The (2,6) swap start: 12 steps, return −26.51 (the lesson's code gives the same).

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import gymnasium
 
-from ._pickplace import MAX_LOCATIONS, MAX_OBJECTS, __version__
+from ._native import MAX_LOCATIONS, MAX_OBJECTS, __version__
 from .agent import Agent, load_agent
 from .env import PickPlaceEnv
 from .goal_env import PickPlaceGoalEnv

@@ -8,7 +8,7 @@ from typing import Any, Optional, Union
 
 import numpy as np
 
-from ._pickplace import AgentCore
+from ._native import AgentCore
 
 
 class Agent:

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ._args import int_arg, render_mode_arg, seed_arg
-from ._pickplace import EnvCore, observation_len, observation_names
+from ._native import EnvCore, observation_len, observation_names
 
 RENDER_MODES = ["ansi", "rgb_array"]
 

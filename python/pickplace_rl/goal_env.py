@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ._args import int_arg, render_mode_arg, seed_arg
-from ._pickplace import EnvCore, decode_goals, goal_lens, compute_rewards
+from ._native import EnvCore, decode_goals, goal_lens, compute_rewards
 from .env import RENDER_MODES
 
 

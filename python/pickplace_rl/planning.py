@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from ._args import int_arg
-from ._pickplace import plan as _plan
+from ._native import plan as _plan
 
 
 @dataclass(frozen=True)

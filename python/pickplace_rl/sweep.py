@@ -34,8 +34,8 @@ from typing import Any, Iterable, Mapping, Optional, Sequence, Union
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
-from ._pickplace import finished_run as _finished_run  # noqa: E402
-from ._pickplace import parse_seeds as _parse_seeds  # noqa: E402
+from ._native import finished_run as _finished_run  # noqa: E402
+from ._native import parse_seeds as _parse_seeds  # noqa: E402
 from .training import (  # noqa: E402
     Overrides,
     SeedTable,

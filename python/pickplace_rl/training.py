@@ -12,11 +12,11 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Optional, Union
 
 from ._args import int_arg
-from ._pickplace import config_toml as _config_toml
-from ._pickplace import presets as _presets
-from ._pickplace import resolve_config as _resolve_config
-from ._pickplace import seed_table as _seed_table
-from ._pickplace import train as _train
+from ._native import config_toml as _config_toml
+from ._native import presets as _presets
+from ._native import resolve_config as _resolve_config
+from ._native import seed_table as _seed_table
+from ._native import train as _train
 
 PathLike = Union[str, "Path"]
 #: What :func:`train` calls after every evaluation: one ``evaluations.csv`` row as a dict

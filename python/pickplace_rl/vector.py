@@ -3,7 +3,9 @@ stepped in one Rust call (GIL released) that writes straight into preallocated n
 
 from __future__ import annotations
 
-from typing import Any
+import contextlib
+import threading
+from typing import Any, Iterator
 
 import numpy as np
 from gymnasium import spaces
@@ -11,7 +13,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ._args import int_arg, seed_arg
-from ._pickplace import VecCore
+from ._native import VecCore
 from .env import ENCODED, encoded_space, state_space
 
 
@@ -27,6 +29,11 @@ class PickPlaceVectorEnv(VectorEnv):
     hold ``is_success`` and ``action_mask`` (int8) with their ``_is_success`` / ``_action_mask``
     masks, as ``SyncVectorEnv`` would batch the single environment's infos. With ``copy=False``
     the returned arrays are the env's own buffers, overwritten by the next call.
+
+    One thread at a time: the env steps every sub-environment into buffers it shares between
+    calls, so a call made while another thread is inside ``reset``, ``step``, ``states`` or
+    ``render_ansi`` raises ``RuntimeError`` saying so (give each thread its own env, or
+    serialise the calls with a lock of your own).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -70,6 +77,20 @@ class PickPlaceVectorEnv(VectorEnv):
         self._all = np.ones(num_envs, dtype=np.bool_)
         self._actions = np.zeros(num_envs, dtype=np.int64)
         self._seeded = np.zeros(num_envs, dtype=np.bool_)
+        self._busy = threading.Lock()
+
+    @contextlib.contextmanager
+    def _one_thread(self, method: str) -> Iterator[None]:
+        if not self._busy.acquire(blocking=False):
+            raise RuntimeError(
+                f"PickPlaceVectorEnv.{method} was called while another thread is inside this env: "
+                "a vector env is used by one thread at a time (give each thread its own env, or "
+                "hold a lock around its calls)"
+            )
+        try:
+            yield
+        finally:
+            self._busy.release()
 
     def _out(self, array: np.ndarray) -> np.ndarray:
         return array.copy() if self.copy else array
@@ -79,6 +100,12 @@ class PickPlaceVectorEnv(VectorEnv):
         *,
         seed: int | list[int | None] | None = None,
         options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        with self._one_thread("reset"):
+            return self._reset(seed, options)
+
+    def _reset(
+        self, seed: int | list[int | None] | None, options: dict[str, Any] | None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         if seed is None or isinstance(seed, (list, tuple)):
             seeds = [None] * self.num_envs if seed is None else [seed_arg(s) for s in seed]
@@ -124,6 +151,12 @@ class PickPlaceVectorEnv(VectorEnv):
     def step(
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        with self._one_thread("step"):
+            return self._step(actions)
+
+    def _step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         a = np.asarray(actions)
         if a.dtype.kind not in "iu":
             raise ValueError(f"actions must be integers (action indices), got dtype {a.dtype}")
@@ -157,8 +190,10 @@ class PickPlaceVectorEnv(VectorEnv):
     @property
     def states(self) -> np.ndarray:
         """The lesson's state vectors of every sub-environment, one row each (int64)."""
-        return np.asarray(self._core.states(), dtype=np.int64)
+        with self._one_thread("states"):
+            return np.asarray(self._core.states(), dtype=np.int64)
 
     def render_ansi(self, index: int) -> str:
         """The ASCII frame of sub-environment ``index``."""
-        return self._core.render_ansi(int_arg("index", index))
+        with self._one_thread("render_ansi"):
+            return self._core.render_ansi(int_arg("index", index))

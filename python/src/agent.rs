@@ -27,7 +27,7 @@ enum World {
 }
 
 /// A loaded agent (the Python class `pickplace_rl.Agent` wraps it).
-#[pyclass(module = "pickplace_rl._pickplace", frozen)]
+#[pyclass(module = "pickplace_rl._pickplace", frozen, subclass)]
 pub struct AgentCore {
     agent: Agent,
     world: World,

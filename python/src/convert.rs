@@ -38,9 +38,17 @@ pub fn checkpoint_error(e: CheckpointError) -> PyErr {
 
 /// A Python value as a TOML value: dict → table (string keys), list or tuple → array, bool,
 /// int (64-bit), float, str. `None` means "absent" (TOML has no null): `Ok(None)`, and its key
-/// is left out of the table. `path` is the dotted key shown in errors.
-pub fn to_toml(value: &Bound<'_, PyAny>, path: &str) -> PyResult<Option<toml::Value>> {
+/// is left out of the table. `path` is the dotted key shown in errors; `depth` the tables and
+/// lists around `value`, refused past [`MAX_DEPTH`] (a self-referencing dict recursed until
+/// the stack overflowed).
+fn to_toml(value: &Bound<'_, PyAny>, path: &str, depth: usize) -> PyResult<Option<toml::Value>> {
     let shown = if path.is_empty() { "config" } else { path };
+    if depth > MAX_DEPTH {
+        return Err(value_error(format!(
+            "config field {shown} is nested more than {MAX_DEPTH} tables or lists deep \
+             (a dict that contains itself?): a config nests 4 at most (env.noise.slip_at[i])"
+        )));
+    }
     if value.is_none() {
         return Ok(None);
     }
@@ -63,14 +71,14 @@ pub fn to_toml(value: &Bound<'_, PyAny>, path: &str) -> PyResult<Option<toml::Va
         return Ok(Some(toml::Value::String(s.to_cow()?.into_owned())));
     }
     if let Ok(d) = value.cast::<PyDict>() {
-        return table(d, path).map(|t| Some(toml::Value::Table(t)));
+        return table_at(d, path, depth + 1).map(|t| Some(toml::Value::Table(t)));
     }
     if value.is_instance_of::<PyList>() || value.is_instance_of::<PyTuple>() {
         let mut items = Vec::new();
         for (i, item) in value.try_iter()?.enumerate() {
             let item = item?;
             let at = format!("{shown}[{i}]");
-            match to_toml(&item, &at)? {
+            match to_toml(&item, &at, depth + 1)? {
                 Some(v) => items.push(v),
                 None => {
                     return Err(value_error(format!(
@@ -107,8 +115,16 @@ fn is_numpy(value: &Bound<'_, PyAny>, class: &str) -> bool {
         .unwrap_or(false)
 }
 
+/// The most tables and lists a config dict may nest (a real config nests 4: the config, `env`,
+/// `env.noise` and the list `env.noise.slip_at`).
+pub const MAX_DEPTH: usize = 16;
+
 /// A dict as a TOML table; every key must be a string.
 pub fn table(dict: &Bound<'_, PyDict>, path: &str) -> PyResult<toml::Table> {
+    table_at(dict, path, 1)
+}
+
+fn table_at(dict: &Bound<'_, PyDict>, path: &str, depth: usize) -> PyResult<toml::Table> {
     let mut table = toml::Table::new();
     for (k, v) in dict.iter() {
         let key: String = k.extract().map_err(|_| {
@@ -122,7 +138,7 @@ pub fn table(dict: &Bound<'_, PyDict>, path: &str) -> PyResult<toml::Table> {
         } else {
             format!("{path}.{key}")
         };
-        if let Some(value) = to_toml(&v, &at)? {
+        if let Some(value) = to_toml(&v, &at, depth)? {
             table.insert(key, value);
         }
     }

@@ -197,7 +197,7 @@ fn decode_goals<'py>(
 
 /// `PickPlace` with its time limit, as one Gymnasium environment (the Python class
 /// `PickPlaceEnv` or `PickPlaceGoalEnv` wraps it). `step` returns Gymnasium's 5-tuple.
-#[pyclass(module = "pickplace_rl._pickplace")]
+#[pyclass(module = "pickplace_rl._pickplace", subclass)]
 struct EnvCore {
     spec: Spec,
     env: TimeLimit<PickPlace>,
@@ -435,7 +435,7 @@ fn contiguous<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
 /// A batch of `PickPlace` environments with time limits, stepped together in one call with
 /// Gymnasium's next-step autoreset: a sub-environment whose episode ended on the previous step
 /// is reset (from its own generator) instead of stepped, with reward 0 and both flags false.
-#[pyclass(module = "pickplace_rl._pickplace")]
+#[pyclass(module = "pickplace_rl._pickplace", subclass)]
 struct VecCore {
     spec: Spec,
     envs: Vec<TimeLimit<PickPlace>>,
@@ -772,6 +772,13 @@ fn plan(
     ))
 }
 
+/// Panics with `message`: the test that every panic reaches Python as `RuntimeError` (through
+/// `pickplace_rl._native`) calls it.
+#[pyfunction]
+fn _force_panic(message: &str) {
+    panic!("{message}");
+}
+
 /// The native module of the `pickplace_rl` package.
 #[pymodule]
 fn _pickplace(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -791,6 +798,11 @@ fn _pickplace(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(observation_len, m)?)?;
     m.add_function(wrap_pyfunction!(goal_lens, m)?)?;
     m.add_function(wrap_pyfunction!(decode_goals, m)?)?;
+    m.add_function(wrap_pyfunction!(_force_panic, m)?)?;
+    m.add(
+        "PanicException",
+        m.py().get_type::<pyo3::panic::PanicException>(),
+    )?;
     m.add("MAX_OBJECTS", MAX_OBJECTS)?;
     m.add("MAX_LOCATIONS", MAX_LOCATIONS)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

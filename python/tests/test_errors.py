@@ -115,3 +115,76 @@ def test_plan_bad_arguments():
         plan([1, 0, 2, 2, 4, 5])
     with pytest.raises(ValueError, match="number of locations"):
         plan([1, 0, 2, 3, 4, 5], locations=2)
+
+
+def test_an_unreachable_goal_is_a_value_error():
+    # Two objects with one target: the env steps the state, no plan solves it (it panicked).
+    with pytest.raises(ValueError, match="unreachable goal: objects 1 and 2 both have target 4"):
+        plan(objects=2, locations=6, state=[1, 0, 2, 3, 4, 4])
+
+
+def test_a_rust_panic_arrives_as_runtime_error():
+    from pickplace_rl import _native
+
+    with pytest.raises(RuntimeError, match="internal error .* boom") as caught:
+        _native.force_panic("boom")
+    assert isinstance(caught.value, Exception)
+    # Every method, constructor and getter of the extension's classes goes through the guard.
+    for cls in (_native.EnvCore, _native.VecCore, _native.AgentCore):
+        base = cls.__mro__[1]
+        for name in vars(base):
+            if name == "__new__" or not name.startswith("__"):
+                assert name in vars(cls), f"{cls.__name__}.{name} is not guarded"
+
+
+def test_a_self_referencing_or_deep_config_is_a_value_error():
+    from pickplace_rl import resolve_config
+
+    loop: dict = {}
+    loop["agent"] = loop
+    with pytest.raises(ValueError, match="nested more than 16 tables or lists deep"):
+        resolve_config(config=loop)
+    deep: dict = {}
+    node = deep
+    for _ in range(10_000):
+        node["x"] = {}
+        node = node["x"]
+    with pytest.raises(ValueError, match="nested more than 16"):
+        resolve_config(config=deep)
+    lists: list = []
+    lists.append(lists)
+    with pytest.raises(ValueError, match="nested more than 16"):
+        resolve_config(config={"agent": {"hidden": lists}})
+
+
+def test_a_vector_env_used_by_two_threads_says_so():
+    import threading
+
+    env = PickPlaceVectorEnv(64, objects=2, locations=6)
+    env.reset(seed=0)
+    # Deterministically: a call made while another thread holds the env.
+    env._busy.acquire()
+    try:
+        with pytest.raises(RuntimeError, match="used by one thread at a time"):
+            env.step(np.zeros(64, dtype=np.int64))
+    finally:
+        env._busy.release()
+    # Racing threads: every call either works or raises that error, nothing else.
+    errors: list = []
+
+    def hammer() -> None:
+        for _ in range(300):
+            try:
+                env.step(np.full(64, 3, dtype=np.int64))
+            except RuntimeError as err:
+                if "one thread at a time" not in str(err):
+                    errors.append(err)
+            except Exception as err:  # noqa: BLE001 - any other error is the failure
+                errors.append(err)
+
+    threads = [threading.Thread(target=hammer) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []

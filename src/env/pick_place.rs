@@ -179,6 +179,23 @@ impl Task {
         Ok(())
     }
 
+    /// Whether some state solves `s`'s task: its targets are distinct (every such goal is
+    /// reachable, as M ≥ N + 1 leaves a free location to park an object on). Planners and
+    /// solvers refuse the rest; the environment steps them (the lesson's code does).
+    pub fn check_goal(self, s: &State) -> Result<(), EnvError> {
+        let targets = &s.target_pos[..self.objects()];
+        for (i, t) in targets.iter().enumerate() {
+            if let Some(j) = targets[..i].iter().position(|u| u == t) {
+                return Err(EnvError::UnreachableGoal {
+                    first: j + 1,
+                    second: i + 1,
+                    location: *t,
+                });
+            }
+        }
+        Ok(())
+    }
+
     /// Draws a start from exactly the lesson's `resetFuncSolution` distribution: the arm uniform
     /// over 1..M and empty; objects on distinct locations other than the arm's, in random order
     /// (`randperm` of the remaining locations); then target i uniform over the locations that are

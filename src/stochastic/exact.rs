@@ -118,7 +118,7 @@ impl StochasticSolver {
         mut each: impl FnMut(&StochasticSolver, Graph, &[State]) -> Result<Vec<T>, SolveError>,
     ) -> Result<Vec<T>, SolveError> {
         for s in starts {
-            self.task.check_state(s)?;
+            self.check_start(s)?;
         }
         self.check_size(horizon)?;
         let mut out = vec![T::default(); starts.len()];

@@ -18,6 +18,10 @@ pub enum SolveError {
     #[error("the start is not a state of the task: {0}")]
     Start(#[from] EnvError),
 
+    /// A start whose targets no state reaches ([`Task::check_goal`]).
+    #[error("{0}")]
+    Goal(EnvError),
+
     #[error(
         "exact optimisation of the ({objects},{locations}) task under this noise would need up \
          to {needed} {what}, more than the limit of {limit}; it is meant for tasks up to (3,8) \
@@ -259,6 +263,12 @@ impl StochasticSolver {
         })
     }
 
+    /// Refuses a start that is no state of the task, or whose goal no state reaches.
+    pub(super) fn check_start(&self, start: &State) -> Result<(), SolveError> {
+        self.task.check_state(start)?;
+        self.task.check_goal(start).map_err(SolveError::Goal)
+    }
+
     /// The bound on reachable states of one target tuple: M · (M!/(M−N)! + N · M!/(M−N+1)!).
     pub fn state_bound(&self) -> u128 {
         let (n, m) = (self.task.objects() as u128, self.task.locations() as u128);
@@ -327,7 +337,7 @@ impl StochasticSolver {
     /// V*(start) under discount `gamma` ∈ [0, 1]: Gauss–Seidel value iteration to a change
     /// below 1e-12 over the reachable states, every action allowed.
     pub fn optimal_value(&self, start: &State, gamma: f64) -> Result<f64, SolveError> {
-        self.task.check_state(start)?;
+        self.check_start(start)?;
         check_discount(gamma)?;
         self.check_size(0)?;
         let graph = self.graph(std::slice::from_ref(start));
@@ -383,7 +393,7 @@ impl StochasticSolver {
         gamma: Option<f64>,
     ) -> Result<Solution, SolveError> {
         for r in roots {
-            self.task.check_state(r)?;
+            self.check_start(r)?;
         }
         if let Some(g) = gamma {
             check_discount(g)?;
