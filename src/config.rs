@@ -1019,6 +1019,7 @@ pub const PRESET_FILES: &[(&str, &str)] = presets!(
     "noisy-2obj",
     "noisy-sensor-2obj",
     "risky-2obj",
+    "pushy-2obj",
 );
 
 /// The TOML text of preset `name`.

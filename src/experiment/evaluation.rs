@@ -352,7 +352,7 @@ pub fn exact_split(
         ));
     }
     let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
-    match gap_split(&solver, env, &critic(agent), env.reward, starts, max_steps) {
+    match gap_split(&solver, env, &agent.critic(), env.reward, starts, max_steps) {
         Ok(s) => Ok(ExactSplit::Split(s)),
         Err(e @ SolveError::TooLarge { .. }) => Ok(ExactSplit::Unavailable(e.to_string())),
         Err(e) => Err(e.into()),
@@ -405,15 +405,6 @@ fn starts(
 }
 
 /// The critic of an agent, for Q0 against V*.
-fn critic(a: &Agent) -> Critic<'_> {
-    Critic {
-        net: &a.net,
-        view: a.view(),
-        discount: a.discount(),
-        potential_shaping: a.config.agent.potential_shaping,
-    }
-}
-
 /// Without noise: against the planner's shortest and best-return plans.
 fn noise_free(
     spec: &EvalSpec,
@@ -436,7 +427,7 @@ fn noise_free(
                 starts,
                 max_steps,
                 &planner,
-                Some(critic(a)),
+                Some(a.critic()),
             )?
         }
         (None, Who::Policy(kind)) => {
@@ -502,7 +493,7 @@ fn noisy(
         (Some(a), _) => {
             let greedy = a.policy();
             let (e, us, _) =
-                timed_under_noise(env, greedy, starts, max_steps, table_ref, Some(critic(a)));
+                timed_under_noise(env, greedy, starts, max_steps, table_ref, Some(a.critic()));
             (e, us)
         }
         (None, Who::Policy(kind)) => {

@@ -225,6 +225,17 @@
       const box = q(".summary-box");
       box.hidden = !meta.summary;
       if (meta.summary) q(".summary-text").textContent = JSON.stringify(meta.summary, null, 2);
+      const x = meta.summary && meta.summary.holdout && meta.summary.holdout.exact;
+      const split = q(".exact-split");
+      split.hidden = !x;
+      if (x) {
+        const pt = (p) => (100 * p.success_rate).toFixed(2) + " % · " + p.mean_steps.toFixed(3) + " steps";
+        const g = (v) => (v >= 0 ? "+" : "") + v.toFixed(3);
+        split.textContent = "Exact, " + x.starts + " held-out starts: agent " + pt(x.agent) +
+          "; task optimum " + pt(x.task_optimum) + ". Gap in steps: mask " + g(x.mask_gap.steps) +
+          ", objective " + g(x.objective_gap.steps) + ", learning " + g(x.learning_gap.steps) +
+          " (" + x.objective + ")";
+      }
       this.dirty = true;
     }
 

@@ -9,7 +9,7 @@
 
 use rustc_hash::FxHashMap as HashMap;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::{Critic, Start};
 use crate::env::{PickPlace, RewardKind, State};
@@ -19,7 +19,7 @@ use crate::stochastic::{
 };
 
 /// A policy's exact figures over a set of starts (weighted means).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ExactPoint {
     /// Probability of success within T.
     pub success_rate: f64,
@@ -29,7 +29,7 @@ pub struct ExactPoint {
 
 /// What one step of the split costs: the better policy's success minus the worse one's, in
 /// percentage points, and the worse one's expected steps minus the better one's.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Gap {
     /// Percentage points of success lost.
     pub success_points: f64,
@@ -47,7 +47,7 @@ impl Gap {
 }
 
 /// An agent's gap to the task optimum, split exactly in three (see the module).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GapSplit {
     /// Number of starts.
     pub starts: usize,

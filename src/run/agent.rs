@@ -104,6 +104,16 @@ impl Agent {
         self.config.agent.discount_factor
     }
 
+    /// What the exact tools need of it: its network, view, discount and shaping.
+    pub fn critic(&self) -> crate::optimum::Critic<'_> {
+        crate::optimum::Critic {
+            net: &self.net,
+            view: self.view(),
+            discount: self.discount(),
+            potential_shaping: self.config.agent.potential_shaping,
+        }
+    }
+
     /// The PickPlace task it was trained on; an error naming the kind for other agents.
     pub fn task(&self) -> Result<Task, CheckpointError> {
         match self.config.env.kind {

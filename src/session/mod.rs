@@ -21,12 +21,14 @@ use anyhow::{Context as _, Result, bail};
 use crate::config::{EnvKind, TrainConfig};
 use crate::env::Env as _;
 use crate::eval::{EvalSummary, HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
-use crate::optimum::{optimality_gap, stop_bound, unreachable_warning};
+use crate::optimum::split::{GapSplit, gap_split};
+use crate::optimum::{optimality_gap, seeded_starts, stop_bound, unreachable_warning};
 use crate::plan::{Objective, Planner};
 use crate::run::{
     Agent, FolderContents, HoldoutOptimum, HoldoutSummary, RunDir, RunFolder, RunLock, RunState,
     RunSummary, STATE_FILE, clean_leftovers,
 };
+use crate::stochastic::{SolveError, StochasticSolver};
 use crate::train::{Event, StopFlag, StopReason, TrainOutcome, train};
 
 use folder::{Best, Folder};
@@ -477,6 +479,15 @@ fn carry_out(
         holdout,
     };
     folder.write_summary(&summary)?;
+    // The exact split comes after every other file is written: a run killed while it is
+    // computed is finished all the same.
+    let mut summary = summary;
+    if let Some(h) = summary.holdout.as_mut()
+        && let Some(split) = holdout_split(config, &agent, options.holdout)?
+    {
+        h.exact = Some(split);
+        folder.write_summary(&summary)?;
+    }
     let report = RunReport {
         root: options.root.clone(),
         outcome,
@@ -501,6 +512,32 @@ fn holdout_summary(config: &TrainConfig, agent: &Agent, count: usize) -> Holdout
             optimality_gap: optimality_gap(summary.mean_steps, optimal_mean_steps),
         }),
         summary,
+        exact: None,
+    }
+}
+
+/// The exact gap split of `agent` over the `count` held-out starts, for a PickPlace task under
+/// non-zero, fully observed noise whose tables fit (`None` otherwise).
+fn holdout_split(config: &TrainConfig, agent: &Agent, count: usize) -> Result<Option<GapSplit>> {
+    let noise = &config.env.noise;
+    if config.env.kind != EnvKind::PickPlace || noise.is_zero() || noise.has_sensor() {
+        return Ok(None);
+    }
+    let mut env = config.env.pick_place()?;
+    let starts = seeded_starts(&mut env, &holdout_seeds(None, count));
+    let solver = StochasticSolver::new(env.task, noise.clone(), env.reward)?;
+    let max_steps = config.training.max_steps_per_episode;
+    match gap_split(
+        &solver,
+        &env,
+        &agent.critic(),
+        env.reward,
+        &starts,
+        max_steps,
+    ) {
+        Ok(split) => Ok(Some(split)),
+        Err(SolveError::TooLarge { .. }) => Ok(None),
+        Err(e) => Err(e.into()),
     }
 }
 
@@ -660,6 +697,36 @@ mod tests {
         let rows = std::fs::read_to_string(root.join("episodes.csv")).unwrap();
         assert_eq!(rows.lines().count(), 1 + 3);
         std::fs::remove_dir_all(root).unwrap();
+    }
+
+    /// Under fully observed noise `summary.json` carries the exact split over the held-out
+    /// starts, and it is the split `eval --agent` computes (the same function over the same
+    /// starts): its three gaps add up to the whole gap and its agent is the held-out one.
+    /// Sensor noise and no noise have none.
+    #[test]
+    fn a_noisy_run_summary_holds_the_exact_gap_split() {
+        for (noise, split) in [("grasp=0.1", true), ("sensor=0.1", false), ("", false)] {
+            let root = tmp(&format!("split-{noise}"));
+            let mut config = TrainConfig::preset("noisy-1obj").unwrap();
+            config.env.noise = noise.parse().unwrap();
+            config.training.max_episodes = 20;
+            let options = RunOptions {
+                holdout: 50,
+                ..RunOptions::new(&root)
+            };
+            let report = run(&config, &options, &mut []).unwrap();
+            let h = report.summary.holdout.as_ref().unwrap();
+            let read = RunFolder::open(&root).unwrap().summary().unwrap().unwrap();
+            assert_eq!(read.holdout.as_ref().unwrap().exact, h.exact, "{noise}");
+            assert_eq!(h.exact.is_some(), split, "{noise}");
+            if let Some(x) = &h.exact {
+                assert_eq!(x.starts, 50);
+                let whole = x.task_optimum.mean_steps - x.agent.mean_steps;
+                let parts = x.mask_gap.steps + x.objective_gap.steps + x.learning_gap.steps;
+                assert!((whole + parts).abs() < 1e-9, "{whole} {parts}");
+            }
+            std::fs::remove_dir_all(root).unwrap();
+        }
     }
 
     /// A run folder's CSVs without the wall-time column, and its agents' weights.

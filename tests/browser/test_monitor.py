@@ -116,9 +116,9 @@ class Pickplace:
                 self.proc.wait()
 
 
-def train(out, preset, *extra):
+def train(out, preset, *extra, holdout=0):
     done = subprocess.run(
-        [BIN, "train", "--preset", preset, "--out", str(out), "--quiet", "--holdout", "0", *extra],
+        [BIN, "train", "--preset", preset, "--out", str(out), "--quiet", "--holdout", str(holdout), *extra],
         capture_output=True,
         text=True,
         timeout=600,
@@ -162,6 +162,19 @@ def wait_for(driver, what, timeout=60):
     return WebDriverWait(driver, timeout, poll_frequency=0.1).until(lambda d: what(d))
 
 
+def test_a_noisy_finished_run_shows_its_exact_gap_split(tmp_path, browser):
+    run_dir = train(tmp_path / "noisy", "noisy-1obj", holdout=200)
+    exact = json.loads((run_dir / "summary.json").read_text())["holdout"]["exact"]
+    with Pickplace("monitor", str(run_dir), "--port", "0") as server:
+        browser.get(server.url())
+        line = wait_for(browser, lambda d: [e for e in d.find_elements(By.CSS_SELECTOR, ".exact-split")
+                                            if e.is_displayed()])[0].text
+        expected = (f"Exact, 200 held-out starts: agent {100 * exact['agent']['success_rate']:.2f} % · "
+                    f"{exact['agent']['mean_steps']:.3f} steps")
+        assert line.startswith(expected), line
+        assert "Gap in steps: mask" in line and exact["objective"] in line, line
+
+
 def test_finished_runs_side_by_side(tmp_path, browser):
     a = train(tmp_path / "fast", "fast-1obj")
     b = train(tmp_path / "lesson", "lesson-1obj-dqn")
@@ -187,6 +200,9 @@ def test_finished_runs_side_by_side(tmp_path, browser):
                     By.CSS_SELECTOR, f'[data-chart="{chart}"] canvas'))
         stop = browser.find_element(By.ID, "stop")
         assert not stop.is_displayed(), "finished runs offer no Stop button"
+        # Noise-free runs have no exact split (their held-out figures are exact already).
+        for run in runs:
+            assert not run.find_element(By.CSS_SELECTOR, ".exact-split").is_displayed()
 
         # Not hovered, every legend shows the latest values (uPlot's own shows "--"), and the
         # steps panel says what it shows.

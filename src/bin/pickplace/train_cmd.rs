@@ -438,5 +438,19 @@ fn print_summary(report: &RunReport) -> Result<()> {
             h.episodes
         )?;
     }
+    if let Some(x) = summary.holdout.as_ref().and_then(|h| h.exact.as_ref()) {
+        writeln!(
+            std::io::stdout(),
+            "exact:        success {:.2} %, expected steps {:.3} (task optimum {:.2} %, {:.3}); \
+             gap in steps: mask {:+.3}, objective {:+.3}, learning {:+.3} (`eval --agent` splits it)",
+            100.0 * x.agent.success_rate,
+            x.agent.mean_steps,
+            100.0 * x.task_optimum.success_rate,
+            x.task_optimum.mean_steps,
+            x.mask_gap.steps,
+            x.objective_gap.steps,
+            x.learning_gap.steps
+        )?;
+    }
     Ok(())
 }
