@@ -20,7 +20,8 @@ use super::{ExperimentReport, Log, json_text};
 use crate::config::TrainConfig;
 use crate::env::{Noise, PickPlace, State, Task};
 use crate::eval::{EpisodeResult, EvalSummary, Timed, holdout_seeds, run_episode};
-use crate::optimum::{Start, all_starts, exact_figures};
+use crate::optimum::split::{ExactPoint, GapSplit, gap_split};
+use crate::optimum::{Start, all_starts, exact_figures, seeded_starts};
 use crate::policy::Policy;
 use crate::run::Agent;
 use crate::stats::{self, Estimate};
@@ -41,6 +42,10 @@ pub struct RobustnessSpec {
     pub episodes: u64,
     /// Folder for the runs, results.md, results.json and the figures.
     pub out: PathBuf,
+    /// A preset whose learner trains the agents of the task it is for (its objects and
+    /// locations), in place of noisy-2obj's or noisy-1obj's; its own noise is replaced by each
+    /// row's (the mixed row keeps the noisy presets' mix).
+    pub learner: Option<String>,
 }
 
 /// A noise kind of the grid.
@@ -141,6 +146,25 @@ struct Row {
 struct Cell {
     setting: Setting,
     rows: Vec<Row>,
+    /// The exact gap split of the agents trained on this noise over the held-out starts
+    /// (fully observed noise only).
+    split: Option<CellSplit>,
+}
+
+/// The agents' exact figures and their gap to the task optimum split in three
+/// ([`crate::optimum::split`]), over the held-out starts: the optima are the same for every
+/// seed (one objective), the agents' figures and gaps are intervals over the seeds.
+#[derive(Clone, Debug, Serialize)]
+struct CellSplit {
+    objective: String,
+    task_optimum: ExactPoint,
+    optimum_over_actions: ExactPoint,
+    objective_optimum: ExactPoint,
+    agent_success: Estimate,
+    agent_steps: Estimate,
+    mask_gap_steps: f64,
+    objective_gap_steps: f64,
+    learning_gap_steps: Estimate,
 }
 
 /// One task's grid.
@@ -148,7 +172,7 @@ struct Cell {
 struct TaskResult {
     objects: usize,
     locations: usize,
-    preset: &'static str,
+    preset: String,
     max_steps: u32,
     seeds: u64,
     episodes: u64,
@@ -169,6 +193,16 @@ pub fn run(spec: &RobustnessSpec, command: &str, log: Log<'_>) -> Result<Experim
     for &level in &spec.levels {
         if !(0.0..=1.0).contains(&level) {
             bail!("--levels {level}: expected probabilities in [0, 1]");
+        }
+    }
+    if let Some(name) = &spec.learner {
+        let env = TrainConfig::preset(name)?.env;
+        if !spec.tasks.contains(&(env.objects, env.locations)) {
+            bail!(
+                "--learner {name}: its task ({},{}) is none of --tasks",
+                env.objects,
+                env.locations
+            );
         }
     }
     let mut results = Vec::new();
@@ -340,13 +374,25 @@ fn evaluate_agents(
 }
 
 fn run_task(spec: &RobustnessSpec, n: usize, m: usize, log: Log<'_>) -> Result<TaskResult> {
-    let preset = if n == 1 { "noisy-1obj" } else { "noisy-2obj" };
-    let base = TrainConfig::preset(preset)?;
+    let noisy = if n == 1 { "noisy-1obj" } else { "noisy-2obj" };
+    let mixed = TrainConfig::preset(noisy)?.env.noise;
+    let preset = match &spec.learner {
+        Some(name) => {
+            let env = TrainConfig::preset(name)?.env;
+            if (env.objects, env.locations) == (n, m) {
+                name.clone()
+            } else {
+                noisy.to_string()
+            }
+        }
+        None => noisy.to_string(),
+    };
+    let base = TrainConfig::preset(&preset)?;
     let task = Task::new(n, m)?;
     let max_steps = base.training.max_steps_per_episode;
     let root = spec.out.join(format!("{n}x{m}"));
     let held_out = holdout_seeds(None, spec.episodes as usize);
-    let grid = settings(spec, &base.env.noise);
+    let grid = settings(spec, &mixed);
     let mut walls = Vec::new();
     let mut trained = Vec::new();
     for s in &grid {
@@ -464,9 +510,54 @@ fn evaluate_setting(c: &CellInputs<'_>) -> Result<Cell> {
         replans_per_episode: sampled(replans),
         basis: format!("exact over all {} starts", c.every_start.len()),
     });
+    let split = if setting.model.has_sensor() {
+        None
+    } else {
+        Some(cell_split(&mut env, c)?)
+    };
     Ok(Cell {
         setting: setting.clone(),
         rows,
+        split,
+    })
+}
+
+/// The exact gap split of the cell's agents (trained on its noise) over the held-out starts.
+fn cell_split(env: &mut PickPlace, c: &CellInputs<'_>) -> Result<CellSplit> {
+    let starts = seeded_starts(env, c.held_out);
+    let solver = StochasticSolver::new(c.task, c.setting.model.clone(), c.base.env.reward)?;
+    let max_steps = c.base.training.max_steps_per_episode;
+    let splits = c
+        .agents
+        .iter()
+        .map(|a| {
+            gap_split(
+                &solver,
+                env,
+                &a.critic(),
+                c.base.env.reward,
+                &starts,
+                max_steps,
+            )
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let first = &splits[0];
+    let over_seeds = |f: fn(&GapSplit) -> f64| {
+        Estimate::bootstrap(
+            &splits.iter().map(f).collect::<Vec<_>>(),
+            stats::BOOTSTRAP_REPS,
+        )
+    };
+    Ok(CellSplit {
+        objective: first.objective.clone(),
+        task_optimum: first.task_optimum,
+        optimum_over_actions: first.optimum_over_actions,
+        objective_optimum: first.objective_optimum,
+        agent_success: over_seeds(|s| s.agent.success_rate),
+        agent_steps: over_seeds(|s| s.agent.mean_steps),
+        mask_gap_steps: first.mask_gap.steps,
+        objective_gap_steps: first.objective_gap.steps,
+        learning_gap_steps: over_seeds(|s| s.learning_gap.steps),
     })
 }
 
@@ -634,4 +725,52 @@ fn task_markdown(md: &mut String, r: &TaskResult) {
         }
         md.push('\n');
     }
+    split_markdown(md, r);
+}
+
+/// The exact gap split of the agents trained on each fully observed noise.
+fn split_markdown(md: &mut String, r: &TaskResult) {
+    let cells: Vec<(&Cell, &CellSplit)> = r
+        .cells
+        .iter()
+        .filter_map(|c| c.split.as_ref().map(|s| (c, s)))
+        .collect();
+    let Some((_, first)) = cells.first() else {
+        return;
+    };
+    let _ = writeln!(
+        md,
+        "### Exact gap split of the agents trained on the noise
+
+Every state reachable from \
+         the held-out starts, no sampling (`pickplace eval --agent` gives one agent's): the \
+         agents' success within T (%) and expected steps, mean and interval over the seeds; the \
+         task optimum, the task optimum over the agents' action set and the optimum of their \
+         own objective ({}), success (%) · expected steps; the gap in steps, split into mask, \
+         objective and learning.\n",
+        first.objective
+    );
+    let _ = writeln!(
+        md,
+        "| noise | agents' success | agents' steps | task optimum | over their actions | \
+         their objective's optimum | mask gap | objective gap | learning gap |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+    let point = |p: &ExactPoint| format!("{:.2} · {:.3}", 100.0 * p.success_rate, p.mean_steps);
+    for (c, s) in cells {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} | {:+.3} | {:+.3} | {} |",
+            c.setting.label,
+            s.agent_success.show(100.0, 2),
+            s.agent_steps.show(1.0, 3),
+            point(&s.task_optimum),
+            point(&s.optimum_over_actions),
+            point(&s.objective_optimum),
+            s.mask_gap_steps,
+            s.objective_gap_steps,
+            s.learning_gap_steps.show(1.0, 3)
+        );
+    }
+    md.push('\n');
 }

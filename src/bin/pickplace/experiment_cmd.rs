@@ -141,6 +141,10 @@ pub struct RobustnessArgs {
     /// Folder for the runs, results.md, results.json and the figures.
     #[arg(long, default_value = "runs/experiments/robustness")]
     out: PathBuf,
+    /// A preset whose learner trains the agents of its task in every row (each row replaces
+    /// its noise), instead of noisy-2obj's / noisy-1obj's; e.g. pushy-2obj.
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(preset_names()))]
+    learner: Option<String>,
 }
 
 /// `N,M`.
@@ -241,6 +245,7 @@ pub fn run(cmd: ExperimentCommand) -> Result<()> {
                 levels: a.levels,
                 episodes: a.episodes,
                 out: a.out,
+                learner: a.learner,
             },
             &command,
             &mut log,
