@@ -189,7 +189,7 @@ struct Group {
 impl Group {
     /// Aggregates `runs` (the seeds of one experiment): episodes by index and evaluations by
     /// episode, each point over the runs that have it, so every run is drawn to its end.
-    fn new(label: String, runs: &[&Run], x_axis: XAxis) -> Group {
+    fn new(label: String, runs: &[&Run], x_axis: XAxis, optimum: &mut OptimumOf<'_>) -> Group {
         let len = runs.iter().map(|r| r.episodes.len()).max().unwrap_or(0);
         let episodes: Aligned<EpisodeRecord> = (0..len)
             .map(|i| runs.iter().filter_map(|r| r.episodes.get(i)).collect())
@@ -223,7 +223,7 @@ impl Group {
             optimum: runs
                 .first()
                 .and_then(|r| r.config.as_ref())
-                .map(reference::reference)
+                .map(optimum)
                 .unwrap_or_default(),
         }
     }
@@ -255,7 +255,7 @@ fn coverage(runs: &[&Run]) -> String {
 /// Groups runs by their config without `seed` (a run without `config.toml` stands alone) and
 /// labels each group with its config's name, the run count when several (and where runs end
 /// early), and — when two groups would share a label — the folder name instead.
-fn group(runs: &[Run], x_axis: XAxis) -> Vec<Group> {
+fn group(runs: &[Run], x_axis: XAxis, optimum: &mut OptimumOf<'_>) -> Vec<Group> {
     let mut members: Vec<Vec<&Run>> = Vec::new();
     for run in runs {
         let same = members
@@ -281,10 +281,14 @@ fn group(runs: &[Run], x_axis: XAxis) -> Vec<Group> {
             } else {
                 name.clone()
             };
-            Group::new(name, g, x_axis)
+            Group::new(name, g, x_axis, optimum)
         })
         .collect()
 }
+
+/// The reference lines of a config: [`reference::reference`], or a copy kept by a caller that
+/// redraws one run's figure many times (the reference costs a V\* per start).
+type OptimumOf<'a> = dyn FnMut(&TrainConfig) -> OptimumReference + 'a;
 
 /// `c` a share `t` of the way to white: the light tint per-episode lines are drawn in.
 fn tint(c: RGBColor, t: f64) -> RGBColor {
@@ -1056,7 +1060,11 @@ struct Figure {
 }
 
 impl Figure {
-    fn read(runs: &[PathBuf], x_axis: XAxis) -> Result<Figure, ReportError> {
+    fn read(
+        runs: &[PathBuf],
+        x_axis: XAxis,
+        optimum: &mut OptimumOf<'_>,
+    ) -> Result<Figure, ReportError> {
         if runs.is_empty() {
             return Err(ReportError::NoRuns);
         }
@@ -1065,7 +1073,7 @@ impl Figure {
             .iter()
             .map(|r| read_run(r))
             .collect::<Result<Vec<_>, _>>()?;
-        let groups = group(&runs, x_axis);
+        let groups = group(&runs, x_axis, optimum);
         let entries = legend(&groups);
         Ok(Figure {
             groups,
@@ -1113,14 +1121,18 @@ impl Figure {
 /// config this version reads get the planner's optimum as dashed reference lines.
 pub fn plot_runs(runs: &[PathBuf], out: &Path, x: XAxis) -> Result<(), ReportError> {
     let format = Format::of(out)?;
-    let bytes = Figure::read(runs, x)?.render(format)?;
+    let bytes = Figure::read(runs, x, &mut reference::reference)?.render(format)?;
     Ok(write_atomic(out, &bytes)?)
 }
 
 /// Writes `training-progress.png` and `training-progress.svg` (against episodes) into the run
 /// folder `run_dir`.
 pub fn write_run_plots(run_dir: &Path) -> Result<(), ReportError> {
-    let figure = Figure::read(&[run_dir.to_path_buf()], XAxis::Episodes)?;
+    write_plots(run_dir, &mut reference::reference)
+}
+
+fn write_plots(run_dir: &Path, optimum: &mut OptimumOf<'_>) -> Result<(), ReportError> {
+    let figure = Figure::read(&[run_dir.to_path_buf()], XAxis::Episodes, optimum)?;
     for (name, format) in [
         ("training-progress.png", Format::Png),
         ("training-progress.svg", Format::Svg),
@@ -1141,6 +1153,9 @@ const PLOT_EVERY: u64 = 4;
 #[derive(Debug, Default)]
 pub struct RunPlots {
     warnings: Vec<String>,
+    /// The run's reference lines, computed at the first redraw only (it was every redraw:
+    /// 8–9 % of `fast-2obj`'s time in the performance issue's profile).
+    optimum: Option<(TrainConfig, OptimumReference)>,
 }
 
 impl RunPlots {
@@ -1155,7 +1170,16 @@ impl RunPlots {
     }
 
     fn draw(&mut self, root: &Path) {
-        if let Err(e) = write_run_plots(root) {
+        let cache = &mut self.optimum;
+        let mut optimum = |config: &TrainConfig| match cache {
+            Some((c, o)) if c == config => o.clone(),
+            _ => {
+                let o = reference::reference(config);
+                *cache = Some((config.clone(), o.clone()));
+                o
+            }
+        };
+        if let Err(e) = write_plots(root, &mut optimum) {
             let warning = format!("training-progress plot not written: {e}");
             if !self.warnings.contains(&warning) {
                 self.warnings.push(warning);
@@ -1257,6 +1281,37 @@ mod tests {
         write_run(root, name, seed, &rows, &evals)
     }
 
+    /// The observer keeps the run's reference lines from its first redraw (counted through the
+    /// reference function it is handed) and draws exactly what `write_run_plots` draws.
+    #[test]
+    fn the_plots_observer_computes_the_optimum_reference_once_and_draws_the_same_figure() {
+        let root = tmp("cached");
+        let dir = run(&root, "a", 0, 12, true);
+        write_run_plots(&dir).unwrap();
+        let fresh = fs::read(dir.join("training-progress.svg")).unwrap();
+        let mut plots = RunPlots::new();
+        for episodes in [12, 14, 16] {
+            run(&root, "a", 0, episodes, true);
+            plots.draw(&dir);
+            assert!(plots.take_warnings().is_empty());
+        }
+        let (config, cached) = plots.optimum.clone().unwrap();
+        assert_eq!(cached, reference::reference(&config));
+        assert!(cached.v_star.is_some());
+        // Redrawn from the first run's files, the cached figure is byte for byte the fresh one.
+        run(&root, "a", 0, 12, true);
+        plots.draw(&dir);
+        assert_eq!(fs::read(dir.join("training-progress.svg")).unwrap(), fresh);
+        let mut calls = 0;
+        let mut counted = |c: &TrainConfig| {
+            calls += 1;
+            reference::reference(c)
+        };
+        write_plots(&dir, &mut counted).unwrap();
+        assert_eq!(calls, 1);
+        fs::remove_dir_all(root).unwrap();
+    }
+
     #[test]
     fn seeds_of_one_config_form_a_group_drawn_to_each_run_s_end() {
         let root = tmp("group");
@@ -1266,7 +1321,7 @@ mod tests {
             run(&root, "c", 2, 11, true),
         ];
         let runs: Vec<Run> = dirs.iter().map(|d| read_run(d).unwrap()).collect();
-        let groups = group(&runs, XAxis::Episodes);
+        let groups = group(&runs, XAxis::Episodes, &mut reference::reference);
         assert_eq!(groups.len(), 1);
         let g = &groups[0];
         assert_eq!(
@@ -1285,7 +1340,7 @@ mod tests {
         // Evaluations after episodes 5 and 10 are in all three runs.
         assert_eq!(g.statistic.x, [5.0, 10.0]);
         assert_eq!(g.statistic.count, [3, 3]);
-        let steps = group(&runs, XAxis::Steps);
+        let steps = group(&runs, XAxis::Steps, &mut reference::reference);
         assert_eq!(steps[0].reward.x[2], 30.0);
 
         // Two other configs with one name: both fall back to their folder names.
@@ -1296,7 +1351,7 @@ mod tests {
             fs::write(dir.join("config.toml"), config).unwrap();
             runs.push(read_run(&dir).unwrap());
         }
-        let labels: Vec<String> = group(&runs, XAxis::Episodes)
+        let labels: Vec<String> = group(&runs, XAxis::Episodes, &mut reference::reference)
             .into_iter()
             .map(|g| g.label)
             .collect();
