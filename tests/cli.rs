@@ -191,6 +191,41 @@ fn bad_configs_and_checkpoints_exit_2_naming_the_problem() {
     fs::remove_dir_all(dir).unwrap();
 }
 
+/// A run folder that cannot be created (in sysfs, which refuses even root — CI may run as root,
+/// for whom a read-only folder is writable) is a file that could not be written: exit 1, as the
+/// exit-code table says, naming the lock. An --out under a regular file is a bad path: exit 2.
+#[test]
+fn an_unwritable_run_folder_exits_1_and_a_path_under_a_file_2() {
+    let train = |out: &Path| {
+        pickplace(&[
+            "train",
+            "--preset",
+            "fast-1obj",
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ])
+    };
+    if Path::new("/sys/kernel").is_dir() {
+        let o = train(Path::new("/sys/pickplace-test-run"));
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{stderr}");
+        assert!(
+            stderr.contains("cannot take the lock /sys/pickplace-test-run/.lock"),
+            "{stderr}"
+        );
+    }
+    let dir = tmp("unwritable");
+    fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("a-file");
+    fs::write(&file, "not a folder").unwrap();
+    let o = train(&file.join("run"));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("a-file/run: cannot read"), "{stderr}");
+    fs::remove_dir_all(dir).unwrap();
+}
+
 /// Two objects with one target: a state every validator accepts (the environment steps it) but
 /// no plan solves. Every planner and solver says so with exit 2 (the planner hit
 /// `unreachable!` and exited 101).

@@ -141,10 +141,19 @@ fn exit_for(err: &anyhow::Error) -> ExitCode {
         return ExitCode::from(130);
     }
     eprintln!("error: {err:#}");
-    if err
-        .chain()
-        .any(|e| e.is::<pickplace_rl::error::WriteError>() || e.is::<Failed>())
-    {
+    // A run folder that cannot be created or locked (read-only, or under a file) is a file
+    // that could not be written, as the exit-code table says.
+    use pickplace_rl::run::{LockError, PrepareError};
+    let unwritable_folder = |e: &(dyn std::error::Error + 'static)| {
+        matches!(e.downcast_ref::<LockError>(), Some(LockError::Io { .. }))
+            || matches!(
+                e.downcast_ref::<PrepareError>(),
+                Some(PrepareError::Lock(LockError::Io { .. }))
+            )
+    };
+    if err.chain().any(|e| {
+        e.is::<pickplace_rl::error::WriteError>() || e.is::<Failed>() || unwritable_folder(e)
+    }) {
         ExitCode::from(1)
     } else {
         ExitCode::from(2)
