@@ -462,6 +462,19 @@ mod tests {
         (successes, steps)
     }
 
+    /// A goal no plan reaches (two objects, one target): each search fails and is counted, and
+    /// the replanner waits (the move to the arm's own location) rather than act on no plan.
+    #[test]
+    fn failed_searches_are_counted_and_the_replanner_waits() {
+        let task = Task::new(2, 6).unwrap();
+        let s = task.state_from_slice(&[1, 0, 2, 3, 4, 4]).unwrap();
+        let mut replan = Replan::new(task, RewardKind::Shaped);
+        for k in 1..=2 {
+            assert_eq!(replan.next_action(&s), Action::MoveTo(1));
+            assert_eq!((replan.stats.searches, replan.stats.failures), (k, k));
+        }
+    }
+
     #[test]
     fn without_noise_every_policy_solves_every_start_in_the_plans_steps() {
         let task = Task::new(2, 6).unwrap();

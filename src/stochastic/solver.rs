@@ -722,6 +722,100 @@ mod tests {
         }
     }
 
+    /// The transition bound by hand, (1,3) (12 states by the state bound): per state a pick,
+    /// a place, the move to the arm's own location and 2 other moves, 5 without noise; grasp
+    /// doubles the pick (6), slip doubles the 2 moves (7), move noise triples them (9), both
+    /// 2·3·2 = 12 (15 a state), and push multiplies everything by 1 + 2N = 3. Never below the
+    /// true count, which it reaches exactly nowhere but is within a few of on (1,3).
+    #[test]
+    fn the_transition_bound_by_hand_and_never_below_the_count() {
+        for (noise, per_state) in [
+            ("none", 5),
+            ("grasp=0.1", 6),
+            ("slip=0.1", 7),
+            ("move=0.1", 9),
+            ("slip=0.1,move=0.1", 15),
+            ("push=0.1", 15),
+            ("grasp=0.1,slip=0.1,move=0.1,push=0.1", 3 * 16),
+        ] {
+            let s = solver(1, 3, noise);
+            assert_eq!(s.state_bound(), 12, "{noise}");
+            assert_eq!(s.transition_bound(), 12 * per_state, "{noise}");
+            let start = st(s.task, &[1, 0, 2, 3]);
+            let solution = s.solve(&start, 20).unwrap();
+            assert!(
+                solution.transitions as u128 <= s.transition_bound(),
+                "{noise}"
+            );
+        }
+        // Per-location arrays count as their scalar when any entry is positive.
+        assert_eq!(solver(1, 3, "slip_at=0:0.5:0").transition_bound(), 12 * 7);
+        assert_eq!(solver(1, 3, "slip_at=0:0:0").transition_bound(), 12 * 5);
+        assert_eq!(solver(1, 3, "grasp_at=0:0:0.2").transition_bound(), 12 * 6);
+    }
+
+    /// The size check admits a task whose bounds equal the limits and refuses one above them,
+    /// naming what; it refuses before anything is solved.
+    #[test]
+    fn the_size_check_admits_exactly_up_to_the_limits() {
+        let base = solver(1, 3, "push=0.1");
+        let (states, transitions) = (base.state_bound() as u64, base.transition_bound() as u64);
+        let with = |max_states, max_transitions, max_policy_entries| StochasticSolver {
+            max_states,
+            max_transitions,
+            max_policy_entries,
+            ..base.clone()
+        };
+        assert!(
+            with(states, transitions, states * 20)
+                .check_size(20)
+                .is_ok()
+        );
+        let refused = |s: StochasticSolver, what: &str| match s.check_size(20) {
+            Err(SolveError::TooLarge { what: w, .. }) => assert_eq!(w, what),
+            other => panic!("{what}: {other:?}"),
+        };
+        refused(
+            with(states - 1, transitions, states * 20),
+            "reachable states",
+        );
+        refused(with(states, transitions - 1, states * 20), "transitions");
+        refused(
+            with(states, transitions, states * 20 - 1),
+            "policy entries (states x step limit)",
+        );
+        let start = st(base.task, &[1, 0, 2, 3]);
+        assert!(
+            with(states - 1, transitions, states * 20)
+                .solve(&start, 20)
+                .is_err()
+        );
+    }
+
+    /// Tables count their policy entries: a table replacing one of the same targets counts
+    /// once; a new one adds its own; clearing empties them.
+    #[test]
+    fn tables_count_entries_and_replace_a_table_of_the_same_targets() {
+        let s = solver(1, 3, "grasp=0.1");
+        let mut tables = Tables::default();
+        assert!(tables.is_empty());
+        let a = s.solve(&st(s.task, &[1, 0, 2, 3]), 10).unwrap();
+        let per = a.policy_entries();
+        assert!(per > 0);
+        tables.insert(a.clone());
+        assert!(!tables.is_empty());
+        assert_eq!((tables.len(), tables.policy_entries()), (1, per));
+        tables.insert(a);
+        assert_eq!((tables.len(), tables.policy_entries()), (1, per));
+        let b = s.solve(&st(s.task, &[1, 0, 2, 1]), 10).unwrap();
+        let more = b.policy_entries();
+        tables.insert(b);
+        assert_eq!((tables.len(), tables.policy_entries()), (2, per + more));
+        tables.clear();
+        assert!(tables.is_empty());
+        assert_eq!(tables.policy_entries(), 0);
+    }
+
     /// One object on (1,3), arm at 1, object at 2, target 3, grasp failure p. The plan is
     /// move, pick until it holds, move, place: τ = 3 + G with G ~ Geometric(1 − p) on
     /// {1, 2, …}. Success within T needs G ≤ T − 3: probability 1 − p^(T−3); and
