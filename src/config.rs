@@ -556,24 +556,7 @@ macro_rules! with_env {
 
 impl AgentConfig {
     fn validate(&self, obs_len: usize) -> Result<(), ConfigError> {
-        // Bounds that keep a typo from asking for more memory than the machine has.
-        check(
-            (1..=MAX_LAYERS).contains(&self.hidden.len())
-                && self.hidden.iter().all(|&w| (1..=MAX_WIDTH).contains(&w)),
-            "agent.hidden",
-            format!("{:?}", self.hidden),
-            &format!("1 to {MAX_LAYERS} widths, each between 1 and {MAX_WIDTH}"),
-        )?;
-        let weights: usize = self.hidden.windows(2).map(|w| w[0] * w[1]).sum();
-        check(
-            weights <= MAX_HIDDEN_WEIGHTS,
-            "agent.hidden",
-            format!(
-                "{:?} ({weights} weights between hidden layers)",
-                self.hidden
-            ),
-            &format!("at most {MAX_HIDDEN_WEIGHTS} weights between hidden layers"),
-        )?;
+        self.check_hidden()?;
         in_range("agent.discount_factor", self.discount_factor, 0.0, 1.0)?;
         in_range(
             "agent.potential_shaping",
@@ -619,6 +602,51 @@ impl AgentConfig {
             MAX_GRADIENT_STEPS,
         )?;
         in_range("agent.mini_batch_size", self.mini_batch_size, 1, MAX_BATCH)?;
+        self.check_buffer(obs_len)?;
+        if let Some(h) = &self.hindsight {
+            in_range(
+                "agent.hindsight.num_goal_samples",
+                h.num_goal_samples,
+                1,
+                MAX_GOAL_SAMPLES,
+            )?;
+        }
+        let e = &self.epsilon_greedy;
+        in_range("agent.epsilon_greedy.epsilon", e.epsilon, 0.0, 1.0)?;
+        in_range("agent.epsilon_greedy.epsilon_min", e.epsilon_min, 0.0, 1.0)?;
+        check(
+            (0.0..1.0).contains(&e.epsilon_decay),
+            "agent.epsilon_greedy.epsilon_decay",
+            e.epsilon_decay,
+            "0 <= value < 1",
+        )?;
+        self.optimizer.validate()
+    }
+
+    /// Bounds that keep a typo from asking for more memory than the machine has: the critic's
+    /// widths and weights.
+    fn check_hidden(&self) -> Result<(), ConfigError> {
+        check(
+            (1..=MAX_LAYERS).contains(&self.hidden.len())
+                && self.hidden.iter().all(|&w| (1..=MAX_WIDTH).contains(&w)),
+            "agent.hidden",
+            format!("{:?}", self.hidden),
+            &format!("1 to {MAX_LAYERS} widths, each between 1 and {MAX_WIDTH}"),
+        )?;
+        let weights: usize = self.hidden.windows(2).map(|w| w[0] * w[1]).sum();
+        check(
+            weights <= MAX_HIDDEN_WEIGHTS,
+            "agent.hidden",
+            format!(
+                "{:?} ({weights} weights between hidden layers)",
+                self.hidden
+            ),
+            &format!("at most {MAX_HIDDEN_WEIGHTS} weights between hidden layers"),
+        )
+    }
+
+    /// The replay memory's length and bytes, bounded as the critic's size is.
+    fn check_buffer(&self, obs_len: usize) -> Result<(), ConfigError> {
         check(
             self.experience_buffer_length >= self.mini_batch_size
                 && self.experience_buffer_length <= MAX_BUFFER,
@@ -640,24 +668,7 @@ impl AgentConfig {
                 MAX_BUFFER_BYTES >> 20
             ),
         )?;
-        if let Some(h) = &self.hindsight {
-            in_range(
-                "agent.hindsight.num_goal_samples",
-                h.num_goal_samples,
-                1,
-                MAX_GOAL_SAMPLES,
-            )?;
-        }
-        let e = &self.epsilon_greedy;
-        in_range("agent.epsilon_greedy.epsilon", e.epsilon, 0.0, 1.0)?;
-        in_range("agent.epsilon_greedy.epsilon_min", e.epsilon_min, 0.0, 1.0)?;
-        check(
-            (0.0..1.0).contains(&e.epsilon_decay),
-            "agent.epsilon_greedy.epsilon_decay",
-            e.epsilon_decay,
-            "0 <= value < 1",
-        )?;
-        self.optimizer.validate()
+        Ok(())
     }
 }
 
