@@ -69,7 +69,7 @@ pub struct HoldoutSummary {
     #[serde(skip_serializing_if = "Option::is_none", flatten)]
     pub optimum: Option<HoldoutOptimum>,
     /// The agent's exact figures over the same starts and its gap to the task optimum split
-    /// into mask, objective and learning ([`crate::optimum::gap_split`]), for PickPlace under
+    /// into mask, objective and learning ([`crate::optimum::split::gap_split`]), for PickPlace under
     /// fully observed noise where the tables fit (without noise the figures above are exact
     /// already). Computed once the run's other files are written, outside `wall_seconds`.
     /// Written since 0.2.0.
