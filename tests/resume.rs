@@ -235,3 +235,64 @@ fn bad_resumes_are_refused_with_a_reason() {
     );
     fs::remove_dir_all(dir).unwrap();
 }
+
+/// Two processes started together on one run folder: `trials` times, either two `--resume`s of
+/// one finished run (each asked to train on) or a `--resume` racing a `--force` restart.
+/// Exactly one proceeds (exit 0); the other is refused by the kernel's lock, naming the holder,
+/// with exit 2 — never both, never a mixed folder.
+fn two_writers(trials: usize) {
+    let dir = tmp("race");
+    let run = dir.join("run");
+    let run_s = run.to_str().unwrap().to_string();
+    let make = |extra: &[&str]| {
+        let mut args = vec!["train", "--preset", "lesson-1obj-dqn", "--out", &run_s];
+        args.extend_from_slice(extra);
+        command(&args)
+    };
+    for trial in 0..trials {
+        let _ = fs::remove_dir_all(&run);
+        assert!(make(&[]).status().unwrap().success());
+        let resume = || {
+            let mut c = command(&["train", "--resume", &run_s, "--episodes", "250"]);
+            c.spawn().unwrap()
+        };
+        let racing_force = trial % 2 == 1;
+        let first = resume();
+        let second = if racing_force {
+            make(&["--force"]).spawn().unwrap()
+        } else {
+            resume()
+        };
+        let outputs = [
+            first.wait_with_output().unwrap(),
+            second.wait_with_output().unwrap(),
+        ];
+        let codes: Vec<Option<i32>> = outputs.iter().map(|o| o.status.code()).collect();
+        let refused: Vec<String> = outputs
+            .iter()
+            .filter(|o| o.status.code() == Some(2))
+            .map(|o| String::from_utf8_lossy(&o.stderr).into_owned())
+            .collect();
+        assert!(
+            codes.contains(&Some(0)) && refused.len() == 1,
+            "trial {trial} (force: {racing_force}): {codes:?} {refused:?}"
+        );
+        assert!(refused[0].contains("is being written by"), "{}", refused[0]);
+        // The winner's run is whole: resumed to 250 episodes, or restarted and finished.
+        let summary = fs::read_to_string(run.join("summary.json")).unwrap();
+        assert!(summary.contains("\"episodes\""), "{summary}");
+    }
+    fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn two_processes_never_write_one_run() {
+    two_writers(4);
+}
+
+/// The campaign: 200 trials (about 5 minutes).
+#[test]
+#[ignore]
+fn two_processes_never_write_one_run_200_trials() {
+    two_writers(200);
+}
