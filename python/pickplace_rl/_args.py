@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import operator
+from collections.abc import Mapping
 from typing import Any
 
 _I64 = 2**63
@@ -41,3 +42,32 @@ def render_mode_arg(render_mode: Any, modes: list[str]) -> str | None:
     if render_mode is not None and render_mode not in modes:
         raise ValueError(f"unknown render_mode {render_mode!r}: expected None or one of {modes}")
     return render_mode
+
+
+def noise_arg(noise: Any) -> str:
+    """A noise model in the CLI's ``--noise`` syntax: ``None`` (none), that string itself
+    (``"grasp=0.1,push=0.05"``, per-location arrays colon-separated: ``"slip_at=0.8:0:0:0"``),
+    or a dict of the same keys (``{"push": 0.3}``, ``{"slip_at": [0.8, 0, 0, 0]}``; numbers or
+    lists of numbers). The Rust core checks names, probabilities and array lengths."""
+    if noise is None:
+        return ""
+    if isinstance(noise, str):
+        return noise
+    if isinstance(noise, Mapping):
+        items = []
+        for key, value in noise.items():
+            if not isinstance(key, str):
+                raise TypeError(f"noise key {key!r} must be a string such as 'push'")
+            if isinstance(value, (list, tuple)) or (hasattr(value, "tolist") and not isinstance(value, (int, float))):
+                values = value.tolist() if hasattr(value, "tolist") else list(value)
+                items.append(f"{key}=" + ":".join(_noise_number(key, v) for v in values))
+            else:
+                items.append(f"{key}={_noise_number(key, value)}")
+        return ",".join(items)
+    raise TypeError(f"noise must be None, a str such as 'push=0.3' or a dict, got {noise!r}")
+
+
+def _noise_number(key: str, value: Any) -> str:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) and not hasattr(value, "__float__"):
+        raise TypeError(f"noise {key} = {value!r}: expected a probability (a number)")
+    return repr(float(value))

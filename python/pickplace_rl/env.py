@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ._args import int_arg, render_mode_arg, seed_arg
+from ._args import int_arg, noise_arg, render_mode_arg, seed_arg
 from ._native import EnvCore, observation_len, observation_names
 
 RENDER_MODES = ["ansi", "rgb_array"]
@@ -42,7 +42,39 @@ def encoded_space(objects: int, locations: int, observation: str) -> spaces.Box:
 ENCODED = tuple(name for name in observation_names() if name != "state")
 
 
-class PickPlaceEnv(gym.Env):
+class NoiseModel:
+    """The uncertain world's model of an environment, as ``pickplace env serve`` answers it:
+    shared by :class:`PickPlaceEnv` and :class:`pickplace_rl.PickPlaceGoalEnv`."""
+
+    _core: Any
+
+    @property
+    def noise(self) -> str:
+        """The noise model in the CLI's syntax (``"none"`` without)."""
+        return self._core.noise()
+
+    @property
+    def true_state(self) -> list[int]:
+        """The lesson's vector of the true state (the observation differs under sensor noise)."""
+        return self._core.true_state()
+
+    def outcomes(self, action: int, state: Any = None) -> list[tuple[list[int], float, float, bool]]:
+        """Every true next state of Gymnasium action ``action`` from the lesson's vector
+        ``state`` (default: the current true state), as ``(state, probability, reward,
+        terminated)``: what ``step`` samples from (probabilities sum to 1)."""
+        return self._core.outcomes(int_arg("action", action), _state_arg(state))
+
+    def observations(self, state: Any = None) -> list[tuple[list[int], float]]:
+        """The sensor model's readings of ``state`` (default: the current true state), as
+        ``(observed state, probability)``."""
+        return self._core.observations(_state_arg(state))
+
+
+def _state_arg(state: Any) -> list[int] | None:
+    return None if state is None else [int_arg("state", v) for v in state]
+
+
+class PickPlaceEnv(NoiseModel, gym.Env):
     """The MATLAB lesson's ``PickPlaceDiscreteEnv``: a robot arm on a row of ``locations``
     carries ``objects`` objects to their targets.
 
@@ -65,6 +97,12 @@ class PickPlaceEnv(gym.Env):
     ``reset(seed=s)`` gives the same start as the Rust ``PickPlace::reset(Some(s))`` and
     ``pickplace env serve``; ``reset()`` continues the generator (seeded from entropy by
     Gymnasium's ``np_random`` if the environment was never seeded).
+
+    ``noise`` puts it in the uncertain world (see :func:`pickplace_rl._args.noise_arg`): the
+    CLI's string (``"push=0.3"``, ``"slip_at=0.8:0:0:0"``) or a dict (``{"push": 0.3}``), with
+    the draws of ``pickplace env serve --noise`` for the same seed. Under sensor noise the
+    observation is what the sensor reports and ``info["true_state"]`` the lesson's vector of the
+    true state. :meth:`outcomes` and :meth:`observations` give the model itself.
     """
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": 2}
@@ -77,12 +115,15 @@ class PickPlaceEnv(gym.Env):
         max_steps: int = 45,
         observation: str = "state",
         render_mode: str | None = None,
+        noise: Any = None,
     ) -> None:
         objects = int_arg("objects", objects)
         locations = int_arg("locations", locations)
         max_steps = int_arg("max_steps", max_steps)
         self.render_mode = render_mode_arg(render_mode, RENDER_MODES)
-        self._core = EnvCore(objects, locations, str(reward), max_steps, str(observation), False)
+        self._core = EnvCore(
+            objects, locations, str(reward), max_steps, str(observation), False, noise_arg(noise)
+        )
         self.objects, self.locations = objects, locations
         self.reward_name, self.max_steps, self.observation = reward, max_steps, observation
         self.action_space = spaces.Discrete(locations + 2)

@@ -10,12 +10,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ._args import int_arg, render_mode_arg, seed_arg
+from ._args import int_arg, noise_arg, render_mode_arg, seed_arg
 from ._native import EnvCore, decode_goals, goal_lens, compute_rewards
-from .env import RENDER_MODES
+from .env import RENDER_MODES, NoiseModel
 
 
-class PickPlaceGoalEnv(gym.Env):
+class PickPlaceGoalEnv(NoiseModel, gym.Env):
     """The lesson's environment with its goal condition
     ``goalConditionInfo = {{1,[3..2+N],1,[3+N..2+2N]}}``, as a Gymnasium goal env.
 
@@ -54,12 +54,15 @@ class PickPlaceGoalEnv(gym.Env):
         max_steps: int = 45,
         observation: str = "state",
         render_mode: str | None = None,
+        noise: Any = None,
     ) -> None:
         objects = int_arg("objects", objects)
         locations = int_arg("locations", locations)
         max_steps = int_arg("max_steps", max_steps)
         self.render_mode = render_mode_arg(render_mode, RENDER_MODES)
-        self._core = EnvCore(objects, locations, str(reward), max_steps, str(observation), True)
+        self._core = EnvCore(
+            objects, locations, str(reward), max_steps, str(observation), True, noise_arg(noise)
+        )
         self.objects, self.locations = objects, locations
         self.reward_name, self.max_steps, self.observation = str(reward), max_steps, observation
         self.one_hot = observation == "one-hot"

@@ -12,7 +12,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ._args import int_arg, seed_arg
+from ._args import int_arg, noise_arg, seed_arg
 from ._native import VecCore
 from .env import ENCODED, encoded_space, state_space
 
@@ -28,7 +28,10 @@ class PickPlaceVectorEnv(VectorEnv):
     the masked ones. Observations, rewards and flags are numpy arrays of the batch; ``infos``
     hold ``is_success`` and ``action_mask`` (int8) with their ``_is_success`` / ``_action_mask``
     masks, as ``SyncVectorEnv`` would batch the single environment's infos. With ``copy=False``
-    the returned arrays are the env's own buffers, overwritten by the next call.
+    the returned arrays are the env's own buffers, overwritten by the next call. ``noise`` is
+    :class:`pickplace_rl.PickPlaceEnv`'s (every sub-environment under the same model, each with
+    its own draws); under sensor noise ``infos["true_state"]`` holds the true states, one row
+    each.
 
     One thread at a time: the env steps every sub-environment into buffers it shares between
     calls, so a call made while another thread is inside ``reset``, ``step``, ``states`` or
@@ -47,12 +50,18 @@ class PickPlaceVectorEnv(VectorEnv):
         max_steps: int = 45,
         observation: str = "state",
         copy: bool = True,
+        noise: Any = None,
     ) -> None:
         num_envs = int_arg("num_envs", num_envs)
         objects = int_arg("objects", objects)
         locations = int_arg("locations", locations)
         max_steps = int_arg("max_steps", max_steps)
-        self._core = VecCore(num_envs, objects, locations, str(reward), max_steps, str(observation))
+        self._core = VecCore(
+            num_envs, objects, locations, str(reward), max_steps, str(observation), noise_arg(noise)
+        )
+        #: The noise model in the CLI's syntax ("none" without).
+        self.noise = self._core.noise()
+        self._sensor = self._core.has_sensor()
         self.num_envs = num_envs
         self.objects, self.locations = objects, locations
         self.reward_name, self.max_steps, self.observation = str(reward), max_steps, observation
@@ -146,6 +155,9 @@ class PickPlaceVectorEnv(VectorEnv):
             "action_mask": mask,
             "_action_mask": reset.copy(),
         }
+        if self._sensor:
+            infos["true_state"] = np.asarray(self._core.true_states(), dtype=np.int64)
+            infos["_true_state"] = reset.copy()
         return self._out(self._obs), infos
 
     def step(
@@ -179,6 +191,9 @@ class PickPlaceVectorEnv(VectorEnv):
             "action_mask": self._out(self._mask),
             "_action_mask": self._all.copy(),
         }
+        if self._sensor:
+            infos["true_state"] = np.asarray(self._core.true_states(), dtype=np.int64)
+            infos["_true_state"] = self._all.copy()
         return (
             self._out(self._obs),
             self._out(self._rewards),

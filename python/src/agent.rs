@@ -146,8 +146,17 @@ impl AgentCore {
                             .to_string()
                     } else {
                         let k = i - one_hot_len;
-                        let relation = ["on its target", "at the arm", "target at the arm", "target taken"];
-                        format!("relation {:?} of object slot {}", relation[k % 4], k / 4 + 1)
+                        let relation = [
+                            "on its target",
+                            "at the arm",
+                            "target at the arm",
+                            "target taken",
+                        ];
+                        format!(
+                            "relation {:?} of object slot {}",
+                            relation[k % 4],
+                            k / 4 + 1
+                        )
                     };
                     return Err(value_error(format!(
                         "observation {r}[{i}] = {}, expected {} ({what}): not a relational \

@@ -14,6 +14,7 @@ use pyo3::exceptions::{PyOverflowError, PyRuntimeError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+use pickplace_rl::env::noise::{self as noise_model, Noise};
 use pickplace_rl::env::pick_place::{
     self, Action, MAX_LOCATIONS, MAX_OBJECTS, State, Task, goal_one_hot, transition,
 };
@@ -72,6 +73,26 @@ impl Spec {
             PickPlace::new(self.task, self.reward, Encoding::Raw),
             self.max_steps,
         )
+    }
+
+    /// The environment under `noise` (the CLI's `--noise` syntax, checked against the task):
+    /// [`Spec::env`] when it is zero, so that the noise-free world stays bit-identical.
+    fn env_with(&self, noise: &str) -> PyResult<TimeLimit<PickPlace>> {
+        let noise: Noise = noise.parse().map_err(value_error)?;
+        if noise.is_zero() {
+            return Ok(self.env());
+        }
+        let env = PickPlace::with_noise(self.task, self.reward, Encoding::Raw, noise)
+            .map_err(value_error)?;
+        Ok(TimeLimit::new(env, self.max_steps))
+    }
+
+    /// The lesson's vector `state` as a state of the task (checked), or `default`.
+    fn state_or(&self, state: Option<Vec<i64>>, default: State) -> PyResult<State> {
+        match state {
+            Some(v) => self.task.state_from_slice(&v).map_err(value_error),
+            None => Ok(default),
+        }
     }
 
     fn obs_len(&self) -> usize {
@@ -252,6 +273,10 @@ impl EnvCore {
         let mask = &mut mask[..self.spec.task.num_actions()];
         write_mask(s, mask);
         info.set_item("action_mask", PyArray1::from_slice(py, mask))?;
+        if self.env.env.noise().has_sensor() {
+            let truth = self.spec.task.state_vec(&self.env.true_state());
+            info.set_item("true_state", PyArray1::from_vec(py, truth))?;
+        }
         if self.goal {
             let mut v = vec![0i64; self.spec.task.state_len()];
             let action = match previous {
@@ -275,7 +300,7 @@ impl EnvCore {
 #[pymethods]
 impl EnvCore {
     #[new]
-    #[pyo3(signature = (objects, locations, reward, max_steps, observation, goal))]
+    #[pyo3(signature = (objects, locations, reward, max_steps, observation, goal, noise=""))]
     fn new(
         objects: i64,
         locations: i64,
@@ -283,6 +308,7 @@ impl EnvCore {
         max_steps: i64,
         observation: &str,
         goal: bool,
+        noise: &str,
     ) -> PyResult<EnvCore> {
         let spec = Spec::parse(objects, locations, reward, max_steps, observation)?;
         if goal && !matches!(spec.encoding, None | Some(Encoding::OneHot)) {
@@ -293,7 +319,7 @@ impl EnvCore {
         }
         Ok(EnvCore {
             spec,
-            env: spec.env(),
+            env: spec.env_with(noise)?,
             goal,
             started: false,
             last_reward: None,
@@ -347,9 +373,60 @@ impl EnvCore {
         ))
     }
 
-    /// The lesson's state vector of the current state.
+    /// The lesson's state vector of the current state (the observation under sensor noise).
     fn state(&self) -> Vec<i64> {
         self.spec.task.state_vec(&self.env.state())
+    }
+
+    /// The lesson's state vector of the true state, which drives the dynamics.
+    fn true_state(&self) -> Vec<i64> {
+        self.spec.task.state_vec(&self.env.true_state())
+    }
+
+    /// The noise, in the CLI's syntax ("none" without).
+    fn noise(&self) -> String {
+        self.env.env.noise().to_string()
+    }
+
+    /// Every true next state of Gymnasium action `action` from the lesson's vector `state`
+    /// (default: the current true state): `(state, probability, reward, terminated)` each,
+    /// probabilities summing to 1, as the protocol's `outcomes` answers.
+    #[pyo3(signature = (action, state=None))]
+    #[allow(clippy::type_complexity)]
+    fn outcomes(
+        &self,
+        action: i64,
+        state: Option<Vec<i64>>,
+    ) -> PyResult<Vec<(Vec<i64>, f64, f64, bool)>> {
+        let a = self.spec.action(action).map_err(value_error)?;
+        let s = self.spec.state_or(state, self.env.true_state())?;
+        let (task, reward) = (self.spec.task, self.spec.reward);
+        let action = Action::from_index(a);
+        Ok(
+            noise_model::outcomes(task, self.env.env.noise(), &s, action)
+                .into_iter()
+                .map(|o| {
+                    (
+                        task.state_vec(&o.state),
+                        o.probability,
+                        reward.reward(&s, action, &o.state),
+                        pick_place::is_done(&o.state),
+                    )
+                })
+                .collect(),
+        )
+    }
+
+    /// The sensor model's readings of the lesson's vector `state` (default: the current true
+    /// state): `(observed state, probability)` each, as the protocol's `observations` answers.
+    #[pyo3(signature = (state=None))]
+    fn observations(&self, state: Option<Vec<i64>>) -> PyResult<Vec<(Vec<i64>, f64)>> {
+        let s = self.spec.state_or(state, self.env.true_state())?;
+        let task = self.spec.task;
+        Ok(noise_model::observations(task, self.env.env.noise(), &s)
+            .into_iter()
+            .map(|o| (task.state_vec(&o.state), o.probability))
+            .collect())
     }
 
     /// Puts the environment in the state with the lesson's vector `state` (checked) and starts
@@ -462,7 +539,7 @@ impl VecCore {
 #[pymethods]
 impl VecCore {
     #[new]
-    #[pyo3(signature = (num_envs, objects, locations, reward, max_steps, observation))]
+    #[pyo3(signature = (num_envs, objects, locations, reward, max_steps, observation, noise=""))]
     fn new(
         num_envs: i64,
         objects: i64,
@@ -470,6 +547,7 @@ impl VecCore {
         reward: &str,
         max_steps: i64,
         observation: &str,
+        noise: &str,
     ) -> PyResult<VecCore> {
         let spec = Spec::parse(objects, locations, reward, max_steps, observation)?;
         if !(1..=1 << 24).contains(&num_envs) {
@@ -478,9 +556,10 @@ impl VecCore {
                 1 << 24
             )));
         }
+        let env = spec.env_with(noise)?;
         Ok(VecCore {
             spec,
-            envs: (0..num_envs).map(|_| spec.env()).collect(),
+            envs: (0..num_envs).map(|_| env.clone()).collect(),
             needs_reset: vec![false; num_envs as usize],
             started: false,
         })
@@ -637,6 +716,25 @@ impl VecCore {
             .iter()
             .map(|e| self.spec.task.state_vec(&e.state()))
             .collect()
+    }
+
+    /// The lesson's vectors of every sub-environment's true state (its observation differs
+    /// under sensor noise).
+    fn true_states(&self) -> Vec<Vec<i64>> {
+        self.envs
+            .iter()
+            .map(|e| self.spec.task.state_vec(&e.true_state()))
+            .collect()
+    }
+
+    /// The noise, in the CLI's syntax ("none" without).
+    fn noise(&self) -> String {
+        self.envs[0].env.noise().to_string()
+    }
+
+    /// Whether observations may differ from the true states (sensor noise).
+    fn has_sensor(&self) -> bool {
+        self.envs[0].env.noise().has_sensor()
     }
 
     /// The ASCII frame of sub-environment `i`.

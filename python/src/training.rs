@@ -12,8 +12,8 @@ use pyo3::types::{PyBool, PyDict};
 
 use pickplace_rl::aggregate::SeedTable;
 use pickplace_rl::config::{TrainConfig, preset_names};
-use pickplace_rl::report::RunPlots;
 use pickplace_rl::experiment::SeedList;
+use pickplace_rl::report::RunPlots;
 use pickplace_rl::run::{FolderContents, PrepareError, RunFolder, RunSummary};
 use pickplace_rl::session::{self, Note, Observer, RunOptions};
 use pickplace_rl::train::{Event, StopFlag};
