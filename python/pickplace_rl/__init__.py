@@ -26,7 +26,7 @@ from ._native import MAX_LOCATIONS, MAX_OBJECTS, __version__
 from .agent import Agent, load_agent
 from .env import PickPlaceEnv
 from .goal_env import PickPlaceGoalEnv
-from .planning import Plan, plan
+from .planning import Plan, evaluate, plan
 from .training import RunSummary, SeedTable, config_toml, presets, resolve_config, seed_table, train
 from .vector import PickPlaceVectorEnv
 
@@ -42,6 +42,7 @@ __all__ = [
     "SeedTable",
     "__version__",
     "config_toml",
+    "evaluate",
     "load_agent",
     "plan",
     "presets",

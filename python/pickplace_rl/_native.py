@@ -57,6 +57,7 @@ AgentCore = _guarded_class(_pickplace.AgentCore)
 
 compute_rewards = guard(_pickplace.compute_rewards)
 plan = guard(_pickplace.plan)
+evaluate = guard(_pickplace.evaluate)
 train = guard(_pickplace.train)
 resolve_config = guard(_pickplace.resolve_config)
 config_toml = guard(_pickplace.config_toml)

@@ -24,6 +24,7 @@ use pickplace_rl::report::frame::render_frame;
 
 mod agent;
 mod convert;
+mod evaluation;
 mod training;
 
 use convert::value_error;
@@ -896,6 +897,7 @@ fn _pickplace(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(observation_len, m)?)?;
     m.add_function(wrap_pyfunction!(goal_lens, m)?)?;
     m.add_function(wrap_pyfunction!(decode_goals, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluation::evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(_force_panic, m)?)?;
     m.add(
         "PanicException",
