@@ -48,6 +48,15 @@ class NoiseModel:
 
     _core: Any
 
+    def __copy__(self) -> Any:
+        """An independent copy, as ``copy.deepcopy`` gives: a shallow copy would share the Rust
+        core, so that stepping one moved the other. The episode, the step count and the
+        generator's position are copied (so is ``np_random``); the copy goes on exactly as the
+        original would. Pickles carry the same."""
+        import copy
+
+        return copy.deepcopy(self)
+
     @property
     def noise(self) -> str:
         """The noise model in the CLI's syntax (``"none"`` without)."""
@@ -103,6 +112,9 @@ class PickPlaceEnv(NoiseModel, gym.Env):
     the draws of ``pickplace env serve --noise`` for the same seed. Under sensor noise the
     observation is what the sensor reports and ``info["true_state"]`` the lesson's vector of the
     true state. :meth:`outcomes` and :meth:`observations` give the model itself.
+
+    ``pickle``, ``copy.deepcopy`` and ``copy.copy`` give independent environments that continue
+    the episode in progress exactly (the generator's position included).
     """
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": 2}

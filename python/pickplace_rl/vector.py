@@ -33,6 +33,9 @@ class PickPlaceVectorEnv(VectorEnv):
     its own draws); under sensor noise ``infos["true_state"]`` holds the true states, one row
     each.
 
+    ``pickle``, ``copy.deepcopy`` and ``copy.copy`` give independent vector envs that continue
+    every sub-environment's episode exactly.
+
     One thread at a time: the env steps every sub-environment into buffers it shares between
     calls, so a call made while another thread is inside ``reset``, ``step``, ``states`` or
     ``render_ansi`` raises ``RuntimeError`` saying so (give each thread its own env, or
@@ -87,6 +90,22 @@ class PickPlaceVectorEnv(VectorEnv):
         self._actions = np.zeros(num_envs, dtype=np.int64)
         self._seeded = np.zeros(num_envs, dtype=np.bool_)
         self._busy = threading.Lock()
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The lock is this object's, not state: a pickle or a copy gets a fresh one.
+        state = self.__dict__.copy()
+        del state["_busy"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._busy = threading.Lock()
+
+    def __copy__(self) -> "PickPlaceVectorEnv":
+        """An independent copy (its own Rust core and buffers), as ``copy.deepcopy`` gives."""
+        import copy
+
+        return copy.deepcopy(self)
 
     @contextlib.contextmanager
     def _one_thread(self, method: str) -> Iterator[None]:

@@ -226,6 +226,73 @@ struct EnvCore {
     goal: bool,
     started: bool,
     last_reward: Option<f64>,
+    /// The constructor's arguments, for `__reduce__`.
+    args: CoreArgs,
+}
+
+/// What an environment core was built from: the arguments a pickle calls its class with.
+#[derive(Clone, Debug)]
+struct CoreArgs {
+    objects: i64,
+    locations: i64,
+    reward: String,
+    max_steps: i64,
+    observation: String,
+    noise: String,
+}
+
+/// One sub-environment's episode in progress, as a pickle stores it: the observed and the true
+/// state (the lesson's vectors), the generator with its position, and the step count.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct EpisodeSnapshot {
+    view: Vec<i64>,
+    truth: Vec<i64>,
+    rng: pickplace_rl::seed::Rng,
+    elapsed: u32,
+}
+
+impl EpisodeSnapshot {
+    fn of(task: Task, env: &TimeLimit<PickPlace>) -> EpisodeSnapshot {
+        let (view, truth, rng) = env.env.snapshot();
+        EpisodeSnapshot {
+            view: task.state_vec(&view),
+            truth: task.state_vec(&truth),
+            rng,
+            elapsed: env.elapsed(),
+        }
+    }
+
+    fn restore(self, task: Task, env: &mut TimeLimit<PickPlace>) -> PyResult<()> {
+        let view = task.state_from_slice(&self.view).map_err(value_error)?;
+        let truth = task.state_from_slice(&self.truth).map_err(value_error)?;
+        env.env
+            .restore(view, truth, self.rng)
+            .map_err(value_error)?;
+        env.set_elapsed(self.elapsed);
+        Ok(())
+    }
+}
+
+/// The state a pickle of an `EnvCore` carries.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct EnvCoreState {
+    episode: EpisodeSnapshot,
+    started: bool,
+    last_reward: Option<f64>,
+}
+
+/// The state a pickle of a `VecCore` carries.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct VecCoreState {
+    episodes: Vec<EpisodeSnapshot>,
+    needs_reset: Vec<bool>,
+    started: bool,
+}
+
+fn pickled_state_error(e: impl std::fmt::Display) -> PyErr {
+    value_error(format!(
+        "not the state of a pickled pickplace_rl environment: {e}"
+    ))
 }
 
 impl EnvCore {
@@ -324,7 +391,57 @@ impl EnvCore {
             goal,
             started: false,
             last_reward: None,
+            args: CoreArgs {
+                objects,
+                locations,
+                reward: reward.to_string(),
+                max_steps,
+                observation: observation.to_string(),
+                noise: noise.to_string(),
+            },
         })
+    }
+
+    /// A pickle (and `copy.deepcopy`): the class, its arguments, and the episode in progress
+    /// (states, step count, generator position), so the copy continues as the original would.
+    #[allow(clippy::type_complexity)]
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(
+        Bound<'py, PyAny>,
+        (i64, i64, String, i64, String, bool, String),
+        String,
+    )> {
+        let me = slf.borrow();
+        let a = me.args.clone();
+        let state = EnvCoreState {
+            episode: EpisodeSnapshot::of(me.spec.task, &me.env),
+            started: me.started,
+            last_reward: me.last_reward,
+        };
+        let text = serde_json::to_string(&state).map_err(pickled_state_error)?;
+        Ok((
+            slf.get_type().into_any(),
+            (
+                a.objects,
+                a.locations,
+                a.reward,
+                a.max_steps,
+                a.observation,
+                me.goal,
+                a.noise,
+            ),
+            text,
+        ))
+    }
+
+    /// Restores what `__reduce__` stored.
+    fn __setstate__(&mut self, state: &str) -> PyResult<()> {
+        let state: EnvCoreState = serde_json::from_str(state).map_err(pickled_state_error)?;
+        state.episode.restore(self.spec.task, &mut self.env)?;
+        self.started = state.started;
+        self.last_reward = state.last_reward;
+        Ok(())
     }
 
     /// Starts an episode: `seed` reseeds the generator (same seed, same start as the Rust
@@ -519,6 +636,8 @@ struct VecCore {
     envs: Vec<TimeLimit<PickPlace>>,
     needs_reset: Vec<bool>,
     started: bool,
+    /// The constructor's arguments, for `__reduce__`.
+    args: CoreArgs,
 }
 
 impl VecCore {
@@ -563,7 +682,70 @@ impl VecCore {
             envs: (0..num_envs).map(|_| env.clone()).collect(),
             needs_reset: vec![false; num_envs as usize],
             started: false,
+            args: CoreArgs {
+                objects,
+                locations,
+                reward: reward.to_string(),
+                max_steps,
+                observation: observation.to_string(),
+                noise: noise.to_string(),
+            },
         })
+    }
+
+    /// A pickle (and `copy.deepcopy`): the class, its arguments, and every sub-environment's
+    /// episode in progress.
+    #[allow(clippy::type_complexity)]
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(
+        Bound<'py, PyAny>,
+        (i64, i64, i64, String, i64, String, String),
+        String,
+    )> {
+        let me = slf.borrow();
+        let a = me.args.clone();
+        let state = VecCoreState {
+            episodes: me
+                .envs
+                .iter()
+                .map(|e| EpisodeSnapshot::of(me.spec.task, e))
+                .collect(),
+            needs_reset: me.needs_reset.clone(),
+            started: me.started,
+        };
+        let text = serde_json::to_string(&state).map_err(pickled_state_error)?;
+        Ok((
+            slf.get_type().into_any(),
+            (
+                me.envs.len() as i64,
+                a.objects,
+                a.locations,
+                a.reward,
+                a.max_steps,
+                a.observation,
+                a.noise,
+            ),
+            text,
+        ))
+    }
+
+    /// Restores what `__reduce__` stored.
+    fn __setstate__(&mut self, state: &str) -> PyResult<()> {
+        let state: VecCoreState = serde_json::from_str(state).map_err(pickled_state_error)?;
+        if state.episodes.len() != self.envs.len() || state.needs_reset.len() != self.envs.len() {
+            return Err(pickled_state_error(format!(
+                "{} episodes for {} sub-environments",
+                state.episodes.len(),
+                self.envs.len()
+            )));
+        }
+        for (episode, env) in state.episodes.into_iter().zip(&mut self.envs) {
+            episode.restore(self.spec.task, env)?;
+        }
+        self.needs_reset = state.needs_reset;
+        self.started = state.started;
+        Ok(())
     }
 
     /// Resets every sub-environment where `rows` (if given) is true: sub-environment i from

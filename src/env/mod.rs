@@ -165,6 +165,11 @@ impl<E: Env> TimeLimit<E> {
     pub fn elapsed(&self) -> u32 {
         self.elapsed
     }
+
+    /// Sets the steps taken (a restored copy of an episode in progress).
+    pub fn set_elapsed(&mut self, elapsed: u32) {
+        self.elapsed = elapsed;
+    }
 }
 
 impl<E: Env> Env for TimeLimit<E> {

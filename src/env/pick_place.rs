@@ -911,6 +911,24 @@ impl PickPlace {
         Ok(())
     }
 
+    /// Everything an episode in progress is besides the task: the observation, the true state
+    /// and the generator (its position included) — what a copy or a pickle of the environment
+    /// carries ([`PickPlace::restore`] puts it back).
+    pub fn snapshot(&self) -> (State, State, seed::Rng) {
+        (self.view, *self.truth(), self.rng.clone())
+    }
+
+    /// Puts back a [`PickPlace::snapshot`] (both states checked against the task): the
+    /// environment continues exactly as the one it was taken from.
+    pub fn restore(&mut self, view: State, truth: State, rng: seed::Rng) -> Result<(), EnvError> {
+        self.task.check_state(&view)?;
+        self.task.check_state(&truth)?;
+        self.view = view;
+        self.hidden = truth;
+        self.rng = rng;
+        Ok(())
+    }
+
     /// Number of actions that change the current observation, and the n-th of them (moves
     /// elsewhere first, then pick or place — never both): drawing `nth` uniformly below `count`
     /// is a uniformly random valid action in O(1), which the benchmarks and random policies use.
