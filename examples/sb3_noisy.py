@@ -21,7 +21,10 @@ from __future__ import annotations
 import argparse
 import time
 
+import stable_baselines3
+import torch
 from stable_baselines3 import DQN
+from stable_baselines3.common.utils import set_random_seed
 
 import pickplace_rl
 
@@ -50,6 +53,10 @@ def main() -> None:
     parser.add_argument("--timesteps", type=int, default=200_000)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    # Figures depend on torch's thread count (82.6 % with two threads, 100 % with one, seed 0):
+    # one thread and every generator seeded make a run repeatable.
+    torch.set_num_threads(1)
+    set_random_seed(args.seed)
     make = lambda: pickplace_rl.PickPlaceEnv(  # noqa: E731
         objects=2, locations=6, max_steps=30, observation="relational", noise=args.noise
     )
@@ -74,6 +81,7 @@ def main() -> None:
     model.learn(total_timesteps=args.timesteps)
     seconds = time.perf_counter() - clock
     success, mean_steps = evaluate(model, make(), 1000)
+    print(f"torch {torch.__version__}, stable-baselines3 {stable_baselines3.__version__}, one thread")
     print(
         f"SB3 DQN, noise {args.noise}, {args.timesteps} steps in {seconds:.0f} s: "
         f"held-out success {100 * success:.1f} %, mean steps {mean_steps:.2f}"

@@ -51,14 +51,21 @@ __all__ = [
     "train",
 ]
 
+# `gym.make` gives the environment itself: Gymnasium's order-enforcing and checker wrappers
+# would hide `compute_reward` (SB3's `check_env` and `HerReplayBuffer` call it) and
+# `action_masks` (sb3-contrib's MaskablePPO), and the env enforces reset-before-step itself.
 if "pickplace_rl/PickPlace-v0" not in gymnasium.registry:
     gymnasium.register(
         id="pickplace_rl/PickPlace-v0",
         entry_point="pickplace_rl.env:PickPlaceEnv",
         vector_entry_point="pickplace_rl.vector:PickPlaceVectorEnv",
+        order_enforce=False,
+        disable_env_checker=True,
     )
 if "pickplace_rl/PickPlaceGoal-v0" not in gymnasium.registry:
     gymnasium.register(
         id="pickplace_rl/PickPlaceGoal-v0",
         entry_point="pickplace_rl.goal_env:PickPlaceGoalEnv",
+        order_enforce=False,
+        disable_env_checker=True,
     )

@@ -31,6 +31,22 @@ def test_goal_env_checker_passes(observation):
     check_env(env.unwrapped)
 
 
+def test_make_gives_the_env_itself_so_no_wrapper_hides_its_methods():
+    # SB3's check_env and HerReplayBuffer call compute_reward, MaskablePPO action_masks: an
+    # order-enforcing or checker wrapper would hide them (SB3's checker failed on gym.make).
+    goal = gym.make("pickplace_rl/PickPlaceGoal-v0")
+    assert isinstance(goal, PickPlaceGoalEnv)
+    goal.reset(seed=0)
+    assert callable(goal.compute_reward)
+    env = gym.make("pickplace_rl/PickPlace-v0")
+    assert isinstance(env, PickPlaceEnv)
+    env.reset(seed=0)
+    assert env.action_masks().dtype == np.bool_
+    check_env(env)
+    with pytest.raises(RuntimeError, match="call reset"):
+        gym.make("pickplace_rl/PickPlace-v0").step(0)
+
+
 def test_make_passes_arguments_and_spaces_follow_the_task():
     env = gym.make("pickplace_rl/PickPlace-v0", objects=3, locations=7, max_steps=9)
     assert env.action_space == gym.spaces.Discrete(9)
