@@ -226,6 +226,33 @@ fn an_unwritable_run_folder_exits_1_and_a_path_under_a_file_2() {
     fs::remove_dir_all(dir).unwrap();
 }
 
+/// `--gif` and `--trajectories` refuse a missing folder, naming it, with exit 2 (they created
+/// it: a typo made `/nonexistent/` at the root), as `render --out` does; nothing is created.
+#[test]
+fn file_outputs_refuse_a_missing_folder() {
+    let dir = tmp("missing-folder");
+    let missing = dir.join("no-such-folder");
+    let out = |name: &str| missing.join(name).to_str().unwrap().to_string();
+    let task = ["--objects", "1", "--locations", "3", "--seed", "1"];
+    let (gif, traj) = (out("p.gif"), out("t.jsonl"));
+    let cases: Vec<Vec<&str>> = vec![
+        vec!["plan", "--gif", &gif],
+        vec!["sim", "--planner", "--gif", &gif],
+        vec!["sim", "--planner", "--trajectories", &traj],
+    ];
+    for case in cases {
+        let args: Vec<&str> = case.iter().copied().chain(task).collect();
+        let o = pickplace(&args);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains("does not exist; create it first"),
+            "{args:?}: {stderr}"
+        );
+        assert!(!missing.exists(), "{args:?} created {}", missing.display());
+    }
+}
+
 /// Two objects with one target: a state every validator accepts (the environment steps it) but
 /// no plan solves. Every planner and solver says so with exit 2 (the planner hit
 /// `unreachable!` and exited 101).

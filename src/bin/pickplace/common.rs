@@ -109,3 +109,17 @@ pub fn choice<T: Choice>() -> impl clap::builder::TypedValueParser<Value = T> {
             .unwrap_or_else(|_| unreachable!("{name:?} is one of the names the type parses"))
     })
 }
+
+/// Refuses an output file whose folder does not exist (bad input, exit 2): a typo in a path
+/// should not quietly create folders (run folders are created; `--out FILE`, `--gif` and
+/// `--trajectories` are not).
+pub fn existing_folder(flag: &str, out: &std::path::Path) -> Result<()> {
+    match out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        Some(folder) if !folder.is_dir() => bail!(
+            "{flag} {}: the folder {} does not exist; create it first",
+            out.display(),
+            folder.display()
+        ),
+        _ => Ok(()),
+    }
+}

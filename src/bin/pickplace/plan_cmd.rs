@@ -53,6 +53,9 @@ pub struct PlanArgs {
 }
 
 pub fn run(args: PlanArgs) -> Result<()> {
+    if let Some(gif) = &args.gif {
+        crate::common::existing_folder("--gif", gif)?;
+    }
     let task = args.task.task(None)?;
     let start = args.start.state(task)?;
     if let Some(noise) = args.noise.clone().filter(|n| !n.is_zero()) {

@@ -2,12 +2,12 @@
 //! `pickplace render` (one environment frame, as the lesson's `plot(env)` draws it).
 
 use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::Args;
 
-use crate::common::{StartArgs, TaskArgs};
+use crate::common::{StartArgs, TaskArgs, existing_folder};
 use pickplace_rl::env::{Encoding, Env, Noise, PickPlace, RewardKind};
 use pickplace_rl::report::{XAxis, draw_frame, plot_runs};
 
@@ -86,17 +86,4 @@ pub fn render(args: RenderArgs) -> Result<()> {
     draw_frame(task, &state, args.reward, &args.out)?;
     writeln!(std::io::stdout(), "wrote {}", args.out.display())?;
     Ok(())
-}
-
-/// Refuses an output file whose folder does not exist (bad input, exit 2): a typo in a path
-/// should not quietly create folders.
-fn existing_folder(flag: &str, out: &Path) -> Result<()> {
-    match out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        Some(folder) if !folder.is_dir() => bail!(
-            "{flag} {}: the folder {} does not exist; create it first",
-            out.display(),
-            folder.display()
-        ),
-        _ => Ok(()),
-    }
 }

@@ -73,6 +73,11 @@ pub struct SimArgs {
 }
 
 pub fn run(args: SimArgs) -> Result<()> {
+    for (flag, out) in [("--gif", &args.gif), ("--trajectories", &args.trajectories)] {
+        if let Some(path) = out {
+            crate::common::existing_folder(flag, path)?;
+        }
+    }
     let agent = args.agent.as_deref().map(Agent::load).transpose()?;
     if let Some(a) = agent
         .as_ref()
