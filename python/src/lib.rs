@@ -241,6 +241,26 @@ struct CoreArgs {
     noise: String,
 }
 
+impl CoreArgs {
+    fn new(
+        objects: i64,
+        locations: i64,
+        reward: &str,
+        max_steps: i64,
+        observation: &str,
+        noise: &str,
+    ) -> CoreArgs {
+        CoreArgs {
+            objects,
+            locations,
+            reward: reward.to_string(),
+            max_steps,
+            observation: observation.to_string(),
+            noise: noise.to_string(),
+        }
+    }
+}
+
 /// One sub-environment's episode in progress, as a pickle stores it: the observed and the true
 /// state (the lesson's vectors), the generator with its position, and the step count.
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -391,14 +411,7 @@ impl EnvCore {
             goal,
             started: false,
             last_reward: None,
-            args: CoreArgs {
-                objects,
-                locations,
-                reward: reward.to_string(),
-                max_steps,
-                observation: observation.to_string(),
-                noise: noise.to_string(),
-            },
+            args: CoreArgs::new(objects, locations, reward, max_steps, observation, noise),
         })
     }
 
@@ -682,14 +695,7 @@ impl VecCore {
             envs: (0..num_envs).map(|_| env.clone()).collect(),
             needs_reset: vec![false; num_envs as usize],
             started: false,
-            args: CoreArgs {
-                objects,
-                locations,
-                reward: reward.to_string(),
-                max_steps,
-                observation: observation.to_string(),
-                noise: noise.to_string(),
-            },
+            args: CoreArgs::new(objects, locations, reward, max_steps, observation, noise),
         })
     }
 
