@@ -5,6 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::env::belief::{BeliefEnv, MAX_BELIEF_LOCATIONS, MAX_BELIEF_SUPPORT, prior_support};
 use crate::env::policy::AgentView;
 use crate::env::{BitFlip, Encoding, Noise, PickPlace, RewardKind, Task};
 use crate::error::ConfigError;
@@ -74,6 +75,14 @@ pub struct EnvConfig {
     /// resolved config leaves it out.
     #[serde(skip_serializing_if = "Noise::is_zero")]
     pub noise: Noise,
+    /// PickPlace only, ours: the agent observes its exact belief — the posterior over the true
+    /// state given every reading and action of the episode, from the sensor model — as the
+    /// expected encoding (`one-hot`, `one-hot-sorted` or `relational`), instead of the last
+    /// reading alone ([`crate::env::belief`]). With fully observed noise it is the plain
+    /// agent. Not combined with hindsight; at most 16 locations and 100,000 placements in the
+    /// prior. A resolved config leaves it out when off.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub belief: bool,
 }
 
 impl Default for EnvConfig {
@@ -86,6 +95,7 @@ impl Default for EnvConfig {
             reward: RewardKind::Shaped,
             encoding: Encoding::Raw,
             noise: Noise::default(),
+            belief: false,
         }
     }
 }
@@ -464,12 +474,45 @@ fn f32_param(
     )
 }
 
+/// A belief agent's task and encoding: an encoding with position slots to hold marginals, and
+/// a prior small enough to enumerate.
+fn check_belief(task: Task, encoding: Encoding) -> Result<(), ConfigError> {
+    check(
+        encoding != Encoding::Raw,
+        "env.encoding",
+        "raw",
+        "\"one-hot\", \"one-hot-sorted\" or \"relational\" with env.belief (a belief is \
+         encoded as each object's probabilities over the positions)",
+    )?;
+    check(
+        task.locations() <= MAX_BELIEF_LOCATIONS,
+        "env.locations",
+        task.locations(),
+        &format!("at most {MAX_BELIEF_LOCATIONS} with env.belief"),
+    )?;
+    let support = prior_support(task);
+    check(
+        support <= MAX_BELIEF_SUPPORT as u64,
+        "env.objects",
+        task.objects(),
+        &format!(
+            "a task whose belief prior enumerates at most {MAX_BELIEF_SUPPORT} placements with \
+             env.belief ({} objects on {} locations have {support})",
+            task.objects(),
+            task.locations()
+        ),
+    )
+}
+
 impl EnvConfig {
     fn validate(&self) -> Result<(), ConfigError> {
         match self.kind {
             EnvKind::PickPlace => {
-                self.noise
-                    .validate(Task::new(self.objects, self.locations)?)?;
+                let task = Task::new(self.objects, self.locations)?;
+                self.noise.validate(task)?;
+                if self.belief {
+                    check_belief(task, self.encoding)?;
+                }
             }
             EnvKind::BitFlip => {
                 in_range("env.bits", self.bits, 1, 64)?;
@@ -478,6 +521,12 @@ impl EnvConfig {
                     "env.noise",
                     &self.noise,
                     "no noise: the bit-flip task has none",
+                )?;
+                check(
+                    !self.belief,
+                    "env.belief",
+                    self.belief,
+                    "false: the bit-flip task has no sensor to doubt",
                 )?;
             }
         }
@@ -495,9 +544,12 @@ impl EnvConfig {
         )?)
     }
 
-    /// The environment this config describes, of its kind.
+    /// The environment this config describes, of its kind (a belief agent's: the belief MDP).
     pub fn build(&self) -> Result<TaskEnv, ConfigError> {
         Ok(match self.kind {
+            EnvKind::PickPlace if self.belief => {
+                TaskEnv::Belief(Box::new(BeliefEnv::new(self.pick_place()?)))
+            }
             EnvKind::PickPlace => TaskEnv::PickPlace(self.pick_place()?),
             EnvKind::BitFlip => TaskEnv::BitFlip(BitFlip::new(self.bits).ok_or_else(|| {
                 ConfigError::Parse(format!(
@@ -534,6 +586,8 @@ pub enum TaskEnv {
     PickPlace(PickPlace),
     /// The HER paper's bit-flipping task.
     BitFlip(BitFlip),
+    /// The lesson's task seen through the exact belief filter (`env.belief`).
+    Belief(Box<BeliefEnv>),
 }
 
 /// Runs `$body` with `$env` bound to the environment inside a [`TaskEnv`], whatever its kind
@@ -544,12 +598,20 @@ macro_rules! with_env {
         match $task_env {
             $crate::config::TaskEnv::PickPlace($env) => $body,
             $crate::config::TaskEnv::BitFlip($env) => $body,
+            $crate::config::TaskEnv::Belief(boxed) => {
+                let $env = *boxed;
+                $body
+            }
         }
     };
     ($task_env:expr, |mut $env:ident| $body:expr) => {
         match $task_env {
             $crate::config::TaskEnv::PickPlace(mut $env) => $body,
             $crate::config::TaskEnv::BitFlip(mut $env) => $body,
+            $crate::config::TaskEnv::Belief(boxed) => {
+                let mut $env = *boxed;
+                $body
+            }
         }
     };
 }
@@ -877,6 +939,13 @@ impl TrainConfig {
         in_range("seed", self.seed, 0, TOML_MAX)?;
         self.env.validate()?;
         self.agent.validate(self.env.obs_len()?)?;
+        check(
+            !self.env.belief || self.agent.hindsight.is_none(),
+            "env.belief",
+            true,
+            "false with [agent.hindsight] (a relabelled belief would need the posterior under \
+             another goal)",
+        )?;
         self.training.validate()?;
         if let Some(ev) = &self.evaluator {
             ev.validate()?;
@@ -1031,6 +1100,7 @@ pub const PRESET_FILES: &[(&str, &str)] = presets!(
     "noisy-sensor-2obj",
     "risky-2obj",
     "pushy-2obj",
+    "doubting-2obj",
 );
 
 /// The TOML text of preset `name`.
@@ -1152,6 +1222,28 @@ mod tests {
         assert!(
             err("[env]\nkind = \"bit-flip\"\n[env.noise]\nmove = 0.1")
                 .contains("the bit-flip task has none")
+        );
+        // A belief agent: marginals need position slots, a small row and prior, no relabelling.
+        let belief = |rest: &str| err(&format!("[env]\nbelief = true\n{rest}"));
+        assert!(belief("").contains("env.encoding = raw is invalid: expected \"one-hot\""));
+        let rel = "encoding = \"relational\"\n";
+        assert!(belief(&format!("{rel}objects = 2\nlocations = 17")).contains("at most 16"));
+        assert!(
+            belief(&format!("{rel}objects = 6\nlocations = 14"))
+                .contains("6 objects on 14 locations have 1235520")
+        );
+        assert!(
+            belief(&format!(
+                "{rel}objects = 2\nlocations = 6\n[agent.hindsight]"
+            ))
+            .contains("false with [agent.hindsight]")
+        );
+        assert!(err("[env]\nkind = \"bit-flip\"\nbelief = true").contains("no sensor to doubt"));
+        assert!(
+            TrainConfig::from_toml(&format!(
+                "[env]\nbelief = true\n{rel}objects = 5\nlocations = 12"
+            ))
+            .is_ok()
         );
         // Names are plain: a run folder never lands outside runs/.
         for name in ["..", "../../x", "/tmp/x", "a/b", "", ".hidden", "a\\\\b"] {

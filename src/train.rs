@@ -1018,7 +1018,11 @@ mod tests {
         plain.training.save_agent_value = 9.0;
         let mut n_step = plain.clone();
         n_step.agent.num_steps_to_look_ahead = 3;
-        for (config, n) in [(plain, 11), (her, 9), (bits, 13), (n_step, 7)] {
+        let mut belief = TrainConfig::preset("doubting-2obj").unwrap();
+        belief.training.max_episodes = 10;
+        belief.evaluator.as_mut().unwrap().evaluation_frequency = 3;
+        belief.evaluator.as_mut().unwrap().num_episodes = 5;
+        for (config, n) in [(plain, 11), (her, 9), (bits, 13), (n_step, 7), (belief, 4)] {
             let (straight, straight_state, straight_agent) = records_and_last_state(&config, None);
             let mut first = config.clone();
             first.training.max_episodes = n;
@@ -1040,6 +1044,26 @@ mod tests {
                 ..s
             };
             assert!(timeless(resumed_state) == timeless(straight_state));
+        }
+    }
+
+    /// With fully observed noise the belief is certain of every reading, and its encoding is
+    /// the state's bit for bit: a belief agent trains exactly as the plain agent does (records,
+    /// evaluations and weights), under push noise and without noise.
+    #[test]
+    fn a_belief_agent_under_fully_observed_noise_is_the_plain_agent() {
+        for push in [0.3, 0.0] {
+            let mut plain = TrainConfig::preset("pushy-2obj").unwrap();
+            plain.env.noise.push = push;
+            plain.training.max_episodes = 8;
+            plain.evaluator.as_mut().unwrap().evaluation_frequency = 3;
+            plain.evaluator.as_mut().unwrap().num_episodes = 20;
+            let mut belief = plain.clone();
+            belief.env.belief = true;
+            let (a, _, agent_a) = records_and_last_state(&plain, None);
+            let (b, _, agent_b) = records_and_last_state(&belief, None);
+            assert_eq!(a, b, "push {push}");
+            assert_eq!(agent_a, agent_b);
         }
     }
 

@@ -746,3 +746,45 @@ fn sim_runs_planning_policies_and_shows_the_true_state() {
         "{text}"
     );
 }
+
+/// A belief agent (`env.belief`, preset doubting-2obj) trained briefly under sensor noise:
+/// `eval --agent` acts through the agent's own filter on the plain environment's readings,
+/// and gives exactly the held-out figures training computed on the belief MDP (the same
+/// starts, the same draws, the same decisions); `sim --agent` runs it too.
+#[test]
+fn a_belief_agent_evaluates_as_it_was_trained() {
+    let dir = std::env::temp_dir().join(format!("pickplace-belief-agent-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = dir.join("run");
+    let o = pickplace(&[
+        "train",
+        "--preset",
+        "doubting-2obj",
+        "--episodes",
+        "40",
+        "--out",
+        run.to_str().unwrap(),
+        "--quiet",
+        "--holdout",
+        "200",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
+    let holdout = &summary["holdout"];
+    let agent = run.to_str().unwrap();
+    let v = json(&["eval", "--agent", agent, "--episodes", "200", "--json"]);
+    assert_eq!(v["noise"], "sensor=0.3");
+    for key in [
+        "success_rate",
+        "mean_steps",
+        "mean_return",
+        "invalid_action_rate",
+    ] {
+        assert_eq!(v[key], holdout[key], "{key}: {v} vs {holdout}");
+    }
+    assert!(v["q0_mean"].is_number(), "{v}");
+    let o = pickplace(&["sim", "--agent", agent, "--episodes", "2"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -41,7 +41,11 @@ class Agent:
 
     def q_values(self, obs: Any) -> np.ndarray:
         """Q(obs, ·) of the agent's critic: float32, shape ``(actions,)`` for one observation,
-        ``(rows, actions)`` for a batch; column ``a`` is Gymnasium index ``a``."""
+        ``(rows, actions)`` for a batch; column ``a`` is Gymnasium index ``a``.
+
+        A belief agent (``config["env"]["belief"]``) reads each row as a state known exactly
+        (a certain belief); its filter over an episode's readings runs in
+        :func:`pickplace_rl.evaluate` and the CLI's ``eval``/``sim``."""
         rows, single = self._rows(obs)
         q = self._core.q_values(rows)
         return q[0] if single else q

@@ -12,6 +12,7 @@
 //! probability. Without sensor noise the observation is the true state; without any noise every
 //! step has one outcome.
 
+pub mod belief;
 pub mod bit_flip;
 pub mod check;
 pub mod noise;

@@ -686,7 +686,7 @@ impl Encoding {
 /// The objects' indices sorted by (target, position): ties only between objects equal in both,
 /// whose order cannot show in an encoding.
 #[inline]
-fn canonical_order(n: usize, s: &State) -> [u8; MAX_OBJECTS] {
+pub(crate) fn canonical_order(n: usize, s: &State) -> [u8; MAX_OBJECTS] {
     let mut order = [0u8; MAX_OBJECTS];
     for (i, slot) in order[..n].iter_mut().enumerate() {
         *slot = i as u8;

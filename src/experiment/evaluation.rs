@@ -420,7 +420,7 @@ fn noise_free(
         starts,
     } = match (agent, &spec.who) {
         (Some(a), _) => {
-            let mut policy = a.policy();
+            let mut policy = a.reading_policy(env);
             evaluate_against_optimum(
                 env,
                 &mut policy,
@@ -491,7 +491,7 @@ fn noisy(
     let mut replans = None;
     let (evaluation, us_per_decision) = match (agent, &spec.who) {
         (Some(a), _) => {
-            let greedy = a.policy();
+            let greedy = a.reading_policy(env);
             let (e, us, _) =
                 timed_under_noise(env, greedy, starts, max_steps, table_ref, Some(a.critic()));
             (e, us)

@@ -367,7 +367,7 @@ fn evaluate_agents(
     agents
         .iter()
         .map(|a| {
-            let (results, timed) = sample(env, a.policy(), seeds, max_steps);
+            let (results, timed) = sample(env, a.reading_policy(env), seeds, max_steps);
             (EvalSummary::new(results), timed.us_per_decision())
         })
         .collect()

@@ -19,6 +19,7 @@ pub mod split;
 use serde::Serialize;
 
 use crate::config::{Criterion, EnvKind, TrainConfig};
+use crate::env::belief::{Belief, BeliefEnv};
 use crate::env::{Env, PickPlace, State, Task, noise};
 use crate::error::ConfigError;
 use crate::eval::{EvalSummary, run_episode_with};
@@ -83,6 +84,23 @@ pub struct Critic<'a> {
     /// k of its potential-based shaping (`agent.potential_shaping`; 0: none): its Q estimates
     /// the shaped return, Q(s, a) − Φ(s) with Φ(s) = −k × the objects off target.
     pub potential_shaping: f64,
+    /// It observes its belief (`env.belief`): Q0 is read on the belief after the first
+    /// reading.
+    pub belief: bool,
+}
+
+impl Critic<'_> {
+    /// max over the agent's actions of Q(·) at a start whose first reading is `first`: on the
+    /// reading itself, or for a belief agent on its belief after that reading.
+    pub fn q0(&self, env: &PickPlace, first: &State) -> f32 {
+        let mut greedy = Greedy::with_view(self.net, self.view);
+        if !self.belief {
+            return greedy.max_q(env, first);
+        }
+        let mut belief = Belief::new(env.task, env.noise().clone());
+        belief.reset(first);
+        greedy.max_q(&BeliefEnv::new(env.clone()), &belief.state(first))
+    }
 }
 
 /// One start of an evaluation against the optimum, as `eval --json --per-start` lists it.
@@ -330,7 +348,6 @@ pub fn evaluate_under_noise(
 ) -> NoisyEvaluation {
     let mut results = Vec::with_capacity(starts.len());
     let mut reports = Vec::with_capacity(starts.len());
-    let mut q_policy = critic.map(|c| Greedy::with_view(c.net, c.view));
     for start in starts {
         let (r, first) = run_noisy_start(env, policy, start, max_steps);
         let table = reference.and_then(|t| t.get(&start.state));
@@ -342,7 +359,7 @@ pub fn evaluate_under_noise(
             success: r.success,
             reward: r.reward,
             optimal: table.and_then(|t| t.value(&start.state)),
-            q0: q_policy.as_mut().map(|g| g.max_q(env, &first)),
+            q0: critic.map(|c| c.q0(env, &first)),
             v_star: table.and_then(|t| t.optimal_value(&start.state)),
         });
         results.push(r);

@@ -197,6 +197,7 @@ mod tests {
             },
             discount: 0.99,
             potential_shaping: 0.0,
+            belief: false,
         };
         let starts = super::super::all_starts(task, 100).unwrap();
         for noise in ["grasp=0.3", "none"] {

@@ -11,10 +11,11 @@ use serde::{Deserialize, Serialize};
 
 use super::atomic::{temporary_dir, write_atomic};
 use crate::config::{EnvConfig, EnvKind, TrainConfig};
-use crate::env::{PickPlace, Task};
+use crate::env::belief::BeliefPolicy;
+use crate::env::{PickPlace, State, Task};
 use crate::error::{CheckpointError, WriteError};
 use crate::learner::qnet::Mlp;
-use crate::policy::{AgentView, Greedy};
+use crate::policy::{AgentView, Greedy, Policy};
 
 /// What a checkpoint says about its agent, besides the weights: its format, the episode after
 /// which it was saved, its layer sizes, the run's resolved config (the one source of truth for
@@ -34,6 +35,29 @@ pub struct AgentMeta {
     /// SHA-256 (hex) of this metadata with an empty `sha256`, then every tensor's name and
     /// bytes in name order: any change to the weights or the metadata is found on load.
     pub sha256: String,
+}
+
+/// An agent's greedy policy on a plain PickPlace environment ([`Agent::reading_policy`]).
+pub enum ReadingPolicy<'a> {
+    /// It acts on each reading.
+    Plain(Greedy<'a>),
+    /// It acts on its belief (`env.belief`), which it keeps from the readings.
+    Belief(Box<BeliefPolicy<Greedy<'a>>>),
+}
+
+impl Policy<PickPlace> for ReadingPolicy<'_> {
+    fn reset(&mut self, env: &PickPlace, obs: &State) {
+        match self {
+            ReadingPolicy::Plain(p) => p.reset(env, obs),
+            ReadingPolicy::Belief(p) => p.reset(env, obs),
+        }
+    }
+    fn act(&mut self, env: &PickPlace, obs: &State, t: u32) -> usize {
+        match self {
+            ReadingPolicy::Plain(p) => p.act(env, obs, t),
+            ReadingPolicy::Belief(p) => p.act(env, obs, t),
+        }
+    }
 }
 
 /// The checkpoint format this build writes. Version 1 (`"pickplace-rl agent v1"`, with the
@@ -89,6 +113,17 @@ impl Agent {
         Greedy::with_view(&self.net, self.view())
     }
 
+    /// Its greedy policy on the readings of a plain PickPlace environment such as `env` (of its
+    /// task and noise): the greedy policy itself, or for a belief agent the greedy policy of
+    /// its belief, through a filter of its own.
+    pub fn reading_policy(&self, env: &PickPlace) -> ReadingPolicy<'_> {
+        if self.config.env.belief {
+            ReadingPolicy::Belief(Box::new(BeliefPolicy::new(env, self.policy())))
+        } else {
+            ReadingPolicy::Plain(self.policy())
+        }
+    }
+
     /// Whether it acts only among valid actions.
     pub fn mask_invalid_actions(&self) -> bool {
         self.config.agent.mask_invalid_actions
@@ -111,6 +146,7 @@ impl Agent {
             view: self.view(),
             discount: self.discount(),
             potential_shaping: self.config.agent.potential_shaping,
+            belief: self.config.env.belief,
         }
     }
 

@@ -113,7 +113,7 @@ pub fn run(args: SimArgs) -> Result<()> {
     };
     match &agent {
         Some(agent) => {
-            let mut policy = agent.policy();
+            let mut policy = agent.reading_policy(&env);
             let max_steps = args.max_steps.unwrap_or(agent.max_steps());
             simulate(&args, env, &mut policy, &policy_name, max_steps)
         }
