@@ -1153,15 +1153,45 @@ const PLOT_EVERY: u64 = 4;
 #[derive(Debug, Default)]
 pub struct RunPlots {
     warnings: Vec<String>,
-    /// The run's reference lines, computed at the first redraw only (it was every redraw:
-    /// 8–9 % of `fast-2obj`'s time in the performance issue's profile).
+    /// The run's reference lines, computed once (it was every redraw: 8–9 % of `fast-2obj`'s
+    /// time in the performance issue's profile).
     optimum: Option<(TrainConfig, OptimumReference)>,
+    /// The reference lines of the run's config being computed on a thread of their own
+    /// ([`RunPlots::for_run`]), taken at the first redraw.
+    pending: Option<(TrainConfig, std::thread::JoinHandle<OptimumReference>)>,
 }
 
 impl RunPlots {
-    /// The observer.
+    /// The observer; it computes the reference lines at the first redraw.
     pub fn new() -> RunPlots {
         RunPlots::default()
+    }
+
+    /// The observer of a run of `config`: its reference lines (V\* over the reset law's
+    /// starts, the planner's optimum — about half a second on (2,6)) are computed at once on a
+    /// second thread, beside training, so the first redraw finds them ready. They are a pure
+    /// function of the config: the figures are the same as [`RunPlots::new`]'s.
+    pub fn for_run(config: &TrainConfig) -> RunPlots {
+        let owned = config.clone();
+        let handle = std::thread::Builder::new()
+            .name("optimum-reference".into())
+            .spawn(move || reference::reference(&owned))
+            .ok();
+        RunPlots {
+            warnings: Vec::new(),
+            optimum: None,
+            pending: handle.map(|h| (config.clone(), h)),
+        }
+    }
+
+    /// The reference lines of the pending thread, kept as the cached ones (a thread that
+    /// panicked leaves them to be computed again where they are needed).
+    fn settle_pending(&mut self) {
+        if let Some((config, handle)) = self.pending.take()
+            && let Ok(o) = handle.join()
+        {
+            self.optimum = Some((config, o));
+        }
     }
 
     /// The warnings of plots that could not be drawn since the last call.
@@ -1170,6 +1200,7 @@ impl RunPlots {
     }
 
     fn draw(&mut self, root: &Path) {
+        self.settle_pending();
         let cache = &mut self.optimum;
         let mut optimum = |config: &TrainConfig| match cache {
             Some((c, o)) if c == config => o.clone(),
@@ -1184,6 +1215,16 @@ impl RunPlots {
             if !self.warnings.contains(&warning) {
                 self.warnings.push(warning);
             }
+        }
+    }
+}
+
+/// A run that ended before its first redraw still waits for its reference thread: nothing of
+/// a run outlives it.
+impl Drop for RunPlots {
+    fn drop(&mut self) {
+        if let Some((_, handle)) = self.pending.take() {
+            let _ = handle.join();
         }
     }
 }

@@ -148,7 +148,7 @@ fn observed(
 ) -> Result<()> {
     stop_on_signals(&options.stop)?;
     let mut progress = Progress::new(config, progress_mode(args, config));
-    let mut plots = RunPlots::new();
+    let mut plots = RunPlots::for_run(config);
     let monitor = if args.monitor {
         let monitor = Monitor::start(MonitorOptions {
             port: args.port,
