@@ -34,6 +34,7 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod experiment;
+pub mod export;
 pub mod kernels;
 pub mod learner;
 #[cfg(feature = "monitor")]
