@@ -6,6 +6,7 @@ mod common;
 mod env_cmd;
 mod eval_cmd;
 mod experiment_cmd;
+mod export_cmd;
 mod monitor_cmd;
 mod plan_cmd;
 mod progress;
@@ -62,6 +63,12 @@ enum Command {
         after_help = "Examples:\n  pickplace experiment lesson-claim --settings fast --seeds 5\n  pickplace experiment bit-flip --bits 5,10 --seeds 3\n  pickplace experiment seeds --preset fast-3obj --seeds 0-4\n  pickplace experiment scale --presets fast-1obj,fast-2obj,fast-3obj --seeds 5,5,2"
     )]
     Experiment(experiment_cmd::ExperimentCommand),
+    /// Write a trained agent's critic as ONNX (Q-values and the greedy action; for MATLAB and
+    /// any ONNX runtime).
+    #[command(
+        after_help = "Examples:\n  pickplace export runs/fast-2obj --onnx fast-2obj.onnx\n  pickplace export runs/fast-2obj --onnx critic.onnx --state-vector --q-only   (for MATLAB's importNetworkFromONNX)\n  pickplace export runs/fast-2obj --onnx policy.onnx --state-vector          (state vector in, the agent's action out)"
+    )]
+    Export(export_cmd::ExportArgs),
     /// Draw training-progress figures from run folders (PNG or SVG).
     #[command(
         after_help = "Examples:\n  pickplace plot runs/fast-2obj\n  pickplace plot runs/a runs/b runs/c --x steps --out compare.svg"
@@ -101,6 +108,7 @@ fn main() -> ExitCode {
         Command::Plan(args) => plan_cmd::run(args),
         Command::Sim(args) => sim::run(args),
         Command::Bench(args) => bench_cmd::run(args),
+        Command::Export(args) => export_cmd::run(args),
         Command::Plot(args) => report_cmd::plot(args),
         Command::Render(args) => report_cmd::render(args),
         Command::Experiment(cmd) => experiment_cmd::run(cmd),
