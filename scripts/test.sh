@@ -10,8 +10,8 @@
 # missing (or $VENV, with $PYTHON), installs maturin, numpy, gymnasium and pytest into it,
 # builds the `pickplace` binary and the Python extension (sharing target/, so the library and
 # its dependencies compile once), installs the package with its test and Ray extras
-# (safetensors; Ray Tune and Ray Client, whose wheels take about half a minute from a warm pip
-# cache), then runs both test suites.
+# (safetensors, onnx and onnxruntime for the ONNX export's tests; Ray Tune and Ray Client, whose
+# wheels take about half a minute from a warm pip cache), then runs both test suites.
 set -euo pipefail
 
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -34,7 +34,7 @@ PY=$VENV/bin/python
 step "cargo build --release"
 cargo build --release
 
-step "pip install ./python[test,ray] (maturin build of the extension; Ray Tune)"
+step "pip install ./python[test,ray] (maturin build of the extension; onnx, onnxruntime; Ray Tune)"
 # The extension's crate is not in the root's build (python/Cargo.toml has its own empty
 # [workspace]); CARGO_TARGET_DIR=target lets it reuse the library already compiled above.
 # The build backend (maturin, installed above) runs from the virtualenv's bin/. pip rebuilds

@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! env ──► replay ──► learner ──► train / eval ──► optimum ──► run ──► session ──► report / monitor ──► cli
-//!  └──► plan, stochastic (the exact optima) ──────────┘
+//!  └──► plan, stochastic (the exact optima) ──────────┘        └──► export (ONNX) ──────────────────────┘
 //! ```
 //!
 //! The environment, driven as the lesson's `resetFuncSolution` / `stepFuncSolution` /

@@ -63,6 +63,30 @@ class Agent:
         masks = self._core.action_masks(rows)
         return masks[0] if single else masks
 
+    def export_onnx(
+        self,
+        path: Union[str, Path],
+        *,
+        state_vector: bool = False,
+        mask: bool = False,
+        q_only: bool = False,
+    ) -> dict:
+        """Writes the agent's critic as an ONNX file (opset 13), as ``pickplace export --onnx``
+        does (the same bytes), in Rust: no ONNX package is needed to write it.
+
+        The graph reads the agent's encoded observation (``observation``, what
+        :meth:`q_values` feeds the critic) or, with ``state_vector=True``, the lesson's state
+        vector (``state``, float32), encoding it inside the graph. Its outputs are
+        ``q_values`` (float32 ``[batch, actions]``; column ``a`` is Gymnasium index ``a``,
+        the lesson's action ``a + 1``) and, unless ``q_only``, ``action`` (int64 ``[batch]``):
+        the **1-based lesson action** (Gymnasium index + 1) of the largest Q-value among the
+        allowed actions, the first on ties — the ``mask`` input's (float32, 1 allowed / 0
+        not) with ``mask=True``; in the state-vector graph of a masking agent, its own mask
+        from the state; else every action. Returns the file's ``path``, ``bytes``, ``opset``,
+        ``inputs`` and ``outputs`` (each a dict of ``name``, ``dtype``, ``shape``, ``doc``).
+        See the guide's page docs/export.md, with the MATLAB import."""
+        return self._core.export_onnx(Path(path), bool(state_vector), bool(mask), bool(q_only))
+
     @property
     def mask_invalid_actions(self) -> bool:
         """Whether the agent's config masks invalid actions (what :meth:`act` does by default)."""

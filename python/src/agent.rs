@@ -7,12 +7,16 @@
 use std::path::PathBuf;
 
 use numpy::{PyArray1, PyArray2, PyReadonlyArray2};
+use pyo3::exceptions::{PyFileNotFoundError, PyIsADirectoryError, PyOSError};
 use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
 
 use pickplace_rl::config::EnvKind;
 use pickplace_rl::env::bit_flip::Bits;
 use pickplace_rl::env::pick_place::decode_one_hot;
 use pickplace_rl::env::{BitFlip, Encoding, Env, PickPlace, State, Task};
+use pickplace_rl::export::onnx::Dim;
+use pickplace_rl::export::{ExportError, OnnxOptions, Port, write_onnx};
 use pickplace_rl::policy::greedy_index;
 use pickplace_rl::run::Agent;
 
@@ -276,6 +280,73 @@ impl AgentCore {
         )
         .expect("rows × actions values");
         Ok(PyArray2::from_owned_array(py, array))
+    }
+
+    /// Writes the agent's critic as ONNX to `path` (`pickplace export --onnx`, the same
+    /// bytes): the observation graph, or with `state_vector` the graph that encodes the lesson's
+    /// state vector; `mask` adds the `mask` input, `q_only` leaves out the `action` output.
+    /// Returns the file's size, opset, inputs and outputs. A folder that does not exist is
+    /// `FileNotFoundError`, a folder for `path` `IsADirectoryError`, a file that cannot be
+    /// written `OSError`, what cannot be exported `ValueError` naming it.
+    fn export_onnx<'py>(
+        &self,
+        py: Python<'py>,
+        path: PathBuf,
+        state_vector: bool,
+        mask: bool,
+        q_only: bool,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        if let Some(folder) = path.parent().filter(|p| !p.as_os_str().is_empty())
+            && !folder.is_dir()
+        {
+            return Err(PyFileNotFoundError::new_err(format!(
+                "{}: the folder {} does not exist; create it first",
+                path.display(),
+                folder.display()
+            )));
+        }
+        if path.is_dir() {
+            return Err(PyIsADirectoryError::new_err(format!(
+                "{}: a folder, expected a file to write",
+                path.display()
+            )));
+        }
+        let options = OnnxOptions {
+            state_vector,
+            mask,
+            q_only,
+        };
+        let model = write_onnx(&self.agent, &options, &path).map_err(|e| match e {
+            ExportError::Write(w) => PyOSError::new_err(format!("{w}: {}", w.source)),
+            other => value_error(other),
+        })?;
+        let ports = |ports: &[Port]| -> PyResult<Vec<Bound<'py, PyDict>>> {
+            ports
+                .iter()
+                .map(|p| {
+                    let d = PyDict::new(py);
+                    d.set_item("name", &p.name)?;
+                    d.set_item("dtype", p.elem)?;
+                    let shape = PyList::empty(py);
+                    for dim in &p.dims {
+                        match dim {
+                            Dim::Batch => shape.append("batch")?,
+                            Dim::Fixed(n) => shape.append(n)?,
+                        }
+                    }
+                    d.set_item("shape", shape)?;
+                    d.set_item("doc", &p.doc)?;
+                    Ok(d)
+                })
+                .collect()
+        };
+        let out = PyDict::new(py);
+        out.set_item("path", path)?;
+        out.set_item("bytes", model.bytes.len())?;
+        out.set_item("opset", model.opset)?;
+        out.set_item("inputs", ports(&model.inputs)?)?;
+        out.set_item("outputs", ports(&model.outputs)?)?;
+        Ok(out)
     }
 
     /// Whether the agent's config masks invalid actions (`agent.mask_invalid_actions`).

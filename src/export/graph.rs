@@ -1,9 +1,9 @@
 //! export › graph: a small builder of ONNX graphs — nodes with fresh names, constants as
 //! initializers — and the exact integer arithmetic the in-graph encoding is made of.
 //!
-//! The encoding's building blocks use only operators that MATLAB's `importNetworkFromONNX`
-//! turns into built-in layers (`Gemm` → `fullyConnectedLayer`, `Relu`, `Add`, `Sub`, `Mul`,
-//! `Concat`, `Div`): a linear map of the input by a constant matrix, and two piecewise-linear
+//! The encoding's building blocks use only operators MathWorks documents `importNetworkFromONNX`
+//! as turning into built-in layers (`Gemm` → `fullyConnectedLayer`, `Relu`, `Add`, `Sub`, `Mul`,
+//! `Concat`, `Div`; no MATLAB here has imported them): a linear map of the input by a constant matrix, and two piecewise-linear
 //! functions of an integer `d`, exact in f32 for the small integers positions are:
 //!
 //! - `[d = 0]` = relu(d + 1) − 2·relu(d) + relu(d − 1) (1 at 0, 0 at every other integer);

@@ -10,7 +10,7 @@
 //!   (`observation`, `[batch, inputs]`, with a time-aware agent's (T − t)/T last);
 //! - the **state-vector graph** (`state_vector`) reads the lesson's state vector (`state`,
 //!   `[batch, 2 + 2N]`) and encodes it inside the graph, exactly as the agent's encoding does
-//!   ([`encoding`]); a time-aware agent's graph also reads `steps_taken` (`[batch, 1]`, the
+//!   (`export::encoding`); a time-aware agent's graph also reads `steps_taken` (`[batch, 1]`, the
 //!   0-based step index t) and computes (T − t)/T. Bit-flip agents have no state vector: this
 //!   graph is refused for them, naming the task.
 //!
@@ -25,7 +25,8 @@
 //! The critic's layers are `Gemm` nodes over the checkpoint's own `layers.{l}.weight`
 //! (`[out, in]`, `transB = 1`) and `layers.{l}.bias`, their f32 values bit for bit, with `Relu`
 //! between them. The encoding uses only `Gemm`, `Relu`, `Add`, `Sub`, `Mul`, `Concat` and `Div`
-//! (MATLAB's `importNetworkFromONNX` makes built-in layers of each); the `action` output adds
+//! (MathWorks documents `importNetworkFromONNX` as making built-in layers of each; not imported
+//! here, where there is no MATLAB); the `action` output adds
 //! `Greater`, `Less`, `Cast`, `ReduceMax`, `Or`, `Where` and `ArgMax`, which is why the graph
 //! for MATLAB's `rlVectorQValueFunction` is the `q_only` one.
 
@@ -43,7 +44,7 @@ use graph::{Builder, Value};
 use onnx::{Dim, FLOAT, INT64, attr_int, value_info};
 
 /// The ONNX operator set the graphs use (every operator in them is defined in it; MATLAB's
-/// `importNetworkFromONNX` and onnxruntime both read it).
+/// `importNetworkFromONNX` reads it by MathWorks' documentation, onnxruntime in the tests).
 pub const OPSET: i64 = 13;
 /// The ONNX IR version written: 7, the one that goes with opset 13.
 pub const IR_VERSION: i64 = 7;

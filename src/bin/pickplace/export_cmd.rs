@@ -13,7 +13,7 @@ use pickplace_rl::run::Agent;
 
 #[derive(Args)]
 pub struct ExportArgs {
-    /// The agent: a run folder (its agent/), agent/, agent-final/, saved/episode-<k>/ or an
+    /// The agent: a run folder (its agent/), agent/, agent-final/, saved/episode-K/ or an
     /// agent.safetensors file.
     run: PathBuf,
     /// The ONNX file to write, in an existing folder (replaced atomically if it exists).
