@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! env ──► replay ──► learner ──► train / eval ──► optimum ──► run ──► session ──► report / monitor ──► cli
-//!  └──► plan, stochastic (the exact optima) ──────────┘
+//!  └──► plan, stochastic (the exact optima) ──────────┘        └──► export (ONNX) ──────────────────────┘
 //! ```
 //!
 //! The environment, driven as the lesson's `resetFuncSolution` / `stepFuncSolution` /
@@ -34,6 +34,7 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod experiment;
+pub mod export;
 pub mod kernels;
 pub mod learner;
 #[cfg(feature = "monitor")]
