@@ -171,3 +171,29 @@ fn bad_input_is_refused_naming_it() {
     }
     let _ = fs::remove_dir_all(&dir);
 }
+
+/// A belief agent (`env.belief`) under sensor noise acts on its belief, which one state vector
+/// does not carry: its state-vector graph is refused, naming it; its observation graph (the
+/// belief's expected encoding as input) is exported.
+#[test]
+fn a_belief_agents_state_vector_graph_is_refused() {
+    let dir = scratch("export", "belief");
+    train(&dir, &["--preset", "doubting-2obj", "--episodes", "3"]);
+    let o = pickplace(&[
+        "export",
+        dir.join("run").to_str().unwrap(),
+        "--onnx",
+        dir.join("x.onnx").to_str().unwrap(),
+        "--state-vector",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("the state-vector graph of a belief agent under sensor noise"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!dir.join("x.onnx").exists());
+    let out = pickplace_ok_in(&dir, &["export", "run", "--onnx", "x.onnx"]);
+    assert!(out.contains("observation float32 [batch, 43]"), "{out}");
+    let _ = fs::remove_dir_all(&dir);
+}

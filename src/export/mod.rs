@@ -138,6 +138,15 @@ fn check(agent: &Agent, options: &OnnxOptions) -> Result<(), ExportError> {
                 .into(),
         });
     }
+    if options.state_vector && agent.config.env.belief && agent.config.env.noise.has_sensor() {
+        return Err(ExportError::Unsupported {
+            what: "the state-vector graph of a belief agent under sensor noise (env.belief)".into(),
+            reason: "its input is its belief over the episode's readings, which one state vector \
+                     does not carry: export the observation graph (without the state vector) \
+                     and feed it the belief's expected encoding (docs/optimum-and-noise.md)"
+                .into(),
+        });
+    }
     if options.state_vector {
         match agent.config.env.kind {
             EnvKind::PickPlace => match agent.config.env.encoding {
@@ -220,6 +229,11 @@ pub fn onnx_model(agent: &Agent, options: &OnnxOptions) -> Result<OnnxModel, Exp
         let obs = Value::new("observation", net.inputs());
         let what = match agent.config.env.kind {
             EnvKind::BitFlip => "the bits then the goal, as 0/1".to_string(),
+            EnvKind::PickPlace if agent.config.env.belief => format!(
+                "the expected {} encoding of the agent's belief (env.belief; a state known \
+                 exactly encodes as itself)",
+                encoding_name(agent.config.env.encoding)
+            ),
             EnvKind::PickPlace => format!(
                 "the agent's {} encoding of the state",
                 encoding_name(agent.config.env.encoding)
