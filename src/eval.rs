@@ -3,6 +3,7 @@
 //! definition of the evaluation figures that training, `pickplace eval`, the experiments and
 //! every later reader share. The comparison with the optimum sits above, in `optimum`.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
@@ -270,6 +271,63 @@ pub fn evaluate<E: Env, P: Policy<E>>(
     EvalSummary::new(results)
 }
 
+/// How many threads [`evaluate_split`] spreads a greedy evaluation over when its caller asks
+/// for the process's setting: 1 (the default, as experiments, sweeps, Python and the tests run)
+/// until [`set_threads`] changes it — the CLI's `train` sets it from `PICKPLACE_THREADS`, else
+/// the cores available. Results never depend on it.
+static THREADS: AtomicUsize = AtomicUsize::new(1);
+
+/// Sets the process's evaluation threads (at least 1).
+pub fn set_threads(threads: usize) {
+    THREADS.store(threads.max(1), Ordering::Relaxed);
+}
+
+/// The process's evaluation threads ([`set_threads`]).
+pub fn threads() -> usize {
+    THREADS.load(Ordering::Relaxed)
+}
+
+/// [`evaluate`] of a policy without memory across episodes (each episode's actions depend on
+/// its own start and seed only, as a greedy agent's do), with the seeds split into `threads`
+/// consecutive parts, each run on a thread of its own with a copy of `env` and a policy from
+/// `policy`, while the caller waits. Every episode reseeds its copy, so each one is the episode
+/// [`evaluate`] runs, and the results are kept in seed order: the summary is the same, bit for
+/// bit, for any thread count (a test checks 1 to 3).
+pub fn evaluate_split<E, P>(
+    env: &E,
+    policy: impl Fn() -> P + Sync,
+    seeds: &[u64],
+    max_steps: u32,
+    threads: usize,
+) -> EvalSummary
+where
+    E: Env + Clone + Send + Sync,
+    P: Policy<E>,
+{
+    let threads = threads.clamp(1, seeds.len().max(1));
+    let run = |part: &[u64]| {
+        let (mut env, mut policy) = (env.clone(), policy());
+        part.iter()
+            .map(|&seed| run_episode(&mut env, &mut policy, seed, max_steps, |_| {}))
+            .collect::<Vec<_>>()
+    };
+    if threads == 1 {
+        return EvalSummary::new(run(seeds));
+    }
+    let part = seeds.len().div_ceil(threads);
+    let results = std::thread::scope(|scope| {
+        let handles: Vec<_> = seeds
+            .chunks(part)
+            .map(|p| scope.spawn(move || run(p)))
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    });
+    EvalSummary::new(results)
+}
+
 /// A policy whose decisions are timed: [`Policy::act`] calls, not resets (where the optimal
 /// policy does its precomputation).
 pub struct Timed<P> {
@@ -332,6 +390,53 @@ mod tests {
     use crate::env::policy::Random;
     use crate::env::{Action, Encoding, PickPlace, RewardKind, State, Task};
     use crate::seed;
+
+    /// A greedy evaluation split over 1, 2 or 3 threads is the sequential one, bit for bit
+    /// (episode by episode and in the summary): under push and sensor noise, on the plain
+    /// environment and on the belief MDP, with seeds that do not split evenly.
+    #[test]
+    fn a_split_evaluation_is_the_sequential_one() {
+        use crate::env::Noise;
+        use crate::env::belief::BeliefEnv;
+        use crate::learner::qnet::Mlp;
+        use crate::policy::{AgentView, Greedy};
+        let task = Task::new(2, 6).unwrap();
+        let noise = Noise {
+            push: 0.3,
+            sensor: 0.2,
+            ..Noise::default()
+        };
+        let env =
+            PickPlace::with_noise(task, RewardKind::Shaped, Encoding::Relational, noise).unwrap();
+        let net = Mlp::new(
+            &[Encoding::Relational.len(task), 16, task.num_actions()],
+            &mut seed::stream(3, seed::Stream::Init),
+        );
+        let view = AgentView {
+            mask_invalid: true,
+            ..AgentView::default()
+        };
+        let seeds: Vec<u64> = (100..161).collect();
+        let bits = |s: &EvalSummary| format!("{:?}", s.results);
+        let mut plain = env.clone();
+        let want = evaluate(&mut plain, &mut Greedy::with_view(&net, view), &seeds, 30);
+        let mut belief = BeliefEnv::new(env.clone());
+        let want_belief = evaluate(&mut belief, &mut Greedy::with_view(&net, view), &seeds, 30);
+        assert_ne!(bits(&want), bits(&want_belief));
+        for threads in 1..=3 {
+            let got = evaluate_split(&env, || Greedy::with_view(&net, view), &seeds, 30, threads);
+            assert_eq!(bits(&got), bits(&want), "{threads} threads");
+            assert_eq!(got.mean_return.to_bits(), want.mean_return.to_bits());
+            let got = evaluate_split(
+                &BeliefEnv::new(env.clone()),
+                || Greedy::with_view(&net, view),
+                &seeds,
+                30,
+                threads,
+            );
+            assert_eq!(bits(&got), bits(&want_belief), "{threads} threads, belief");
+        }
+    }
 
     /// By hand: returns 0, −9, −1, −2 sorted are −9, −2, −1, 0 (median −1.5, the mean of the
     /// middle two); an odd count takes the middle one; nothing gives NaN.

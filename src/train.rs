@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{Criterion, TrainConfig};
 use crate::env::{Env, GoalEnv, TimeLimit};
 use crate::error::{CheckpointError, ConfigError};
-use crate::eval::{EvalSummary, evaluate};
+use crate::eval::{EvalSummary, evaluate_split};
 use crate::learner::dqn::Dqn;
 use crate::learner::qnet::Mlp;
 use crate::policy::{Greedy, greedy_index, random_index};
@@ -508,7 +508,7 @@ pub fn resume<Err: From<ConfigError> + From<CheckpointError>>(
 }
 
 /// The training loop, for any goal environment, from state `s` (fresh or restored) to the end.
-pub fn train_env<E: GoalEnv + Clone, Err>(
+pub fn train_env<E: GoalEnv + Clone + Send + Sync, Err>(
     config: &TrainConfig,
     mut s: TrainState<E>,
     stop_flag: &StopFlag,
@@ -718,7 +718,7 @@ fn learn<E: GoalEnv + Clone>(
 
 /// The greedy evaluation after `episode`, when the evaluator is due (every
 /// `evaluation_frequency` episodes): its record, kept as the state's last evaluation.
-fn evaluate_if_due<E: GoalEnv + Clone>(
+fn evaluate_if_due<E: GoalEnv + Clone + Send + Sync>(
     config: &TrainConfig,
     s: &mut TrainState<E>,
     eval_env: &mut E,
@@ -728,12 +728,13 @@ fn evaluate_if_due<E: GoalEnv + Clone>(
         .evaluator
         .as_ref()
         .filter(|ev| episode.is_multiple_of(ev.evaluation_frequency))?;
-    let mut greedy = Greedy::with_view(&s.dqn.online, config.agent_view());
-    let summary = evaluate(
-        eval_env,
-        &mut greedy,
+    let (net, view) = (&s.dqn.online, config.agent_view());
+    let summary = evaluate_split(
+        &*eval_env,
+        || Greedy::with_view(net, view),
         &ev.seeds(),
         config.training.max_steps_per_episode,
+        crate::eval::threads(),
     );
     let statistic = summary.statistic(ev.evaluation_statistic_type);
     let rec = evaluation_record(episode, s.total_steps, &summary, statistic);
@@ -761,7 +762,7 @@ fn stop_reason(
     }
 }
 
-impl<E: GoalEnv + Clone> TrainState<E> {
+impl<E: GoalEnv + Clone + Send + Sync> TrainState<E> {
     /// Keeps the online critic as the last finite one after `episode`, or says where it stopped
     /// being finite.
     fn keep_finite(&mut self, episode: u64) -> Result<(), StopReason> {
@@ -1045,6 +1046,36 @@ mod tests {
             };
             assert!(timeless(resumed_state) == timeless(straight_state));
         }
+    }
+
+    /// The evaluation threads change nothing a run records: the records, the evaluations,
+    /// the training state and the agent of a run with 1, 2 and 3 threads are the same, bit for
+    /// bit (fast-2obj's evaluator, 200 starts every 5 episodes).
+    #[test]
+    fn evaluation_threads_change_nothing_a_run_records() {
+        let mut config = TrainConfig::preset("fast-2obj").unwrap();
+        config.training.max_episodes = 30;
+        let ev = config.evaluator.as_mut().unwrap();
+        (ev.evaluation_frequency, ev.num_episodes) = (5, 200);
+        let runs: Vec<_> = [1, 2, 3]
+            .into_iter()
+            .map(|threads| {
+                crate::eval::set_threads(threads);
+                records_and_last_state(&config, None)
+            })
+            .collect();
+        crate::eval::set_threads(1);
+        let timeless = |s: &TrainSnapshot<'static>| TrainSnapshot {
+            update_time: Duration::ZERO,
+            wall: Duration::ZERO,
+            ..s.clone()
+        };
+        for (lines, state, agent) in &runs[1..] {
+            assert_eq!(lines, &runs[0].0);
+            assert!(timeless(state) == timeless(&runs[0].1));
+            assert_eq!(agent, &runs[0].2);
+        }
+        assert!(runs[0].0.iter().any(|l| l.starts_with("EvaluationRecord")));
     }
 
     /// With fully observed noise the belief is certain of every reading, and its encoding is

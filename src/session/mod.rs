@@ -20,7 +20,7 @@ use anyhow::{Context as _, Result, bail};
 
 use crate::config::{EnvKind, TrainConfig};
 use crate::env::Env as _;
-use crate::eval::{EvalSummary, HOLDOUT_SEED_BASE, evaluate, holdout_seeds};
+use crate::eval::{EvalSummary, HOLDOUT_SEED_BASE, evaluate_split, holdout_seeds};
 use crate::optimum::split::{GapSplit, gap_split};
 use crate::optimum::{optimality_gap, seeded_starts, stop_bound, unreachable_warning};
 use crate::plan::{Objective, Planner};
@@ -545,16 +545,16 @@ fn holdout_split(config: &TrainConfig, agent: &Agent, count: usize) -> Result<Op
 fn evaluate_holdout(config: &TrainConfig, agent: &Agent, count: usize) -> EvalSummary {
     let seeds = holdout_seeds(None, count);
     let max_steps = config.training.max_steps_per_episode;
-    let mut policy = agent.policy();
     let env = config
         .env
         .build()
         .expect("a validated config builds its environment");
-    crate::with_env!(env, |mut env| evaluate(
-        &mut env,
-        &mut policy,
+    crate::with_env!(env, |env| evaluate_split(
+        &env,
+        || agent.policy(),
         &seeds,
-        max_steps
+        max_steps,
+        crate::eval::threads()
     ))
 }
 

@@ -113,6 +113,7 @@ fn progress_mode(args: &TrainArgs, config: &TrainConfig) -> ProgressMode {
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
+    pickplace_rl::eval::set_threads(eval_threads(std::env::var("PICKPLACE_THREADS").ok())?);
     if let Some(root) = &args.resume {
         return resume(root, &args);
     }
@@ -134,6 +135,23 @@ pub fn run(args: TrainArgs) -> Result<()> {
     observed(&args, &config, &options, |observers| {
         session::run(&config, &options, observers)
     })
+}
+
+/// The threads a training run's greedy evaluations (the evaluator's and the held-out
+/// starts') are spread over: `PICKPLACE_THREADS` when set (1 to 256), else the cores this
+/// process may use. The results are the same for any count; experiments, Python and the tests
+/// use 1.
+fn eval_threads(var: Option<String>) -> Result<usize> {
+    match var {
+        Some(text) => match text.trim().parse::<usize>() {
+            Ok(n) if (1..=256).contains(&n) => Ok(n),
+            _ => anyhow::bail!(
+                "PICKPLACE_THREADS = {text:?} is invalid: expected a whole number of threads \
+                 from 1 to 256"
+            ),
+        },
+        None => Ok(std::thread::available_parallelism().map_or(1, |n| n.get())),
+    }
 }
 
 /// Runs `go` (a run or a resume) with the progress display, the training-progress plots and,
