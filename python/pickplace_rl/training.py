@@ -167,6 +167,7 @@ def train(
     force: bool = False,
     holdout: int = 1000,
     callback: Optional[Callback] = None,
+    threads: int = 1,
 ) -> RunSummary:
     """Trains the Rust DQN / HER agent of ``preset`` or of the nested dict ``config`` (see
     :func:`resolve_config`; ``overrides`` sets dotted keys, ``seed`` and ``episodes`` the run
@@ -181,6 +182,10 @@ def train(
     ``interrupted``). If it raises, or Ctrl-C raises ``KeyboardInterrupt``, training stops the
     same way, the run folder is completed, and the exception is raised again.
 
+    ``threads`` (1 to 256, default 1) spreads the greedy evaluations (the evaluator's starts and
+    the held-out ones) over that many threads, as ``pickplace train`` does with
+    ``PICKPLACE_THREADS``: the results are the same, bit for bit, for any count.
+
     Returns ``summary.json`` as a dict (:class:`RunSummary`, with the folder as ``run_dir``).
     A bad preset, field or value raises ``ValueError`` naming it; a run that diverged returns
     normally, its ``summary["stop"]["kind"]`` is ``"diverged"``.
@@ -188,6 +193,7 @@ def train(
     seed = _optional_int("seed", seed)
     episodes = _optional_int("episodes", episodes)
     holdout = int_arg("holdout", holdout)
+    threads = int_arg("threads", threads)
     config = _config_dict(config)
     pairs = override_pairs(overrides)
     if callback is not None and not callable(callback):
@@ -197,7 +203,9 @@ def train(
     # `pickplace train --out` checks it: a new or empty folder as it is, a run only with force,
     # anything else refused.
     root = _fresh_sibling(Path("runs") / name) if out is None else Path(out)
-    summary = _train(str(root), preset, config, pairs, seed, episodes, holdout, callback, bool(force))
+    summary = _train(
+        str(root), preset, config, pairs, seed, episodes, holdout, callback, bool(force), threads
+    )
     return RunSummary(summary, root)
 
 

@@ -173,7 +173,7 @@ impl Observer for PythonWatch {
 /// `KeyboardInterrupt`) stops the run at the next episode boundary and is raised again once the
 /// run folder is complete.
 #[pyfunction]
-#[pyo3(signature = (out, preset=None, config=None, overrides=Vec::new(), seed=None, episodes=None, holdout=1000, callback=None, force=false))]
+#[pyo3(signature = (out, preset=None, config=None, overrides=Vec::new(), seed=None, episodes=None, holdout=1000, callback=None, force=false, threads=1))]
 #[allow(clippy::too_many_arguments)]
 pub fn train<'py>(
     py: Python<'py>,
@@ -186,8 +186,14 @@ pub fn train<'py>(
     holdout: i64,
     callback: Option<Py<PyAny>>,
     force: bool,
+    threads: i64,
 ) -> PyResult<Bound<'py, PyAny>> {
     let config = resolve(preset, config, &overrides, seed, episodes)?;
+    if !(1..=256).contains(&threads) {
+        return Err(value_error(format!(
+            "threads = {threads} is invalid: expected 1..=256 threads for the greedy evaluations"
+        )));
+    }
     if !(0..=MAX_HOLDOUT).contains(&holdout) {
         return Err(value_error(format!(
             "holdout = {holdout} is invalid: expected 0..={MAX_HOLDOUT} held-out episodes"
@@ -217,7 +223,11 @@ pub fn train<'py>(
     };
     // The run folder gets its training-progress plots, as `pickplace train`'s does.
     let mut plots = RunPlots::new();
+    // The evaluation threads are the process's setting: set for this run, then put back.
+    let before = pickplace_rl::eval::threads();
+    pickplace_rl::eval::set_threads(threads as usize);
     let report = py.detach(|| session::run(&config, &options, &mut [&mut watch, &mut plots]));
+    pickplace_rl::eval::set_threads(before);
     for warning in plots.take_warnings() {
         eprintln!("warning: {warning}");
     }

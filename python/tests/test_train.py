@@ -103,6 +103,19 @@ def test_a_config_dict_trains_as_its_preset(tmp_path):
     assert c["name"] == "lr" and c["episodes"] <= 30
 
 
+def test_evaluation_threads_change_nothing(tmp_path):
+    """Greedy evaluations over 1 and 2 threads: the same records, evaluations and agent."""
+    runs = [
+        train("fast-2obj", episodes=40, out=tmp_path / f"t{t}", holdout=200, threads=t) for t in (1, 2)
+    ]
+    for name in ("episodes.csv", "evaluations.csv"):
+        assert rows(tmp_path / "t1" / name, WALL) == rows(tmp_path / "t2" / name, WALL)
+    assert (tmp_path / "t1" / "agent" / "agent.safetensors").read_bytes() == (
+        tmp_path / "t2" / "agent" / "agent.safetensors"
+    ).read_bytes()
+    assert runs[0]["holdout"] == runs[1]["holdout"]
+
+
 def test_a_callback_returning_false_stops_at_the_episode_boundary(tmp_path):
     seen = []
 
@@ -252,6 +265,7 @@ def test_an_existing_run_is_refused_unless_forced(tmp_path):
         (dict(preset="fast-1obj", episodes=0), ValueError, "episodes = 0 is invalid"),
         (dict(preset="fast-1obj", holdout=-1), ValueError, "holdout = -1 is invalid"),
         (dict(preset="fast-1obj", callback=3), TypeError, "callback must be callable"),
+        (dict(preset="fast-1obj", threads=0), ValueError, "threads = 0 is invalid"),
         (dict(preset="fast-1obj", seed=1.5), TypeError, "seed must be an integer"),
     ],
 )
