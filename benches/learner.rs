@@ -15,14 +15,19 @@ fn main() {
 
 /// One `Dqn::update` (double DQN, L2 1e-4, soft target update every step) on a pre-sampled
 /// batch of 32, after 2,000 warm-up updates so Adam's moments are in their steady state: the
-/// shared fixture `learner::bench::UpdateFixture`, as `pickplace bench` times it.
+/// shared fixture `learner::bench::UpdateFixture`, as `pickplace bench` times it. Its
+/// throughput counts FLOPs as items (`UpdateFixture::flops`: the matrix products' multiplies
+/// and adds): "Gitem/s" is GFLOP/s.
 #[divan::bench(args = [64, 256], sample_count = 300)]
 fn dqn_update_batch32(bencher: Bencher, width: usize) {
     let mut config = TrainConfig::default();
     config.agent.hidden = vec![width, width];
     config.agent.optimizer.learn_rate = 5e-4;
     let mut fixture = UpdateFixture::new(config.dqn_settings(OBS, ACTIONS));
-    bencher.bench_local(|| black_box(fixture.update()));
+    let flops = fixture.flops();
+    bencher
+        .counter(divan::counter::ItemsCount::new(flops))
+        .bench_local(|| black_box(fixture.update()));
 }
 
 /// Sampling a batch of 32 from a full buffer of 10,000.

@@ -80,6 +80,19 @@ impl UpdateFixture {
         fixture
     }
 
+    /// Floating-point operations of one update (a multiply and an add counted apart), by the
+    /// matrix products alone: the online forward pass over s and s' together (2B rows, for
+    /// double DQN), the target's over s' (B rows), and the backward pass over B rows — the
+    /// weight gradients of every layer and the input gradients of every layer but the first.
+    /// For 6-256-256-8 at B = 32: 2 · (69,120 · 32 · 4 + 67,584 · 32) = 22,020,096.
+    pub fn flops(&self) -> u64 {
+        let net = &self.dqn.online;
+        let macs = net.macs() as u64;
+        let first = (net.sizes()[0] * net.sizes()[1]) as u64;
+        let b = BATCH as u64;
+        2 * (macs * (2 * b + b + b) + (macs - first) * b)
+    }
+
     /// One update on the next batch.
     pub fn update(&mut self) -> UpdateStats {
         let batch = &self.batches[self.next];
@@ -92,6 +105,16 @@ impl UpdateFixture {
 mod tests {
     use super::*;
     use crate::learner::dqn::{Loss, ThresholdMethod};
+
+    /// FLOPs by hand for 6-256-256-8 at batch 32: 69,120 MACs a row (6·256 + 256·256 +
+    /// 256·8), 67,584 without the first layer; 2 · (69,120 · 128 + 67,584 · 32) = 22,020,096.
+    #[test]
+    fn the_update_flops_by_hand() {
+        let mut config = crate::config::TrainConfig::default();
+        config.agent.hidden = vec![256, 256];
+        let fixture = UpdateFixture::new(config.dqn_settings(OBS, ACTIONS));
+        assert_eq!(fixture.flops(), 22_020_096);
+    }
 
     /// The fixture is what the benchmarks say they time: a full buffer, batches of 32 that
     /// differ, 2,000 updates done, and the same learner from the same seeds every time.
