@@ -226,6 +226,21 @@ mod tests {
         assert_eq!(Estimate::plain(f64::NAN).show(1.0, 2), "—");
     }
 
+    /// By hand: an interval with one end unknown (NaN) is no interval, so only the mean is
+    /// shown, with either end missing.
+    #[test]
+    fn an_interval_missing_one_end_shows_the_mean_alone() {
+        for (lo, hi) in [(f64::NAN, 0.6), (0.4, f64::NAN)] {
+            let half = Estimate {
+                mean: 0.5,
+                lo,
+                hi,
+                exact: false,
+            };
+            assert_eq!(half.show(100.0, 1), "50.0");
+        }
+    }
+
     /// Values checked against `scipy.stats.trim_mean(x, 0.25)` by hand: for 1..=10 it cuts
     /// two from each end and averages 3..=8 (5.5); for 1..=7 it cuts one from each end,
     /// averaging 2..=6 (4); below four values it cuts nothing.
@@ -251,6 +266,15 @@ mod tests {
         assert!((quantile_sorted(&xs, 0.975) - 3.925).abs() < 1e-12);
         assert_eq!(quantile_sorted(&xs, 0.0), 1.0);
         assert_eq!(quantile_sorted(&xs, 1.0), 4.0);
+    }
+
+    /// By hand: a position on an order statistic is that value, whatever its neighbour. The
+    /// median of [0, 1, ∞] sits at position 0.5 · 2 = 1, the value 1; q = 0 of [1, ∞] at 0,
+    /// the value 1. Interpolating there anyway would give 1 + 0 · ∞ = NaN.
+    #[test]
+    fn a_quantile_on_an_order_statistic_ignores_an_infinite_neighbour() {
+        assert_eq!(quantile_sorted(&[0.0, 1.0, f64::INFINITY], 0.5), 1.0);
+        assert_eq!(quantile_sorted(&[1.0, f64::INFINITY], 0.0), 1.0);
     }
 
     #[test]
@@ -291,6 +315,21 @@ mod tests {
             Interval {
                 low: 0.0,
                 high: 1.0
+            }
+        );
+    }
+
+    /// Two values are enough for an interval: the estimate of {0, 1} is their mean ½ with the
+    /// two-point bootstrap's ends derived above, 0 and 1 (not the one-value estimate).
+    #[test]
+    fn two_values_give_an_estimate_with_an_interval() {
+        assert_eq!(
+            Estimate::bootstrap(&[0.0, 1.0], 4000),
+            Estimate {
+                mean: 0.5,
+                lo: 0.0,
+                hi: 1.0,
+                exact: false,
             }
         );
     }
