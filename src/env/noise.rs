@@ -737,6 +737,14 @@ pub(crate) mod tests {
         assert!(noise("sensor=0.1").has_sensor() && !noise("sensor=0.1").has_dynamics());
     }
 
+    /// By hand: sensor noise is what makes a task partly observed, whatever the dynamics.
+    #[test]
+    fn sensor_noise_alone_is_not_fully_observed() {
+        assert!(!noise("sensor=0.1").fully_observed());
+        assert!(!noise("grasp=0.2,sensor=1").fully_observed());
+        assert!(noise("grasp=0.2").fully_observed());
+    }
+
     // ---- Hand-derived outcomes, one group per noise kind. ----
 
     #[test]
@@ -955,6 +963,24 @@ pub(crate) mod tests {
                 (&[2, 0, 3, 3], 0.125),
             ],
         );
+    }
+
+    /// By hand: a valid pick under grasp 0.5 has two outcomes of ½ each, success first, so the
+    /// cumulative sums are ½ and 1. `u` selects the first outcome whose sum *exceeds* it: u =
+    /// 0.5 (exactly ½, a double) is the failure, just below ½ the success.
+    #[test]
+    fn the_sampler_takes_the_first_sum_strictly_above_u() {
+        let t = Task::new(1, 3).unwrap();
+        let s = st(t, &[2, 0, 2, 3]);
+        let (picked, failed) = (st(t, &[2, 1, 0, 3]), s);
+        let mut scratch = Vec::new();
+        let draw = |u: f64, scratch: &mut Vec<_>| {
+            sample(t, &noise("grasp=0.5"), &s, Action::Pick, u, scratch)
+        };
+        assert_eq!(draw(0.0, &mut scratch), picked);
+        assert_eq!(draw(0.5 - f64::EPSILON, &mut scratch), picked);
+        assert_eq!(draw(0.5, &mut scratch), failed);
+        assert_eq!(draw(0.75, &mut scratch), failed);
     }
 
     fn arbitrary_noise() -> impl Strategy<Value = Noise> {
