@@ -239,6 +239,85 @@ mod tests {
         }
     }
 
+    /// By hand: from the better (100 %, 8 steps) to the worse (75 %, 10.5 steps) is 25
+    /// percentage points and 2.5 steps (binary fractions, so exact).
+    #[test]
+    fn a_gap_is_points_lost_and_steps_added() {
+        let better = ExactPoint {
+            success_rate: 1.0,
+            mean_steps: 8.0,
+        };
+        let worse = ExactPoint {
+            success_rate: 0.75,
+            mean_steps: 10.5,
+        };
+        assert_eq!(
+            Gap::between(better, worse),
+            Gap {
+                success_points: 25.0,
+                steps: 2.5
+            }
+        );
+    }
+
+    /// By hand from the view's two flags: no mask is every action, a mask the valid ones, a
+    /// mask keeping the wait those and the no-op.
+    #[test]
+    fn the_action_set_is_read_off_the_view() {
+        let view = |mask_invalid, keep_wait| AgentView {
+            mask_invalid,
+            keep_wait,
+            ..AgentView::default()
+        };
+        assert_eq!(action_set(view(false, false)), ActionSet::All);
+        assert_eq!(action_set(view(false, true)), ActionSet::All);
+        assert_eq!(action_set(view(true, false)), ActionSet::Valid);
+        assert_eq!(action_set(view(true, true)), ActionSet::ValidAndWait);
+    }
+
+    /// The words for the other branches than the gap test's: sparse reward, potential
+    /// shaping named when k > 0, a time-aware objective.
+    #[test]
+    fn an_objective_is_described_with_its_shaping_and_horizon() {
+        let o = Objective {
+            reward: RewardKind::Sparse,
+            discount: 0.9,
+            actions: ActionSet::Valid,
+            time_aware: true,
+        };
+        assert_eq!(
+            describe(&o, 0.5),
+            "sparse reward + potential shaping 0.5 (the same optimum), γ 0.9, \
+             finite-horizon, time-indexed"
+        );
+    }
+
+    /// Weighted means divide by the total weight: two seeded starts (weight 1 each) with
+    /// success 1 and 0 and 4 and 10 expected steps average to 0.5 and 7, by hand.
+    #[test]
+    fn a_point_is_the_weighted_mean_over_the_starts() {
+        let start = |id| Start {
+            id,
+            state: State::default(),
+            weight: 1.0,
+        };
+        let figures = |p, steps| PolicyFigures {
+            success_probability: p,
+            expected_steps: steps,
+            ..PolicyFigures::default()
+        };
+        assert_eq!(
+            point(
+                &[start(1), start(2)],
+                &[figures(1.0, 4.0), figures(0.0, 10.0)]
+            ),
+            ExactPoint {
+                success_rate: 0.5,
+                mean_steps: 7.0
+            }
+        );
+    }
+
     fn env_obs(env: &PickPlace) -> usize {
         use crate::env::Env;
         env.obs_len()
