@@ -436,6 +436,176 @@ mod tests {
     use crate::env::noise::tests::st;
     use crate::stochastic::testing::{close, solver};
 
+    /// By hand on (1,3) with the arm empty on 1 and the object on 2: pick (nothing under the
+    /// arm), place (nothing held) and the move to 1 (the arm's own location) change nothing,
+    /// so the valid actions are the moves to 2 and 3; the wait adds the move to 1.
+    #[test]
+    fn action_sets_allow_what_they_say() {
+        let s = st(crate::env::Task::new(1, 3).unwrap(), &[1, 0, 2, 3]);
+        let actions = [
+            Action::Pick,
+            Action::Place,
+            Action::MoveTo(1),
+            Action::MoveTo(2),
+            Action::MoveTo(3),
+        ];
+        let allowed = |set: ActionSet| actions.map(|a| set.allows(&s, a));
+        assert_eq!(allowed(ActionSet::All), [true; 5]);
+        assert_eq!(allowed(ActionSet::Valid), [false, false, false, true, true]);
+        assert_eq!(
+            allowed(ActionSet::ValidAndWait),
+            [false, false, true, true, true]
+        );
+    }
+
+    /// A shaped-reward solver asked for a sparse objective, stationary or time-indexed: on
+    /// (1,3) without noise from arm 1, object 2, target 3, the only shortest plan (move to 2,
+    /// pick, move to 3, place) is every optimum here, and its returns are the objective's by
+    /// hand — sparse: three steps of
+    /// −0.01 then +2, 1.97; discounted by 0.9, −0.01 + 0.9(−0.01 + 0.9(−0.01 + 0.9 · 2)) =
+    /// 1.4309 — not the shaped −1.5 − 1 − 0.5 + 2 = −1.
+    #[test]
+    fn the_objectives_optimum_is_scored_with_the_objectives_reward() {
+        let s = solver(1, 3, "none");
+        let start = [st(s.task, &[1, 0, 2, 3])];
+        for time_aware in [false, true] {
+            let sparse = Objective {
+                reward: RewardKind::Sparse,
+                discount: 0.9,
+                actions: ActionSet::Valid,
+                time_aware,
+            };
+            let f = s.objective_optimum(&start, 10, &sparse).unwrap()[0];
+            close(f.success_probability, 1.0, "success");
+            close(f.expected_steps, 4.0, "steps");
+            close(f.expected_return, 1.97, "sparse return");
+            close(f.expected_discounted_return, 1.4309, "discounted");
+        }
+    }
+
+    /// The split's four figures by hand on the start above, T = 10, the sparse objective over
+    /// the valid actions: an agent that always waits (a move to the arm's own location, −0.02
+    /// each) never succeeds, 10 steps, return −0.2; the objective's optimum, the optimum over
+    /// the valid actions and the task optimum are the 4-step plan, sparse return 1.97.
+    #[test]
+    fn split_figures_by_hand() {
+        let s = solver(1, 3, "none");
+        let start = [st(s.task, &[1, 0, 2, 3])];
+        let sparse = Objective {
+            reward: RewardKind::Sparse,
+            discount: 0.9,
+            actions: ActionSet::Valid,
+            time_aware: false,
+        };
+        let mut wait = |state: &State, _t: u32| Action::MoveTo(state.arm_pos).index();
+        let split = s.split_figures(&start, 10, &sparse, &mut wait).unwrap();
+        assert_eq!(split.len(), 1);
+        let f = split[0];
+        close(f.policy.success_probability, 0.0, "agent success");
+        close(f.policy.expected_steps, 10.0, "agent steps");
+        close(f.policy.expected_return, -0.2, "agent return");
+        for (what, o) in [
+            ("objective optimum", f.objective_optimum),
+            ("optimum over the valid actions", f.optimum_over_actions),
+            ("task optimum", f.task_optimum),
+        ] {
+            close(o.success_probability, 1.0, what);
+            close(o.expected_steps, 4.0, what);
+            close(o.expected_return, 1.97, what);
+        }
+    }
+
+    /// The mask gap by hand on (1,2) under push 0.5, T = 4, from the arm empty on the object
+    /// (location 1, target 2). Over every action the optimum waits once (a push puts the object
+    /// on its target with ½; the arm does not block it), then picks, moves and places: success
+    /// 1, ½ · 1 + ½ · 4 = 2.5 steps, shaped return ½ · 2 + ½ · (−2.01 − 1 − 0.5 + 2) = 0.245.
+    /// Over the valid actions it cannot wait (waiting by a move to 2 leaves 3 steps for a
+    /// 4-step plan, success below 1), so it picks at once: 3 steps, return −1 − 0.5 + 2 = 0.5.
+    /// The agent follows that plan by the clock (pick, move to 2, place, then wait), so it has
+    /// its figures.
+    #[test]
+    fn the_mask_gap_by_hand() {
+        let s = solver(1, 2, "push=0.5");
+        let start = [st(s.task, &[1, 0, 1, 2])];
+        let shaped = Objective {
+            reward: RewardKind::Shaped,
+            discount: 0.9,
+            actions: ActionSet::Valid,
+            time_aware: false,
+        };
+        let mut by_clock = |state: &State, t: u32| {
+            match t {
+                0 => Action::Pick,
+                1 => Action::MoveTo(2),
+                2 => Action::Place,
+                _ => Action::MoveTo(state.arm_pos),
+            }
+            .index()
+        };
+        let f = s.split_figures(&start, 4, &shaped, &mut by_clock).unwrap()[0];
+        for (what, o, steps, ret) in [
+            ("agent", f.policy, 3.0, 0.5),
+            (
+                "optimum over the valid actions",
+                f.optimum_over_actions,
+                3.0,
+                0.5,
+            ),
+            ("task optimum", f.task_optimum, 2.5, 0.245),
+        ] {
+            close(o.success_probability, 1.0, what);
+            close(o.expected_steps, steps, what);
+            close(o.expected_return, ret, what);
+        }
+        let masked = s.optimum_over(&start, 4, ActionSet::Valid).unwrap()[0];
+        close(masked.expected_steps, 3.0, "optimum_over the valid actions");
+    }
+
+    /// The same start for a time-aware agent of the sparse reward (−0.01 a step, −0.02 for a
+    /// wait, +2 on success) at γ 0.99, by hand. Picking at once is worth −0.01 + 0.99(−0.01 +
+    /// 0.99 · 2) = 1.9403 (return 1.98, 3 steps). Over every action, waiting first is worth
+    /// ½ · 2 + ½(−0.02 + 0.99 · 1.9403) = 1.9504485, more: 2.5 steps. Over the valid actions
+    /// the wait's stand-in, a move to 2, leaves a 4-step plan for 3 steps and is worth less
+    /// (1.854505, pushes only: with 1 step left from arm 2 a move to 1 is worth ½ · 2 + ½ ·
+    /// (−0.01) = 0.995, with 2 from arm 1 1.487525, with 3 from arm 2 1.731325), so it picks.
+    #[test]
+    fn a_time_aware_objective_keeps_its_mask() {
+        let s = solver(1, 2, "push=0.5");
+        let start = [st(s.task, &[1, 0, 1, 2])];
+        let objective = |actions| Objective {
+            reward: RewardKind::Sparse,
+            discount: 0.99,
+            actions,
+            time_aware: true,
+        };
+        let valid = s
+            .objective_optimum(&start, 4, &objective(ActionSet::Valid))
+            .unwrap()[0];
+        close(valid.success_probability, 1.0, "valid success");
+        close(valid.expected_steps, 3.0, "valid steps");
+        close(valid.expected_return, 1.98, "valid return");
+        close(valid.expected_discounted_return, 1.9403, "valid discounted");
+        let all = s
+            .objective_optimum(&start, 4, &objective(ActionSet::All))
+            .unwrap()[0];
+        close(all.success_probability, 1.0, "all success");
+        close(all.expected_steps, 2.5, "all steps");
+        close(all.expected_discounted_return, 1.9504485, "all discounted");
+    }
+
+    /// By hand: values within [`TIE`] of the best are ties, which go to the lowest index —
+    /// exactly TIE above is still a tie, twice TIE is not; masked actions are skipped, and a
+    /// state allowing none allows every action.
+    #[test]
+    fn argmax_breaks_ties_to_the_lowest_index() {
+        let all = [true, true];
+        assert_eq!(argmax(|a| [0.0, TIE][a], 2, &all), 0);
+        assert_eq!(argmax(|a| [0.0, 2.0 * TIE][a], 2, &all), 1);
+        assert_eq!(argmax(|a| [1.0, 1.0][a], 2, &all), 0);
+        assert_eq!(argmax(|a| [1.0, 0.0][a], 2, &[false, true]), 1);
+        assert_eq!(argmax(|a| [0.0, 1.0][a], 2, &[false, false]), 1);
+    }
+
     /// The task optimum over every action is the solver's own, and the solver's table,
     /// evaluated as a policy, has the figures the solve reports (mixed noise on (2,6), a few
     /// starts of different targets).
