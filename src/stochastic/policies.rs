@@ -462,6 +462,104 @@ mod tests {
         (successes, steps)
     }
 
+    /// By hand: from a solved state ((1,3), the object on its target 3) the plan has no step,
+    /// so the replanner waits — the move to the arm's own location — rather than read past
+    /// the plan's end; it plans again each time, and no search failed.
+    #[test]
+    fn a_used_up_plan_makes_the_replanner_wait() {
+        let task = Task::new(1, 3).unwrap();
+        let solved = st(task, &[1, 0, 3, 3]);
+        let mut replan = Replan::new(task, RewardKind::Shaped);
+        for k in 1..=2 {
+            assert_eq!(replan.next_action(&solved), Action::MoveTo(1));
+            assert_eq!((replan.stats.searches, replan.stats.failures), (k, 0));
+        }
+    }
+
+    /// Two (1,3) starts with different targets (3 and 2), so two tables.
+    fn two_tables() -> (StochasticSolver, [State; 2], PickPlace) {
+        let task = Task::new(1, 3).unwrap();
+        let noise: Noise = "grasp=0.5".parse().unwrap();
+        let solver = StochasticSolver::new(task, noise, RewardKind::Shaped).unwrap();
+        let starts = [st(task, &[1, 0, 2, 3]), st(task, &[1, 0, 3, 2])];
+        (
+            solver,
+            starts,
+            PickPlace::new(task, RewardKind::Shaped, Encoding::Raw),
+        )
+    }
+
+    /// Tables solved elsewhere for its own step limit serve its episodes (a reset of their
+    /// starts reuses them and solves nothing); tables of another limit are dropped.
+    #[test]
+    fn adopted_tables_of_its_limit_serve_and_others_are_dropped() {
+        let (solver, starts, env) = two_tables();
+        let mut policy = OptimalPolicy::new(solver.clone(), 10).unwrap();
+        assert_eq!(policy.horizon(), 10);
+        policy.adopt(solver.tables(&starts, 11, None).unwrap());
+        assert!(policy.tables().is_empty());
+        policy.adopt(solver.tables(&starts, 10, None).unwrap());
+        assert_eq!(policy.tables().len(), 2);
+        for s in &starts {
+            policy.reset(&env, s);
+        }
+        assert_eq!((policy.stats.solves, policy.stats.reused), (0, 2));
+    }
+
+    /// The cache's cap is inclusive: set to exactly the two tables' entries (each solved the
+    /// way a reset solves it) it keeps both; one entry fewer, the second table empties it.
+    #[test]
+    fn the_cache_keeps_tables_up_to_its_cap_inclusive() {
+        let (solver, starts, env) = two_tables();
+        let entries: usize = starts
+            .iter()
+            .map(|s| solver.solve(s, 10).unwrap().policy_entries())
+            .sum();
+        for (cap, evictions, kept) in [(entries, 0, 2), (entries - 1, 1, 1)] {
+            let mut policy = OptimalPolicy::new(solver.clone(), 10).unwrap();
+            policy.max_cached_entries = cap;
+            for s in &starts {
+                policy.reset(&env, s);
+            }
+            assert_eq!(policy.stats.evictions, evictions, "cap {cap}");
+            assert_eq!(policy.tables().len(), kept, "cap {cap}");
+        }
+    }
+
+    /// A refused solve (an unreachable goal: two objects, one target) is counted each time and
+    /// its error kept; the episode has no table and falls back to replanning, which cannot
+    /// plan it either and waits.
+    #[test]
+    fn refused_solves_are_counted() {
+        let task = Task::new(2, 6).unwrap();
+        let s = task.state_from_slice(&[1, 0, 2, 3, 4, 4]).unwrap();
+        let solver = StochasticSolver::new(task, Noise::default(), RewardKind::Shaped).unwrap();
+        let mut policy = OptimalPolicy::new(solver, 20).unwrap();
+        let env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
+        for k in 1..=2 {
+            policy.reset(&env, &s);
+            assert_eq!((policy.stats.solves, policy.stats.failed_solves), (k, k));
+            assert!(policy.last_error.is_some() && policy.solution().is_none());
+        }
+        assert_eq!(act(&mut policy, &env, &s, 0), Action::MoveTo(1));
+    }
+
+    /// The names `--policy` takes, as the CLI documents them, read back to their kinds; any
+    /// other name is refused, listing them.
+    #[test]
+    fn policy_kinds_parse_from_their_names() {
+        let names = PolicyKind::ALL.map(PolicyKind::name);
+        assert_eq!(names, ["open-loop", "replan", "optimal"]);
+        for kind in PolicyKind::ALL {
+            assert_eq!(kind.name().parse::<PolicyKind>(), Ok(kind));
+        }
+        let err = "greedy".parse::<PolicyKind>().unwrap_err();
+        assert_eq!(
+            err,
+            "unknown policy \"greedy\": expected \"open-loop\", \"replan\" or \"optimal\""
+        );
+    }
+
     /// A goal no plan reaches (two objects, one target): each search fails and is counted, and
     /// the replanner waits (the move to the arm's own location) rather than act on no plan.
     #[test]
