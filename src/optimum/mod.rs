@@ -664,6 +664,103 @@ mod tests {
         Planner::new(Task::new(n, m).unwrap(), RewardKind::Shaped)
     }
 
+    /// A random critic of `env`'s observations (seeded), unmasked, γ 0.9.
+    fn critic_net(env: &PickPlace) -> Mlp {
+        let mut rng = seed::stream(11, seed::Stream::Init);
+        Mlp::new(&[env.obs_len(), 16, env.task.num_actions()], &mut rng)
+    }
+
+    fn critic(net: &Mlp, belief: bool) -> Critic<'_> {
+        Critic {
+            net,
+            view: crate::policy::AgentView::default(),
+            discount: 0.9,
+            potential_shaping: 0.0,
+            belief,
+        }
+    }
+
+    /// Seeded starts are the true states the reset seeds draw, in order, weight 1 each.
+    #[test]
+    fn seeded_starts_are_the_resets_states() {
+        let task = Task::new(2, 6).unwrap();
+        let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
+        let starts = seeded_starts(&mut env, &[5, 1, 9]);
+        assert_eq!(starts.len(), 3);
+        for (start, seed) in starts.iter().zip([5, 1, 9]) {
+            env.reset(Some(seed));
+            assert_eq!(
+                (start.id, start.state, start.weight),
+                (seed, env.true_state(), 1.0)
+            );
+        }
+    }
+
+    /// By definition (the doc above): the gap is the ratio of the mean steps, NaN when the
+    /// optimum takes no step, whatever the policy took.
+    #[test]
+    fn the_gap_is_a_ratio_and_nan_over_no_optimal_steps() {
+        assert_eq!(optimality_gap(10.0, 8.0), 1.25);
+        assert!(optimality_gap(3.0, 0.0).is_nan());
+        assert!(optimality_gap(0.0, 0.0).is_nan());
+    }
+
+    /// A plain critic's Q0 is the greedy max of its network on the first reading; a belief
+    /// critic's is read on the belief after it, which under sensor noise (one-hot, where the
+    /// belief's marginals spread over locations 2 and 3 — the reset law allows both for the
+    /// object on (1,4) with the arm on 1 and the target on 4) is another input and another
+    /// value.
+    #[test]
+    fn q0_reads_the_reading_or_the_belief() {
+        let task = Task::new(1, 4).unwrap();
+        let noise: crate::env::Noise = "sensor=0.3".parse().unwrap();
+        let env = PickPlace::with_noise(task, RewardKind::Shaped, Encoding::OneHot, noise).unwrap();
+        let net = critic_net(&env);
+        let first = crate::env::noise::tests::st(task, &[1, 0, 2, 4]);
+        let plain =
+            Greedy::with_view(&net, crate::policy::AgentView::default()).max_q(&env, &first);
+        assert_eq!(critic(&net, false).q0(&env, &first), plain);
+        assert_ne!(critic(&net, true).q0(&env, &first), plain);
+    }
+
+    /// With a critic, every start has Q0 (the greedy max on the start) and V* (the planner's
+    /// value iteration under the critic's γ — not bound by the state limit of the planner the
+    /// caller gave, 200 here, which A* fits in from these (2,6) starts but value iteration's
+    /// 240-odd states do not), and the mean |Q0 − V*| is the weighted mean of the starts'
+    /// differences.
+    #[test]
+    fn a_critic_is_compared_with_v_star_at_every_start() {
+        let task = Task::new(2, 6).unwrap();
+        let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
+        let starts = seeded_starts(&mut env, &[1, 2, 3, 4]);
+        let small = Planner {
+            max_states: 200,
+            ..planner(2, 6)
+        };
+        assert!(small.optimal_value(&starts[0].state, 0.9).is_err());
+        let net = critic_net(&env);
+        let mut policy = PlannerPolicy::new(planner(2, 6), Objective::Steps);
+        let e = evaluate_against_optimum(
+            &mut env,
+            &mut policy,
+            &starts,
+            45,
+            &small,
+            Some(critic(&net, false)),
+        )
+        .unwrap();
+        let mut greedy = Greedy::with_view(&net, crate::policy::AgentView::default());
+        let full = planner(2, 6);
+        let mut error = 0.0;
+        for (r, s) in e.starts.iter().zip(&starts) {
+            let v = full.optimal_value(&s.state, 0.9).unwrap();
+            assert_eq!(r.v_star, Some(v));
+            assert_eq!(r.q0, Some(greedy.max_q(&env, &s.state)));
+            error += (f64::from(r.q0.unwrap()) - v).abs() / 4.0;
+        }
+        assert!((e.optimum.q0_mean_abs_error.unwrap() - error).abs() < 1e-12);
+    }
+
     #[test]
     fn the_planner_policy_solves_every_start_optimally() {
         let p = planner(2, 6);
@@ -754,7 +851,12 @@ mod tests {
             assert_eq!(run_noisy_start(&mut env, &mut policy, start, 10).1, first);
         }
         let e = evaluate_under_noise(&mut env, &mut policy, &starts, 10, Some(&tables), None);
-        let o = e.optimum.unwrap();
+        let o = e.optimum.clone().unwrap();
+        // The policy's success over the optimum's, by definition.
+        assert_eq!(
+            o.success_ratio,
+            e.summary.success_rate / o.optimal_success_probability
+        );
         // By hand (see tests/noise.rs): 1 − 2⁻⁷ and 3 + (1 − 2⁻⁷)/(1/2) from every start.
         assert!((o.optimal_success_probability - (1.0 - 0.5f64.powi(7))).abs() < 1e-12);
         assert!((o.optimal_mean_steps - 4.984375).abs() < 1e-12);
@@ -764,6 +866,23 @@ mod tests {
                 .iter()
                 .all(|r| r.v_star.is_some() && r.q0.is_none())
         );
+        // With a critic, the mean |Q0 − V*| is the weighted mean of the starts' differences.
+        let net = critic_net(&env);
+        let c = evaluate_under_noise(
+            &mut env,
+            &mut policy,
+            &starts,
+            10,
+            Some(&tables),
+            Some(critic(&net, false)),
+        );
+        let (mut error, mut total) = (0.0, 0.0);
+        for r in &c.starts {
+            error += r.weight * (f64::from(r.q0.unwrap()) - r.v_star.unwrap()).abs();
+            total += r.weight;
+        }
+        let q0_error = c.optimum.unwrap().q0_mean_abs_error.unwrap();
+        assert!((q0_error - error / total).abs() < 1e-12);
         let exact = exact_figures(task, &tables, &starts).unwrap();
         assert_eq!(exact.success_rate, o.optimal_success_probability);
         assert_eq!(exact.mean_steps, o.optimal_mean_steps);
@@ -798,6 +917,20 @@ mod tests {
         );
     }
 
+    /// By hand on (1,3) from arm 1, object 2, target 3: the best-return plan is the 4-step one,
+    /// −1.5 − 1 − 0.5 + 2 = −1, and a truncated episode earns at most −0.5 a step. T = 10: it
+    /// fits and beats −5, exact. T = 3: it does not fit; −1 against −1.5, an upper bound. T =
+    /// 1: one truncated step's −0.5 beats it, also a bound.
+    #[test]
+    fn the_best_episode_return_by_hand() {
+        let p = planner(1, 3);
+        let start = crate::env::noise::tests::st(p.task, &[1, 0, 2, 3]);
+        let best = |t| best_episode_return(&p, &start, t).unwrap();
+        for (t, value, exact) in [(10, -1.0, true), (3, -1.0, false), (1, -0.5, false)] {
+            assert_eq!(best(t), BestReturn { value, exact }, "T = {t}");
+        }
+    }
+
     #[test]
     fn the_warning_fires_for_the_lessons_presets_only() {
         let lesson = TrainConfig::preset("lesson-1obj-dqn").unwrap();
@@ -818,6 +951,39 @@ mod tests {
         assert_eq!(b.best, -1.0);
         average.training.stop_training_criteria = Criterion::EpisodeCount;
         assert_eq!(stop_bound(&average).unwrap(), None);
+    }
+
+    /// By hand: a task with more than 20,000 starts ((3,8)) gets the general bound, a success's
+    /// +2 after the fewest steps any start needs, 4 per object, the other 11 each at most the
+    /// best non-final reward: shaped 2 − 0.5 · 11 = −3.5, sparse 2 − 0.01 · 11 = 1.89; an upper
+    /// bound, not exact.
+    #[test]
+    fn a_task_too_large_to_enumerate_gets_the_general_bound() {
+        let mut config = TrainConfig::preset("lesson-1obj-dqn").unwrap();
+        (config.env.objects, config.env.locations) = (3, 8);
+        assert!(config.task().unwrap().starts(20_000).is_none());
+        config.training.stop_training_criteria = Criterion::AverageReward;
+        for (reward, best) in [(RewardKind::Shaped, -3.5), (RewardKind::Sparse, 1.89)] {
+            config.env.reward = reward;
+            let b = stop_bound(&config).unwrap().unwrap();
+            assert!((b.best - best).abs() < 1e-12, "{reward}: {}", b.best);
+            assert!(!b.exact);
+            assert_eq!(b.basis, "every start needs at least 4 steps per object");
+        }
+    }
+
+    /// By hand: with T = 5 no (2,6) plan fits (every start needs at least 8 steps), so each
+    /// evaluator start's bound is a truncated episode's 5 · −0.5 = −2.5, above any plan's
+    /// return, and the statistic of them is an upper bound, not exact.
+    #[test]
+    fn a_step_limit_too_short_for_every_plan_gives_an_inexact_bound() {
+        let mut config = TrainConfig::preset("lesson-1obj-dqn").unwrap();
+        (config.env.objects, config.env.locations) = (2, 6);
+        config.training.max_steps_per_episode = 5;
+        let b = stop_bound(&config).unwrap().unwrap();
+        assert_eq!(b.criterion, Criterion::EvaluationStatistic);
+        assert_eq!(b.best, -2.5);
+        assert!(!b.exact);
     }
 
     /// The evaluation-statistic bound is the evaluator's statistic of its starts' best returns.
