@@ -35,6 +35,11 @@ fn reachable_states(objects: usize, locations: usize) -> f64 {
     locations as f64 * (placements(objects) + carried)
 }
 
+/// How many starts' value iterations over `states` states each fit [`VALUE_BUDGET`].
+fn affordable_starts(states: f64) -> u64 {
+    (VALUE_BUDGET / states) as u64
+}
+
 /// A horizontal reference line: its value and what it is, as the plot labels it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ReferenceLine {
@@ -138,8 +143,7 @@ fn compute(config: &TrainConfig) -> OptimumReference {
     });
     let gamma = config.agent.discount_factor;
     // The reset law's starts with their probabilities, or a fixed sample standing for it.
-    let states = reachable_states(task.objects(), task.locations());
-    let affordable = (VALUE_BUDGET / states) as u64;
+    let affordable = affordable_starts(reachable_states(task.objects(), task.locations()));
     let (starts, exact) = match task.starts(EXACT_STARTS) {
         Some(all) if all.len() as u64 <= affordable => (all, true),
         _ => {
@@ -238,6 +242,60 @@ mod tests {
         (huge.env.objects, huge.env.locations) = (4, 12);
         huge.evaluator = None;
         assert_eq!(reference(&huge), OptimumReference::default());
+    }
+
+    /// By hand: (3,12) has 12 × (12·11·10 + 3·12·11) = 20,592 states, a size value iteration
+    /// handles (below MAX_STATES), but the budget affords ⌊2e6 / 20,592⌋ = 97 starts, fewer
+    /// than the 100 a sampled V* needs: no line.
+    #[test]
+    fn too_few_affordable_starts_give_no_v_star_line() {
+        assert_eq!(reachable_states(3, 12), 20_592.0);
+        let mut config = TrainConfig::preset("fast-1obj").unwrap();
+        (config.env.objects, config.env.locations) = (3, 12);
+        config.evaluator = None;
+        assert_eq!(reference(&config), OptimumReference::default());
+    }
+
+    /// By hand: (3,8) has 8 × (8·7·6 + 3·8·7) = 4,032 states, so the budget affords ⌊2e6 /
+    /// 4,032⌋ = 496 starts, fewer than the 500 sampled for a cheaper task; (2,6)'s 252 states
+    /// afford 7,936, more than its 2,520 starts.
+    #[test]
+    fn the_budget_caps_the_starts() {
+        assert_eq!(reachable_states(3, 8), 4_032.0);
+        assert_eq!(affordable_starts(4_032.0), 496);
+        assert_eq!(affordable_starts(252.0), 7_936);
+        // No object: the arm's M places only (the count handles N = 0 itself).
+        assert_eq!(reachable_states(0, 5), 5.0);
+    }
+
+    /// A sampled V* is the plain mean over its starts: (1,16) has 16 · 15 · 15 = 3,600 starts,
+    /// more than are averaged exactly, and its 512 states afford more than 500, so V* is the
+    /// mean of the planner's V* over reset seeds 1–500, recomputed here.
+    #[test]
+    fn a_sampled_v_star_is_the_mean_over_its_seeds() {
+        let mut config = TrainConfig::preset("fast-1obj").unwrap();
+        config.env.locations = 16;
+        config.evaluator = None;
+        let task = config.task().unwrap();
+        assert!(task.starts(EXACT_STARTS).is_none());
+        let v = reference(&config).v_star.unwrap();
+        let planner = Planner::new(task, config.env.reward);
+        let mut env = PickPlace::new(task, config.env.reward, Encoding::Raw);
+        let gamma = config.agent.discount_factor;
+        let sum: f64 = (1..=500)
+            .map(|seed| {
+                planner
+                    .optimal_value(&env.reset(Some(seed)), gamma)
+                    .unwrap()
+            })
+            .sum();
+        assert!(
+            (v.value - sum / 500.0).abs() < 1e-9,
+            "{} vs {}",
+            v.value,
+            sum / 500.0
+        );
+        assert!(v.label.contains("500 sampled starts"), "{}", v.label);
     }
 
     #[test]
