@@ -949,6 +949,19 @@ pub(crate) mod tests {
         assert_eq!(shaped_reward(&near, Action::MoveTo(2), &out[1].state), 2.0);
     }
 
+    /// By hand: at the row's upper end an object has one side, the lower one. On (1,3) with
+    /// the object on 3 (target 1) and the arm moving from 1 to 2, push 0.5 moves it to 2 (the
+    /// arm there does not block) with 0.5 and nowhere else.
+    #[test]
+    fn push_at_the_rows_upper_end_has_one_side() {
+        let t = Task::new(1, 3).unwrap();
+        let s = st(t, &[1, 0, 3, 1]);
+        assert_listed(
+            listed(t, &noise("push=0.5"), &s, Action::MoveTo(2)),
+            &[(&[2, 0, 3, 1], 0.5), (&[2, 0, 2, 1], 0.5)],
+        );
+    }
+
     #[test]
     fn kinds_combine_as_a_product_in_the_stated_order() {
         let t = Task::new(1, 3).unwrap();
