@@ -15,7 +15,7 @@ use crate::env::{BitFlip, Encoding, Env, Noise, PickPlace, RewardKind, Task};
 use crate::eval::{
     EvalSummary, HOLDOUT_SEED_BASE, Timed, evaluate as run_evaluation, holdout_seeds,
 };
-use crate::optimum::split::{GapSplit, gap_split};
+pub use crate::optimum::split::ExactSplit;
 use crate::optimum::{
     Critic, ExactFigures, NoisyEvaluation, NoisyOptimumSummary, NoisyStartReport,
     OptimumEvaluation, OptimumSummary, Start, StartReport, all_starts, evaluate_against_optimum,
@@ -134,18 +134,6 @@ pub enum EvalBody {
         /// Mean steps (failures at the limit) ÷ `optimal_mean_steps`.
         optimality_gap: f64,
     },
-}
-
-/// An agent's exact figures and its gap to the task optimum split in three
-/// ([`crate::optimum::split`]), when they could be computed.
-#[derive(Clone, Debug, PartialEq)]
-pub enum ExactSplit {
-    /// Not an agent of PickPlace, or not asked for.
-    NotAsked,
-    /// Every reachable state evaluated, no sampling.
-    Split(GapSplit),
-    /// Why not (sensor noise, or a task too large for the tables).
-    Unavailable(String),
 }
 
 /// The result of `pickplace eval`.
@@ -338,25 +326,19 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
 }
 
 /// The agent's exact figures and gap split over `starts` in `env` (its encoding and reward,
-/// the evaluation's noise), or why there are none.
+/// the evaluation's noise), or why there are none ([`crate::optimum::split::exact_split`]).
 pub fn exact_split(
     env: &PickPlace,
     agent: &Agent,
     starts: &[Start],
     max_steps: u32,
 ) -> Result<ExactSplit> {
-    if env.noise().has_sensor() {
-        return Ok(ExactSplit::Unavailable(
-            "sensor noise: the agent acts on observations the exact figures do not model"
-                .to_string(),
-        ));
-    }
-    let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
-    match gap_split(&solver, env, &agent.critic(), env.reward, starts, max_steps) {
-        Ok(s) => Ok(ExactSplit::Split(s)),
-        Err(e @ SolveError::TooLarge { .. }) => Ok(ExactSplit::Unavailable(e.to_string())),
-        Err(e) => Err(e.into()),
-    }
+    Ok(crate::optimum::split::exact_split(
+        env,
+        &agent.critic(),
+        starts,
+        max_steps,
+    )?)
 }
 
 /// The starts `spec` asks for in `env`, and the first reset seed when they are seeded.

@@ -125,6 +125,42 @@ fn point(starts: &[Start], figures: &[PolicyFigures]) -> ExactPoint {
     }
 }
 
+/// An agent's exact figures and its gap to the task optimum split in three
+/// ([`crate::optimum::split`]), when they could be computed.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ExactSplit {
+    /// Not an agent of PickPlace, or not asked for.
+    NotAsked,
+    /// Every reachable state evaluated, no sampling.
+    Split(GapSplit),
+    /// Why not (sensor noise, or a task too large for the tables).
+    Unavailable(String),
+}
+
+/// The exact figures and gap split of `critic` over `starts` in `env` (its encoding and
+/// reward, the noise of `env`), or why there are none: under sensor noise the agent acts on
+/// readings the exact figures do not model, and a task may be too large for the tables. The
+/// one definition `eval --agent`, the experiments and a run's `summary.json` share.
+pub fn exact_split(
+    env: &PickPlace,
+    critic: &Critic<'_>,
+    starts: &[Start],
+    max_steps: u32,
+) -> Result<ExactSplit, SolveError> {
+    if env.noise().has_sensor() {
+        return Ok(ExactSplit::Unavailable(
+            "sensor noise: the agent acts on observations the exact figures do not model"
+                .to_string(),
+        ));
+    }
+    let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
+    match gap_split(&solver, env, critic, env.reward, starts, max_steps) {
+        Ok(s) => Ok(ExactSplit::Split(s)),
+        Err(e @ SolveError::TooLarge { .. }) => Ok(ExactSplit::Unavailable(e.to_string())),
+        Err(e) => Err(e),
+    }
+}
+
 /// The split of the agent `critic` (trained on `reward`, seeing states through `env`'s
 /// encoding, fully observed) over `starts` within `horizon` steps, under `solver`'s noise
 /// (sensor noise is the solver's to ignore, so callers refuse it). The agent's greedy policy

@@ -21,14 +21,13 @@ use anyhow::{Context as _, Result, bail};
 use crate::config::{EnvKind, TrainConfig};
 use crate::env::Env as _;
 use crate::eval::{EvalSummary, HOLDOUT_SEED_BASE, evaluate_split, holdout_seeds};
-use crate::optimum::split::{GapSplit, gap_split};
+use crate::optimum::split::{ExactSplit, GapSplit, exact_split};
 use crate::optimum::{optimality_gap, seeded_starts, stop_bound, unreachable_warning};
 use crate::plan::{Objective, Planner};
 use crate::run::{
     Agent, FolderContents, HoldoutOptimum, HoldoutSummary, RunDir, RunFolder, RunLock, RunState,
     RunSummary, STATE_FILE, clean_leftovers,
 };
-use crate::stochastic::{SolveError, StochasticSolver};
 use crate::train::{Event, StopFlag, StopReason, TrainOutcome, train};
 
 use folder::{Best, Folder};
@@ -517,7 +516,8 @@ fn holdout_summary(config: &TrainConfig, agent: &Agent, count: usize) -> Holdout
 }
 
 /// The exact gap split of `agent` over the `count` held-out starts, for a PickPlace task under
-/// non-zero, fully observed noise whose tables fit (`None` otherwise).
+/// non-zero, fully observed noise whose tables fit (`None` otherwise): the split `eval --agent`
+/// gives ([`crate::optimum::split::exact_split`]).
 fn holdout_split(config: &TrainConfig, agent: &Agent, count: usize) -> Result<Option<GapSplit>> {
     let noise = &config.env.noise;
     if config.env.kind != EnvKind::PickPlace || noise.is_zero() || noise.has_sensor() {
@@ -525,20 +525,13 @@ fn holdout_split(config: &TrainConfig, agent: &Agent, count: usize) -> Result<Op
     }
     let mut env = config.env.pick_place()?;
     let starts = seeded_starts(&mut env, &holdout_seeds(None, count));
-    let solver = StochasticSolver::new(env.task, noise.clone(), env.reward)?;
     let max_steps = config.training.max_steps_per_episode;
-    match gap_split(
-        &solver,
-        &env,
-        &agent.critic(),
-        env.reward,
-        &starts,
-        max_steps,
-    ) {
-        Ok(split) => Ok(Some(split)),
-        Err(SolveError::TooLarge { .. }) => Ok(None),
-        Err(e) => Err(e.into()),
-    }
+    Ok(
+        match exact_split(&env, &agent.critic(), &starts, max_steps)? {
+            ExactSplit::Split(split) => Some(split),
+            ExactSplit::NotAsked | ExactSplit::Unavailable(_) => None,
+        },
+    )
 }
 
 /// Greedy episodes of `agent` from `count` held-out starts, with the training step limit.
