@@ -516,8 +516,6 @@ pub fn train_env<E: GoalEnv + Clone + Send + Sync, Err>(
 ) -> Result<TrainOutcome, Err> {
     let opts = &config.training;
     let mut scratch = Scratch::new(&s);
-    // `evaluate` enforces the step limit itself, and reseeds every episode.
-    let mut eval_env = s.env.env.clone();
     let first_start = seed::stream(config.seed, Stream::Env).next_u64();
     let started = Instant::now();
     let mut stop = StopReason::MaxEpisodes;
@@ -542,7 +540,7 @@ pub fn train_env<E: GoalEnv + Clone + Send + Sync, Err>(
             record: &record,
             agent: &s.dqn.online,
         })?;
-        let evaluated = evaluate_if_due(config, &mut s, &mut eval_env, episode);
+        let evaluated = evaluate_if_due(config, &mut s, episode);
         if let Some(rec) = &evaluated {
             on(Event::Evaluation {
                 record: rec,
@@ -721,7 +719,6 @@ fn learn<E: GoalEnv + Clone>(
 fn evaluate_if_due<E: GoalEnv + Clone + Send + Sync>(
     config: &TrainConfig,
     s: &mut TrainState<E>,
-    eval_env: &mut E,
     episode: u64,
 ) -> Option<EvaluationRecord> {
     let ev = config
@@ -729,8 +726,10 @@ fn evaluate_if_due<E: GoalEnv + Clone + Send + Sync>(
         .as_ref()
         .filter(|ev| episode.is_multiple_of(ev.evaluation_frequency))?;
     let (net, view) = (&s.dqn.online, config.agent_view());
+    // Copies of the unwrapped training env: `evaluate_split` enforces the step limit itself
+    // and reseeds every episode, so the training episodes' generator is not touched.
     let summary = evaluate_split(
-        &*eval_env,
+        &s.env.env,
         || Greedy::with_view(net, view),
         &ev.seeds(),
         config.training.max_steps_per_episode,

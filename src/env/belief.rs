@@ -490,10 +490,18 @@ impl<P: super::policy::Policy<BeliefEnv>> super::policy::Policy<PickPlace> for B
 
     fn act(&mut self, _env: &PickPlace, obs: &State, t: u32) -> usize {
         match self.last_action {
-            Some(a) if t > 0 => self.env.belief.update(a, obs),
-            _ => self.env.belief.reset(obs),
+            Some(a) if t > 0 => {
+                self.env.belief.update(a, obs);
+                self.env.current = self.env.belief.state(obs);
+            }
+            // The first action after `reset` on this reading: the belief is already its prior.
+            None if t == 0 && self.env.current.reading == *obs => {}
+            // Asked without a reset, or out of turn: start over from this reading.
+            _ => {
+                self.env.belief.reset(obs);
+                self.env.current = self.env.belief.state(obs);
+            }
         }
-        self.env.current = self.env.belief.state(obs);
         let current = self.env.current;
         let a = self.inner.act(&self.env, &current, t);
         self.last_action = Some(a);
