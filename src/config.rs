@@ -11,6 +11,7 @@ use crate::env::{BitFlip, Encoding, Noise, PickPlace, RewardKind, Task};
 use crate::error::ConfigError;
 use crate::learner::dqn::{DqnSettings, Loss, ThresholdMethod};
 use crate::replay::hindsight::HindsightConfig;
+use crate::replay::prioritized::PrioritizedConfig;
 
 /// A whole training run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -155,6 +156,9 @@ pub struct AgentConfig {
     pub epsilon_greedy: EpsilonGreedy,
     /// Hindsight experience replay (`rlHindsightReplayMemory`); absent: a plain replay memory.
     pub hindsight: Option<HindsightConfig>,
+    /// Prioritized replay (`rlPrioritizedReplayMemory`; with hindsight,
+    /// `rlHindsightPrioritizedReplayMemory`); absent: uniform draws.
+    pub prioritized_replay: Option<PrioritizedConfig>,
     /// `CriticOptimizerOptions`.
     pub optimizer: OptimizerOptions,
 }
@@ -179,6 +183,7 @@ impl Default for AgentConfig {
             potential_shaping: 0.0,
             epsilon_greedy: EpsilonGreedy::default(),
             hindsight: None,
+            prioritized_replay: None,
             optimizer: OptimizerOptions::default(),
         }
     }
@@ -671,6 +676,26 @@ impl AgentConfig {
                 h.num_goal_samples,
                 1,
                 MAX_GOAL_SAMPLES,
+            )?;
+        }
+        if let Some(p) = &self.prioritized_replay {
+            in_range(
+                "agent.prioritized_replay.priority_exponent",
+                p.priority_exponent,
+                0.0,
+                1.0,
+            )?;
+            in_range(
+                "agent.prioritized_replay.initial_importance_sampling_exponent",
+                p.initial_importance_sampling_exponent,
+                0.0,
+                1.0,
+            )?;
+            in_range(
+                "agent.prioritized_replay.num_annealing_steps",
+                p.num_annealing_steps,
+                1,
+                TOML_MAX,
             )?;
         }
         let e = &self.epsilon_greedy;
@@ -1217,6 +1242,20 @@ mod tests {
             err("[evaluator]\nnum_episodes = 10000000000000").contains("evaluator.num_episodes")
         );
         assert!(err("[agent]\nloss = \"l1\"").contains("unknown variant `l1`"));
+        let per = |rest: &str| err(&format!("[agent.prioritized_replay]\n{rest}"));
+        assert!(
+            per("priority_exponent = 1.5")
+                .contains("agent.prioritized_replay.priority_exponent = 1.5")
+        );
+        assert!(
+            per("initial_importance_sampling_exponent = -0.1")
+                .contains("agent.prioritized_replay.initial_importance_sampling_exponent = -0.1")
+        );
+        assert!(
+            per("num_annealing_steps = 0")
+                .contains("agent.prioritized_replay.num_annealing_steps = 0")
+        );
+        assert!(per("alpha = 0.6").contains("unknown field `alpha`"));
         // Noise: probabilities, and none on the bit-flip task.
         assert!(err("[env.noise]\ngrasp = 1.5").contains("noise.grasp = 1.5"));
         assert!(

@@ -314,12 +314,15 @@ impl<E: GoalEnv> TrainState<E> {
             agent.mini_batch_size,
             &mut seed::stream(config.seed, Stream::Init),
         );
-        let replay = ReplayBuffer::new(
+        let mut replay = ReplayBuffer::new(
             agent.experience_buffer_length,
             obs_len,
             n,
             agent.mask_invalid_actions,
         );
+        if let Some(p) = &agent.prioritized_replay {
+            replay.prioritize(p.priority_exponent);
+        }
         let memory = Memory::new(
             replay,
             agent.hindsight,
@@ -393,6 +396,7 @@ impl<E: GoalEnv> TrainState<E> {
             n,
             agent.mask_invalid_actions,
             agent.num_steps_to_look_ahead > 1,
+            agent.prioritized_replay.map(|p| p.priority_exponent),
         )
         .map_err(bad)?;
         let window = config.training.score_averaging_window_length;
@@ -688,8 +692,9 @@ fn play_episode<E: GoalEnv + Clone>(
 
 /// The learner's updates after an env step, SB3's `train_freq` / `gradient_steps`: after every
 /// `learning_frequency`-th step once the memory holds a batch, `gradient_steps` mini-batches
-/// (1 and 1: MATLAB's one update per step). Each loss goes into the tally; a non-finite one is
-/// the error, naming it.
+/// (1 and 1: MATLAB's one update per step), drawn uniformly or by priority (then each update's
+/// TD errors are the drawn transitions' new priorities). Each loss goes into the tally; a
+/// non-finite one is the error, naming it.
 fn learn<E: GoalEnv + Clone>(
     config: &TrainConfig,
     s: &mut TrainState<E>,
@@ -701,10 +706,21 @@ fn learn<E: GoalEnv + Clone>(
     let learns = s.memory.replay.len() >= batch_size
         && (s.total_steps + 1).is_multiple_of(agent.learning_frequency);
     for _ in 0..if learns { agent.gradient_steps } else { 0 } {
-        s.memory.replay.sample(batch_size, &mut s.sampler, batch);
+        match &agent.prioritized_replay {
+            Some(p) => {
+                let beta = p.importance_sampling_exponent(s.dqn.updates);
+                s.memory
+                    .replay
+                    .sample_prioritized(batch_size, beta, &mut s.sampler, batch);
+            }
+            None => s.memory.replay.sample(batch_size, &mut s.sampler, batch),
+        }
         let t = Instant::now();
         let loss = s.dqn.update(batch).loss;
         s.update_time += t.elapsed();
+        s.memory
+            .replay
+            .update_priorities(batch, s.dqn.td_errors(batch));
         if !loss.is_finite() {
             return Err(format!("the loss is {loss}"));
         }
@@ -850,6 +866,7 @@ fn criterion_value(
 mod tests {
     use super::*;
     use crate::config::EvaluatorConfig;
+    use crate::replay::prioritized::PrioritizedConfig;
 
     fn small_config() -> TrainConfig {
         let mut c = TrainConfig::preset("fast-1obj").unwrap();
@@ -1001,8 +1018,9 @@ mod tests {
     /// Training N episodes, taking the state at their end and training on from it to M gives
     /// the records, the state and the agent of training M straight: for a plain memory with
     /// masking (fast-1obj), hindsight replay (lesson-1obj-her: its goal generator, the window
-    /// still filling), the bit-flip task (its own environment generator) and 3-step returns
-    /// (the buffer's discounts).
+    /// still filling), the bit-flip task (its own environment generator), 3-step returns
+    /// (the buffer's discounts) and prioritized replay, alone and with hindsight (the
+    /// priorities, β's annealing).
     #[test]
     fn resuming_from_a_boundary_state_gives_the_straight_run() {
         let mut her = TrainConfig::preset("lesson-1obj-her").unwrap();
@@ -1022,7 +1040,23 @@ mod tests {
         belief.training.max_episodes = 10;
         belief.evaluator.as_mut().unwrap().evaluation_frequency = 3;
         belief.evaluator.as_mut().unwrap().num_episodes = 5;
-        for (config, n) in [(plain, 11), (her, 9), (bits, 13), (n_step, 7), (belief, 4)] {
+        let per = Some(PrioritizedConfig {
+            num_annealing_steps: 500,
+            ..PrioritizedConfig::default()
+        });
+        let mut prioritized = plain.clone();
+        prioritized.agent.prioritized_replay = per;
+        let mut her_prioritized = her.clone();
+        her_prioritized.agent.prioritized_replay = per;
+        for (config, n) in [
+            (plain, 11),
+            (her, 9),
+            (bits, 13),
+            (n_step, 7),
+            (belief, 4),
+            (prioritized, 12),
+            (her_prioritized, 10),
+        ] {
             let (straight, straight_state, straight_agent) = records_and_last_state(&config, None);
             let mut first = config.clone();
             first.training.max_episodes = n;
@@ -1045,6 +1079,19 @@ mod tests {
             };
             assert!(timeless(resumed_state) == timeless(straight_state));
         }
+    }
+
+    /// Prioritized replay is in the loop: the same config with it draws other mini-batches and
+    /// weights their losses, so its records differ from the uniform run's.
+    #[test]
+    fn prioritized_replay_changes_the_draws() {
+        let plain = small_config();
+        let mut per = plain.clone();
+        per.agent.prioritized_replay = Some(PrioritizedConfig::default());
+        let (a, _, _) = records_and_last_state(&plain, None);
+        let (b, _, _) = records_and_last_state(&per, None);
+        assert_eq!(a.len(), b.len());
+        assert_ne!(a, b);
     }
 
     /// The evaluation threads change nothing a run records: the records, the evaluations,

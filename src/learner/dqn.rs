@@ -92,6 +92,7 @@ pub struct Dqn {
     ws_target: Workspace,
     d_out: Vec<f32>,
     targets: Vec<f32>,
+    td_errors: Vec<f32>,
     scratch: [Vec<f32>; 2],
     segments: Vec<Segment>,
     max_batch: usize,
@@ -123,6 +124,7 @@ impl Dqn {
             grads: vec![0.0; n],
             d_out: vec![0.0; max_batch * outputs],
             targets: vec![0.0; max_batch],
+            td_errors: vec![0.0; max_batch],
             scratch: [Vec::new(), Vec::new()],
             segments: Vec::new(),
             settings,
@@ -202,13 +204,19 @@ impl Dqn {
                 "Dqn::update: action index {act} of transition {k} is out of range: expected 0..{a}"
             );
             let e = q_all[k * a + act] - self.targets[k];
+            self.td_errors[k] = e;
             let (l, g) = match s.loss {
                 Loss::Mse => (0.5 * e * e, e),
                 Loss::Huber if e.abs() <= 1.0 => (0.5 * e * e, e),
                 Loss::Huber => (e.abs() - 0.5, e.signum()),
             };
-            loss += l * inv_b;
-            d_out[k * a + act] = g * inv_b;
+            // An importance-sampling weight (prioritized replay) scales the transition's loss.
+            let scale = match batch.weights.get(k) {
+                Some(&w) => w * inv_b,
+                None => inv_b,
+            };
+            loss += l * scale;
+            d_out[k * a + act] = g * scale;
         }
         let obs = &batch.x[..b * self.online.inputs()];
         self.online
@@ -224,6 +232,12 @@ impl Dqn {
         self.adam
             .step(&mut self.online.params, &self.grads, &self.segments, target);
         UpdateStats { loss }
+    }
+
+    /// The TD errors Q(s, a) − y of the last update's transitions, in batch order (what
+    /// prioritized replay's priorities are made of).
+    pub fn td_errors(&self, batch: &Batch) -> &[f32] {
+        &self.td_errors[..batch.size]
     }
 
     /// Panics unless `batch` is a well-formed batch for this learner (see [`Dqn::update`]).
@@ -259,6 +273,11 @@ impl Dqn {
             batch.discounts.is_empty() || batch.discounts.len() == b,
             "Dqn::update: batch.discounts has {} values, expected none or {b}",
             batch.discounts.len()
+        );
+        assert!(
+            batch.weights.is_empty() || batch.weights.len() == b,
+            "Dqn::update: batch.weights has {} values, expected none or {b}",
+            batch.weights.len()
         );
     }
 }
@@ -369,6 +388,8 @@ mod tests {
             terminated: vec![false],
             next_valid: vec![],
             discounts: vec![],
+            indices: vec![],
+            weights: vec![],
         };
         assert_eq!(dqn.update(&batch).loss, 2.0);
     }
@@ -430,6 +451,8 @@ mod tests {
             terminated: vec![false],
             next_valid: valid,
             discounts: vec![],
+            indices: vec![],
+            weights: vec![],
         };
         // Q(s=0, a=0) = 0; target = 0.99 · Q(s'=1, best valid).
         let mut dqn = Dqn::from_network(s.clone(), net.clone(), 1);
@@ -453,6 +476,8 @@ mod tests {
             terminated: vec![false],
             next_valid: vec![],
             discounts,
+            indices: vec![],
+            weights: vec![],
         };
         let own = masking_learner(false, 1).update(&batch(vec![0.25])).loss;
         assert!((own - 0.5 * (0.25f32 * 5.0).powi(2)).abs() < 1e-6, "{own}");
@@ -489,6 +514,8 @@ mod tests {
             terminated: vec![false],
             next_valid: vec![true, false],
             discounts: vec![],
+            indices: vec![],
+            weights: vec![],
         };
         let loss = dqn.update(&batch).loss;
         assert!(
@@ -512,12 +539,37 @@ mod tests {
             terminated: vec![false, false],
             next_valid: vec![true, false, true, true],
             discounts: vec![],
+            indices: vec![],
+            weights: vec![],
         };
         let loss = dqn.update(&batch).loss;
         assert!(
             (loss - 0.25 * 0.99f32.powi(2) * 26.0).abs() < 1e-4,
             "{loss}"
         );
+    }
+
+    /// Importance-sampling weights scale each transition's loss (prioritized replay): on a zero
+    /// network with terminated transitions the targets are the rewards 2 and 4, the half-MSE
+    /// losses 2 and 8, and weights 1 and ¼ give (2 · 1 + 8 · ¼) / 2 = 2 where no weights give
+    /// 5. The TD errors are Q − y = −2 and −4 either way.
+    #[test]
+    fn weights_scale_each_transitions_loss() {
+        let batch = |weights: Vec<f32>| Batch {
+            size: 2,
+            x: vec![1.0, 1.0, 0.0, 1.0, 0.5, 0.5, 1.0, 0.0],
+            actions: vec![2, 0],
+            rewards: vec![2.0, 4.0],
+            terminated: vec![true, true],
+            weights,
+            ..Batch::default()
+        };
+        let learner = || Dqn::from_network(settings(vec![2, 4, 3]), Mlp::zeros(&[2, 4, 3]), 2);
+        let mut dqn = learner();
+        let weighted = batch(vec![1.0, 0.25]);
+        assert_eq!(dqn.update(&weighted).loss, 2.0);
+        assert_eq!(dqn.td_errors(&weighted), &[-2.0, -4.0]);
+        assert_eq!(learner().update(&batch(vec![])).loss, 5.0);
     }
 
     /// Huber with δ = 1 on a zero network (Q ≡ 0, so each target is its reward and e = −r):
@@ -537,6 +589,8 @@ mod tests {
             terminated: vec![false, true],
             next_valid: vec![],
             discounts: vec![],
+            indices: vec![],
+            weights: vec![],
         };
         assert_eq!(dqn.update(&batch).loss, 1.3125);
         let out_bias = dqn.online.layers()[1].bias.clone();
@@ -568,6 +622,8 @@ mod tests {
                 terminated: vec![false, false],
                 next_valid: vec![],
                 discounts: vec![],
+                indices: vec![],
+                weights: vec![],
             };
             let loss = dqn.update(&batch).loss;
             assert!(
@@ -587,6 +643,8 @@ mod tests {
             terminated: vec![false],
             next_valid: vec![],
             discounts: vec![],
+            indices: vec![],
+            weights: vec![],
         };
         (dqn, batch)
     }
@@ -686,6 +744,8 @@ mod tests {
             terminated: vec![true; 4],
             next_valid: vec![],
             discounts: vec![],
+            indices: vec![],
+            weights: vec![],
         };
         let (mut scratch, mut q) = ([Vec::new(), Vec::new()], [0.0f32; 3]);
         let mut all_q = Vec::new();

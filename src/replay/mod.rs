@@ -3,11 +3,13 @@
 //! observations as f32 rows and nothing of the environment that made them.
 
 pub mod hindsight;
+pub mod prioritized;
 
 use rand::Rng as _;
 use serde::{Deserialize, Serialize};
 
 use crate::seed;
+use prioritized::{Priorities, StoredPriorities};
 
 /// One transition to store, borrowed.
 #[derive(Clone, Copy, Debug)]
@@ -49,6 +51,11 @@ pub struct Batch {
     /// Discount of the bootstrapped term per transition (empty when discounts are not kept:
     /// every transition is one step and the learner's γ applies).
     pub discounts: Vec<f32>,
+    /// The buffer slot each transition was drawn from (for the priorities' update).
+    pub indices: Vec<usize>,
+    /// Importance-sampling weight per transition (empty when the draw was uniform: every
+    /// weight is 1).
+    pub weights: Vec<f32>,
 }
 
 impl Batch {
@@ -82,6 +89,9 @@ pub struct ReplayBuffer {
     next_valid: Vec<bool>,
     /// Per-transition discounts (n-step returns), empty unless [`ReplayBuffer::keep_discounts`].
     discounts: Vec<f32>,
+    /// The transitions' priorities (prioritized replay), `None` unless
+    /// [`ReplayBuffer::prioritize`].
+    priorities: Option<Priorities>,
 }
 
 /// A replay buffer as a training state stores it: its shape, count and write position, and the
@@ -112,6 +122,8 @@ pub struct StoredReplay {
     next_valid: Vec<u8>,
     #[serde(with = "serde_bytes")]
     discounts: Vec<u8>,
+    /// The priorities of the filled part (prioritized replay).
+    priorities: Option<StoredPriorities>,
 }
 
 /// The little-endian bytes of `values`.
@@ -180,13 +192,15 @@ impl ReplayBuffer {
             } else {
                 Vec::new()
             },
+            priorities: self.priorities.as_ref().map(|p| p.stored(n)),
         }
     }
 
     /// The buffer a training state stored, for a run whose config makes buffers of these
-    /// arguments: its shape is checked against them before anything is allocated (a state may
-    /// come from anywhere), then its arrays, count, write position and actions
-    /// ([`ReplayBuffer::check`]). An error names the first problem.
+    /// arguments (`priority_exponent`: α of a prioritized buffer): its shape is checked against
+    /// them before anything is allocated (a state may come from anywhere), then its arrays,
+    /// count, write position, actions ([`ReplayBuffer::check`]) and priorities. An error names
+    /// the first problem.
     pub fn restore(
         stored: &StoredReplay,
         capacity: usize,
@@ -194,6 +208,7 @@ impl ReplayBuffer {
         num_actions: usize,
         keep_masks: bool,
         keep_discounts: bool,
+        priority_exponent: Option<f64>,
     ) -> Result<ReplayBuffer, String> {
         let shape = (
             stored.capacity,
@@ -207,6 +222,21 @@ impl ReplayBuffer {
             return Err(format!(
                 "replay buffer of (capacity, observation length, actions, masks, discounts) \
                  {shape:?}, expected {expected:?}"
+            ));
+        }
+        if stored.priorities.is_some() != priority_exponent.is_some() {
+            return Err(format!(
+                "replay buffer {} priorities, expected {} (agent.prioritized_replay)",
+                if stored.priorities.is_some() {
+                    "holds"
+                } else {
+                    "holds no"
+                },
+                if priority_exponent.is_some() {
+                    "some"
+                } else {
+                    "none"
+                },
             ));
         }
         let n = stored.len;
@@ -251,6 +281,9 @@ impl ReplayBuffer {
         }
         (buf.len, buf.head) = (n, stored.head);
         buf.check(capacity, obs_len, num_actions, keep_masks, keep_discounts)?;
+        if let (Some(p), Some(alpha)) = (&stored.priorities, priority_exponent) {
+            buf.priorities = Some(Priorities::restore(p, capacity, n, alpha)?);
+        }
         Ok(buf)
     }
 }
@@ -281,7 +314,20 @@ impl ReplayBuffer {
                 }
             ],
             discounts: Vec::new(),
+            priorities: None,
         }
+    }
+
+    /// Makes the buffer draw by priority with exponent α (`rlPrioritizedReplayMemory`): see
+    /// [`ReplayBuffer::sample_prioritized`]. Call before the first push.
+    pub fn prioritize(&mut self, exponent: f64) {
+        debug_assert!(self.is_empty());
+        self.priorities = Some(Priorities::new(self.capacity, exponent));
+    }
+
+    /// Whether the buffer draws by priority.
+    pub fn is_prioritized(&self) -> bool {
+        self.priorities.is_some()
     }
 
     /// Makes the buffer keep a discount per transition (for n-step returns, whose bootstrapped
@@ -397,6 +443,9 @@ impl ReplayBuffer {
         if let Some(d) = self.discounts.get_mut(i) {
             *d = t.discount.expect("this buffer keeps discounts");
         }
+        if let Some(p) = &mut self.priorities {
+            p.insert(i);
+        }
         self.head = (self.head + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
@@ -405,7 +454,58 @@ impl ReplayBuffer {
     /// held. Reuses `batch`'s allocations.
     pub fn sample(&self, size: usize, rng: &mut seed::Rng, batch: &mut Batch) {
         assert!(!self.is_empty(), "sampling from an empty replay buffer");
+        batch.indices.clear();
+        batch.weights.clear();
+        for _ in 0..size {
+            batch.indices.push(rng.random_range(0..self.len));
+        }
+        self.fill(batch);
+    }
+
+    /// Fills `batch` with `size` transitions drawn by priority (stratified, with replacement)
+    /// and their importance-sampling weights for exponent `beta` (see
+    /// [`prioritized::PrioritizedConfig`]). Reuses `batch`'s allocations.
+    ///
+    /// # Panics
+    /// If the buffer is empty or does not draw by priority.
+    pub fn sample_prioritized(
+        &self,
+        size: usize,
+        beta: f64,
+        rng: &mut seed::Rng,
+        batch: &mut Batch,
+    ) {
+        assert!(!self.is_empty(), "sampling from an empty replay buffer");
+        let p = self
+            .priorities
+            .as_ref()
+            .expect("sample_prioritized on a buffer without priorities");
+        p.sample(
+            self.len,
+            size,
+            beta,
+            rng,
+            &mut batch.indices,
+            &mut batch.weights,
+        );
+        self.fill(batch);
+    }
+
+    /// The transitions of `batch`'s last draw had these TD errors (one per transition, in
+    /// order): their new priorities. Nothing for a buffer that does not draw by priority.
+    pub fn update_priorities(&mut self, batch: &Batch, td_errors: &[f32]) {
+        if let Some(p) = &mut self.priorities {
+            debug_assert_eq!(batch.indices.len(), td_errors.len());
+            for (&i, &e) in batch.indices.iter().zip(td_errors) {
+                p.update(i, e);
+            }
+        }
+    }
+
+    /// Copies the transitions at `batch.indices` into `batch`'s other parts.
+    fn fill(&self, batch: &mut Batch) {
         let d = self.obs_len;
+        let size = batch.indices.len();
         batch.size = size;
         batch.x.resize(2 * size * d, 0.0);
         batch.actions.clear();
@@ -414,8 +514,7 @@ impl ReplayBuffer {
         batch.next_valid.clear();
         batch.discounts.clear();
         let (obs_rows, next_rows) = batch.x.split_at_mut(size * d);
-        for k in 0..size {
-            let i = rng.random_range(0..self.len);
+        for (k, &i) in batch.indices.iter().enumerate() {
             obs_rows[k * d..(k + 1) * d].copy_from_slice(&self.obs[i * d..(i + 1) * d]);
             next_rows[k * d..(k + 1) * d].copy_from_slice(&self.next_obs[i * d..(i + 1) * d]);
             batch.actions.push(self.actions[i] as usize);
@@ -466,7 +565,7 @@ mod tests {
             let buf = filled(8, pushes);
             let stored = buf.stored();
             assert_eq!(stored.obs.len(), 4 * 2 * pushes.min(8), "{pushes}");
-            let back = ReplayBuffer::restore(&stored, 8, 2, 3, true, true).unwrap();
+            let back = ReplayBuffer::restore(&stored, 8, 2, 3, true, true, None).unwrap();
             assert_eq!(back, buf, "{pushes} pushes");
         }
     }
@@ -479,25 +578,63 @@ mod tests {
         let good = filled(8, 5).stored();
         let mut huge = good.clone();
         huge.capacity = 1 << 60;
-        let e = ReplayBuffer::restore(&huge, 8, 2, 3, true, true).unwrap_err();
+        let e = ReplayBuffer::restore(&huge, 8, 2, 3, true, true, None).unwrap_err();
         assert!(e.contains("expected (8, 2, 3, true, true)"), "{e}");
-        let e = ReplayBuffer::restore(&good, 8, 2, 3, true, false).unwrap_err();
+        let e = ReplayBuffer::restore(&good, 8, 2, 3, true, false, None).unwrap_err();
         assert!(e.contains("discounts"), "{e}");
         let mut cut = good.clone();
         cut.rewards.pop();
-        let e = ReplayBuffer::restore(&cut, 8, 2, 3, true, true).unwrap_err();
+        let e = ReplayBuffer::restore(&cut, 8, 2, 3, true, true, None).unwrap_err();
         assert!(
             e.contains("19 bytes of rewards, expected 20 (5 values)"),
             "{e}"
         );
         let mut flag = good.clone();
         flag.terminated[1] = 2;
-        let e = ReplayBuffer::restore(&flag, 8, 2, 3, true, true).unwrap_err();
+        let e = ReplayBuffer::restore(&flag, 8, 2, 3, true, true, None).unwrap_err();
         assert!(e.contains("flag byte 2"), "{e}");
         let mut head = good;
         head.head = 2;
-        let e = ReplayBuffer::restore(&head, 8, 2, 3, true, true).unwrap_err();
+        let e = ReplayBuffer::restore(&head, 8, 2, 3, true, true, None).unwrap_err();
         assert!(e.contains("write position 2"), "{e}");
+    }
+
+    /// A prioritized buffer stores its priorities with its transitions and restores to itself
+    /// (after updates, wrapped around); a state with priorities is refused by a config without
+    /// them, and the other way round. The draw lands on the slot whose TD error dwarfs the rest.
+    #[test]
+    fn a_prioritized_buffer_restores_its_priorities() {
+        let mut buf = ReplayBuffer::new(8, 2, 3, true);
+        buf.keep_discounts();
+        buf.prioritize(1.0);
+        push_n(&mut buf, 0, 5);
+        let mut batch = Batch::default();
+        let mut rng = seed::stream(3, seed::Stream::Replay);
+        buf.sample_prioritized(4, 0.5, &mut rng, &mut batch);
+        assert_eq!(batch.weights.len(), 4);
+        let mut errors = vec![1e-3; 4];
+        errors[0] = 1e6;
+        buf.update_priorities(&batch, &errors);
+        let hot = batch.indices[0];
+        push_n(&mut buf, 5, 11);
+        let stored = buf.stored();
+        let back = ReplayBuffer::restore(&stored, 8, 2, 3, true, true, Some(1.0)).unwrap();
+        assert_eq!(back, buf);
+        let e = ReplayBuffer::restore(&stored, 8, 2, 3, true, true, None).unwrap_err();
+        assert!(e.contains("holds priorities, expected none"), "{e}");
+        let plain = filled(8, 5).stored();
+        let e = ReplayBuffer::restore(&plain, 8, 2, 3, true, true, Some(0.6)).unwrap_err();
+        assert!(e.contains("holds no priorities, expected some"), "{e}");
+        // The six new transitions (slots 5, 6, 7, 0, 1, 2) got the largest priority, 10⁶; of
+        // slots 3 and 4, `hot` has it too and the other one at most 1: a share of 1 in 6·10⁶,
+        // which 64 draws (of this seeded stream) miss.
+        buf.sample_prioritized(64, 1.0, &mut rng, &mut batch);
+        let low: Vec<usize> = [3, 4].into_iter().filter(|&i| i != hot).collect();
+        assert!(
+            batch.indices.iter().all(|i| !low.contains(i)),
+            "{:?} drew a low-priority slot of {low:?}",
+            batch.indices
+        );
     }
 
     fn push_n(buf: &mut ReplayBuffer, from: usize, to: usize) {

@@ -18,9 +18,11 @@ use crate::train::TrainSnapshot;
 /// The training-state checkpoint of a run folder, from which `pickplace train --resume`
 /// continues.
 pub const STATE_FILE: &str = "training-state.bin";
-/// The training-state format this build writes and reads: 2, whose replay memory is its filled
-/// part as byte strings ([`crate::replay::StoredReplay`]; format 1 stored the whole capacity).
-pub const STATE_FORMAT: u32 = 2;
+/// The training-state format this build writes and reads: 3, whose replay memory is its filled
+/// part as byte strings with the priorities of a prioritized memory
+/// ([`crate::replay::StoredReplay`]; format 2 had no priorities, format 1 stored the whole
+/// capacity).
+pub const STATE_FORMAT: u32 = 3;
 /// The first bytes of a training-state file.
 const STATE_MAGIC: &[u8; 16] = b"pickplace-state\n";
 /// Magic, format, then the payload, then the SHA-256 of everything before it.
@@ -94,7 +96,8 @@ pub fn state_bound(config: &TrainConfig) -> u64 {
     );
     let params: u64 = sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum();
     let capacity = config.agent.experience_buffer_length as u64;
-    let row = 2 * obs * 4 + 5 + 4 + 1 + actions;
+    // Observations, action, reward, flag, mask, discount, priority.
+    let row = 2 * obs * 4 + 5 + 4 + 1 + actions + 8;
     let window = config.training.score_averaging_window_length as u64 * 16;
     (1 << 20) + 2 * config.to_toml().len() as u64 + capacity * row + 5 * params * 4 + window
 }
