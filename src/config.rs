@@ -297,6 +297,36 @@ pub struct TrainingOptions {
     pub save_agent_value: f64,
     /// `Verbose`: print MATLAB's line for every episode.
     pub verbose: bool,
+    /// Ours: start prioritisation by exact regret; absent: every start is a fresh draw of the
+    /// reset law.
+    pub start_prioritization: Option<StartPrioritization>,
+}
+
+/// Ours: start prioritisation by exact regret (Prioritized Level Replay, Jiang et al. 2021,
+/// with the regret computed exactly instead of estimated). Every `refresh_every` episodes the
+/// greedy agent is evaluated exactly from every start of the reset law, and each start's regret
+/// is its objective's optimal value minus the agent's (expected discounted return of the agent's
+/// own reward and discount within the step limit, over its action set; at least 0). An episode
+/// then starts, with probability `replay_probability`, from a start drawn in proportion to its
+/// regret, and otherwise from a fresh draw of the reset law (always before the first refresh,
+/// or when no start has regret). The lesson's task only, fully observed noise, and a task whose
+/// starts and tables fit.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StartPrioritization {
+    /// Probability that an episode replays a prioritised start, 0 to 1 (PLR's ρ).
+    pub replay_probability: f64,
+    /// Episodes between two exact evaluations of the regrets, at least 1.
+    pub refresh_every: u64,
+}
+
+impl Default for StartPrioritization {
+    fn default() -> Self {
+        StartPrioritization {
+            replay_probability: 0.5,
+            refresh_every: 500,
+        }
+    }
 }
 
 impl Default for TrainingOptions {
@@ -310,6 +340,7 @@ impl Default for TrainingOptions {
             save_agent_criteria: Criterion::None,
             save_agent_value: 500.0,
             verbose: false,
+            start_prioritization: None,
         }
     }
 }
@@ -407,6 +438,10 @@ pub const MAX_POTENTIAL_SHAPING: f64 = 1000.0;
 pub const MAX_BUFFER: usize = 10_000_000;
 /// Largest experience buffer, in bytes of stored observations.
 pub const MAX_BUFFER_BYTES: usize = 4 << 30;
+/// Most starts a reset law may have for start prioritisation (every one is evaluated exactly at
+/// each refresh): (2,6) has 2,520.
+pub const MAX_PRIORITIZED_STARTS: usize = 50_000;
+
 /// Most hindsight goals per transition.
 pub const MAX_GOAL_SAMPLES: usize = 256;
 /// Most training episodes.
@@ -972,6 +1007,9 @@ impl TrainConfig {
              another goal)",
         )?;
         self.training.validate()?;
+        if let Some(sp) = &self.training.start_prioritization {
+            self.check_start_prioritization(sp)?;
+        }
         if let Some(ev) = &self.evaluator {
             ev.validate()?;
         }
@@ -995,6 +1033,50 @@ impl TrainConfig {
             )?;
         }
         Ok(())
+    }
+
+    /// Start prioritisation needs the lesson's task, fully observed (the regrets are exact
+    /// figures on the true state), and a reset law of at most [`MAX_PRIORITIZED_STARTS`] starts.
+    fn check_start_prioritization(&self, sp: &StartPrioritization) -> Result<(), ConfigError> {
+        let field = "training.start_prioritization";
+        in_range(
+            "training.start_prioritization.replay_probability",
+            sp.replay_probability,
+            0.0,
+            1.0,
+        )?;
+        in_range(
+            "training.start_prioritization.refresh_every",
+            sp.refresh_every,
+            1,
+            MAX_EPISODES,
+        )?;
+        check(
+            self.env.kind == EnvKind::PickPlace && !self.env.belief,
+            field,
+            "set",
+            "no [training.start_prioritization] here: it needs the lesson's task without \
+             env.belief",
+        )?;
+        check(
+            !self.env.noise.has_sensor(),
+            field,
+            "set",
+            "no [training.start_prioritization] under sensor noise (its regrets are exact \
+             figures of a fully observed world)",
+        )?;
+        let task = self.task()?;
+        check(
+            task.starts(MAX_PRIORITIZED_STARTS).is_some(),
+            field,
+            "set",
+            &format!(
+                "a task whose reset law has at most {MAX_PRIORITIZED_STARTS} starts, not {} \
+                 objects on {} locations",
+                task.objects(),
+                task.locations()
+            ),
+        )
     }
 
     /// The learner's settings for observations of `obs_len` and `num_actions` actions.
@@ -1256,6 +1338,19 @@ mod tests {
                 .contains("agent.prioritized_replay.num_annealing_steps = 0")
         );
         assert!(per("alpha = 0.6").contains("unknown field `alpha`"));
+        let sp = |env: &str, rest: &str| {
+            err(&format!(
+                "[env]\n{env}\n[training.start_prioritization]\n{rest}"
+            ))
+        };
+        assert!(sp("", "replay_probability = 2").contains("replay_probability = 2"));
+        assert!(sp("", "refresh_every = 0").contains("refresh_every = 0"));
+        assert!(sp("kind = \"bit-flip\"", "").contains("it needs the lesson's task"));
+        assert!(sp("[env.noise]\nsensor = 0.1", "").contains("under sensor noise"));
+        assert!(
+            sp("objects = 4\nlocations = 12", "")
+                .contains("at most 50000 starts, not 4 objects on 12 locations")
+        );
         // Noise: probabilities, and none on the bit-flip task.
         assert!(err("[env.noise]\ngrasp = 1.5").contains("noise.grasp = 1.5"));
         assert!(

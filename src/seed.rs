@@ -26,6 +26,8 @@ pub enum Stream {
     Policy = 6,
     /// Hindsight goal choice.
     Hindsight = 7,
+    /// Start prioritisation: which episodes replay a start, and which.
+    Starts = 8,
 }
 
 /// The generator of stream `stream` of run seed `seed`.

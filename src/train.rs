@@ -22,6 +22,9 @@ use crate::replay::hindsight::{Memory, StateTransition};
 use crate::replay::{Batch, ReplayBuffer, StoredReplay};
 use crate::seed::{self, Stream};
 
+pub mod starts;
+use starts::{StartPrioritizer, StoredStarts};
+
 /// One row of `episodes.csv`: what MATLAB's training monitor shows, and a little more.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeRecord {
@@ -217,6 +220,8 @@ pub struct TrainState<E: Env> {
     /// The critic at the end of the last episode whose weights were all finite: what a run that
     /// diverges keeps. A copy per episode, into a buffer allocated once.
     pub last_finite: Mlp,
+    /// Start prioritisation by exact regret (`training.start_prioritization`), if asked for.
+    pub starts: Option<StartPrioritizer>,
 }
 
 /// A [`TrainState`] at an episode boundary, as a training-state checkpoint stores it (serde;
@@ -261,6 +266,8 @@ pub struct TrainSnapshot<'a> {
     pub replay: SnapshotReplay<'a>,
     /// The last evaluation, if any.
     pub last_evaluation: Option<EvaluationRecord>,
+    /// The start prioritiser's generator and regrets, if the run has one.
+    pub starts: Option<Cow<'a, StoredStarts>>,
 }
 
 /// The replay buffer of a [`TrainSnapshot`]: the live buffer while a run is going (borrowed;
@@ -348,6 +355,7 @@ impl<E: GoalEnv> TrainState<E> {
             update_time: Duration::ZERO,
             wall_before: Duration::ZERO,
             last_evaluation: None,
+            starts: None,
         }
     }
 
@@ -447,6 +455,23 @@ impl<E: GoalEnv> TrainState<E> {
         state.update_time = snapshot.update_time;
         state.wall_before = snapshot.wall;
         state.last_evaluation = snapshot.last_evaluation;
+        state.starts = StartPrioritizer::for_config(config)
+            .map_err(|e| bad(format!("its config does not run: {e}")))?;
+        match (&mut state.starts, snapshot.starts) {
+            (Some(p), Some(stored)) => p.restore(stored.into_owned())?,
+            (None, None) => {}
+            (has, _) => {
+                return Err(bad(format!(
+                    "it {} start-prioritisation state, and the config {}",
+                    if has.is_some() { "holds no" } else { "holds" },
+                    if has.is_some() {
+                        "asks for start prioritisation"
+                    } else {
+                        "does not"
+                    }
+                )));
+            }
+        }
         Ok(state)
     }
 
@@ -473,6 +498,7 @@ impl<E: GoalEnv> TrainState<E> {
             env,
             replay: SnapshotReplay::Live(&self.memory.replay),
             last_evaluation: self.last_evaluation.clone(),
+            starts: self.starts.as_ref().map(|p| Cow::Borrowed(p.stored())),
         }
     }
 }
@@ -487,9 +513,13 @@ pub fn train<Err: From<ConfigError>>(
     on: impl FnMut(Event<'_>) -> Result<(), Err>,
 ) -> Result<TrainOutcome, Err> {
     config.validate()?;
+    let starts = StartPrioritizer::for_config(config)?;
     crate::with_env!(config.env.build()?, |env| train_env(
         config,
-        TrainState::new(config, env),
+        TrainState {
+            starts,
+            ..TrainState::new(config, env)
+        },
         stop,
         on
     ))
@@ -538,6 +568,9 @@ pub fn train_env<E: GoalEnv + Clone + Send + Sync, Err>(
             break;
         }
         s.episodes = episode;
+        if let Some(p) = s.starts.as_mut().filter(|p| p.due(episode)) {
+            p.refresh(&s.dqn.online);
+        }
         let wall = s.wall_before + started.elapsed();
         let record = s.episode_record(episode, &tally, opts.score_averaging_window_length, wall);
         on(Event::Episode {
@@ -622,8 +655,8 @@ struct EpisodeTally {
     losses: u32,
 }
 
-/// Plays one training episode from the start reset seed `start` draws (none: the env's own
-/// stream): ε-greedy actions (among valid ones with masking), every transition into the
+/// Plays one training episode from a prioritised start (start prioritisation) or else the
+/// start reset seed `start` draws (none: the env's own stream): ε-greedy actions (among valid ones with masking), every transition into the
 /// memory, the learner's updates on their schedule, ε's decay after every step. Stops with the
 /// divergence at the first non-finite loss.
 fn play_episode<E: GoalEnv + Clone>(
@@ -636,7 +669,15 @@ fn play_episode<E: GoalEnv + Clone>(
     let agent = &config.agent;
     let view = config.agent_view();
     let n = w.q.len();
-    let mut state = s.env.reset(start);
+    // A prioritised start (replayed, drawing nothing), else the reset law's next draw.
+    let replay = s.starts.as_mut().and_then(|p| p.choose());
+    let mut state = match replay {
+        Some(from) => s
+            .env
+            .reset_to(&from)
+            .expect("start prioritisation runs on the lesson's task (validated)"),
+        None => s.env.reset(start),
+    };
     let mut tally = EpisodeTally {
         reward: 0.0,
         steps: 0,
@@ -865,7 +906,7 @@ fn criterion_value(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::EvaluatorConfig;
+    use crate::config::{EvaluatorConfig, StartPrioritization};
     use crate::replay::prioritized::PrioritizedConfig;
 
     fn small_config() -> TrainConfig {
@@ -1019,8 +1060,9 @@ mod tests {
     /// the records, the state and the agent of training M straight: for a plain memory with
     /// masking (fast-1obj), hindsight replay (lesson-1obj-her: its goal generator, the window
     /// still filling), the bit-flip task (its own environment generator), 3-step returns
-    /// (the buffer's discounts) and prioritized replay, alone and with hindsight (the
-    /// priorities, β's annealing).
+    /// (the buffer's discounts), prioritized replay, alone and with hindsight (the
+    /// priorities, β's annealing), and start prioritisation (its generator and the regrets of
+    /// the refresh before the break).
     #[test]
     fn resuming_from_a_boundary_state_gives_the_straight_run() {
         let mut her = TrainConfig::preset("lesson-1obj-her").unwrap();
@@ -1048,6 +1090,11 @@ mod tests {
         prioritized.agent.prioritized_replay = per;
         let mut her_prioritized = her.clone();
         her_prioritized.agent.prioritized_replay = per;
+        let mut starts = plain.clone();
+        starts.training.start_prioritization = Some(StartPrioritization {
+            replay_probability: 0.7,
+            refresh_every: 3,
+        });
         for (config, n) in [
             (plain, 11),
             (her, 9),
@@ -1056,6 +1103,7 @@ mod tests {
             (belief, 4),
             (prioritized, 12),
             (her_prioritized, 10),
+            (starts, 8),
         ] {
             let (straight, straight_state, straight_agent) = records_and_last_state(&config, None);
             let mut first = config.clone();
@@ -1092,6 +1140,38 @@ mod tests {
         let (b, _, _) = records_and_last_state(&per, None);
         assert_eq!(a.len(), b.len());
         assert_ne!(a, b);
+    }
+
+    /// Start prioritisation is in the loop: with ρ = 1 and a refresh after every episode, every
+    /// episode after the first starts from a start of regret, so the records differ from the
+    /// plain run's from episode 2 on, and the state written at the end carries the regrets.
+    #[test]
+    fn start_prioritization_replays_starts_of_regret() {
+        let plain = small_config();
+        let mut starts = plain.clone();
+        starts.training.start_prioritization = Some(StartPrioritization {
+            replay_probability: 1.0,
+            refresh_every: 1,
+        });
+        let (a, _, _) = records_and_last_state(&plain, None);
+        let (b, state, _) = records_and_last_state(&starts, None);
+        assert_eq!(a[0], b[0], "the first episode is the reset law's in both");
+        assert_ne!(a, b);
+        let stored = state.starts.expect("the prioritiser's state");
+        assert_eq!(stored.regrets.len(), 12);
+        let bad = TrainConfig {
+            training: crate::config::TrainingOptions {
+                start_prioritization: None,
+                ..starts.training.clone()
+            },
+            ..starts.clone()
+        };
+        let snapshot = records_and_last_state(&starts, None).1;
+        let e = TrainState::restore(&bad, bad.env.pick_place().unwrap(), snapshot)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("start-prioritisation state"), "{e}");
     }
 
     /// The evaluation threads change nothing a run records: the records, the evaluations,

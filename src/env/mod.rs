@@ -105,6 +105,13 @@ pub trait Env {
     fn generator(&mut self) -> Option<&mut crate::seed::Rng> {
         None
     }
+
+    /// Starts an episode from `start`, a start of the lesson's task, observed exactly and
+    /// drawing nothing (training replays the starts it prioritises this way); its first
+    /// observation, or `None` (the default) for an environment that is not the lesson's task.
+    fn reset_to(&mut self, _start: &pick_place::State) -> Option<Self::State> {
+        None
+    }
 }
 
 /// The goal view hindsight replay needs (MATLAB's `GoalConditionInfo` plus the reward and
@@ -212,6 +219,11 @@ impl<E: Env> Env for TimeLimit<E> {
     }
     fn generator(&mut self) -> Option<&mut crate::seed::Rng> {
         self.env.generator()
+    }
+    fn reset_to(&mut self, start: &pick_place::State) -> Option<Self::State> {
+        let first = self.env.reset_to(start)?;
+        self.elapsed = 0;
+        Some(first)
     }
 }
 

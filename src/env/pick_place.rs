@@ -1084,6 +1084,11 @@ impl Env for PickPlace {
     fn generator(&mut self) -> Option<&mut seed::Rng> {
         Some(&mut self.rng)
     }
+
+    fn reset_to(&mut self, start: &State) -> Option<State> {
+        self.set_state(*start).ok()?;
+        Some(self.view)
+    }
 }
 
 /// The lesson's goal condition `{{1,[3..2+N],1,[3+N..2+2N]}}`: achieved goal = `objects_pos`,

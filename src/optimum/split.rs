@@ -73,11 +73,7 @@ pub struct GapSplit {
 
 /// The action set of an agent's view.
 pub fn action_set(view: crate::policy::AgentView) -> ActionSet {
-    match (view.mask_invalid, view.keep_wait) {
-        (false, _) => ActionSet::All,
-        (true, false) => ActionSet::Valid,
-        (true, true) => ActionSet::ValidAndWait,
-    }
+    ActionSet::of_view(view)
 }
 
 /// The objective an agent with `critic` trained on `reward` optimises.

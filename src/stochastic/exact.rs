@@ -34,6 +34,16 @@ pub enum ActionSet {
 }
 
 impl ActionSet {
+    /// The actions an agent of `view` may take: all without masking, the valid ones with it,
+    /// and the wait too when its mask keeps one.
+    pub fn of_view(view: crate::env::policy::AgentView) -> ActionSet {
+        match (view.mask_invalid, view.keep_wait) {
+            (false, _) => ActionSet::All,
+            (true, false) => ActionSet::Valid,
+            (true, true) => ActionSet::ValidAndWait,
+        }
+    }
+
     /// Whether a policy of this set may take `a` in `s`.
     pub fn allows(self, s: &State, a: Action) -> bool {
         match self {
