@@ -241,7 +241,7 @@ mod tests {
         let regrets = p.regrets().to_vec();
         let total: f64 = regrets.iter().sum();
         assert!(total > 0.0, "{regrets:?}");
-        let mut counts = vec![0usize; 12];
+        let mut counts = [0usize; 12];
         for _ in 0..4000 {
             let s = p.choose().expect("ρ = 1 and some regret");
             counts[p.pool().iter().position(|x| *x == s).unwrap()] += 1;
