@@ -391,6 +391,12 @@ pub struct EvaluatorConfig {
     pub random_seeds: Vec<u64>,
     /// `EvaluationStatisticType`: `mean`, `median`, `min` or `max` episode reward.
     pub evaluation_statistic_type: Statistic,
+    /// Ours: evaluate exactly — each start's success probability, expected steps and expected
+    /// return over every state reachable from it, no sampling (the lesson's task, fully
+    /// observed noise, tables that fit). The stop criterion and the best agent then read exact
+    /// figures. Off: one sampled episode per start, as MATLAB's evaluator.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub exact: bool,
 }
 
 impl Default for EvaluatorConfig {
@@ -400,6 +406,7 @@ impl Default for EvaluatorConfig {
             num_episodes: 10,
             random_seeds: vec![1],
             evaluation_statistic_type: Statistic::Mean,
+            exact: false,
         }
     }
 }
@@ -1012,6 +1019,9 @@ impl TrainConfig {
         }
         if let Some(ev) = &self.evaluator {
             ev.validate()?;
+            if ev.exact {
+                self.check_exact_figures("evaluator.exact")?;
+            }
         }
         let needs_eval =
             |c: Criterion| matches!(c, Criterion::EvaluationStatistic | Criterion::SuccessRate);
@@ -1051,20 +1061,7 @@ impl TrainConfig {
             1,
             MAX_EPISODES,
         )?;
-        check(
-            self.env.kind == EnvKind::PickPlace && !self.env.belief,
-            field,
-            "set",
-            "no [training.start_prioritization] here: it needs the lesson's task without \
-             env.belief",
-        )?;
-        check(
-            !self.env.noise.has_sensor(),
-            field,
-            "set",
-            "no [training.start_prioritization] under sensor noise (its regrets are exact \
-             figures of a fully observed world)",
-        )?;
+        self.check_exact_figures(field)?;
         let task = self.task()?;
         check(
             task.starts(MAX_PRIORITIZED_STARTS).is_some(),
@@ -1076,6 +1073,23 @@ impl TrainConfig {
                 task.objects(),
                 task.locations()
             ),
+        )
+    }
+
+    /// Exact figures during training (`field` asks for them) need the lesson's task, without a
+    /// belief and fully observed.
+    fn check_exact_figures(&self, field: &'static str) -> Result<(), ConfigError> {
+        check(
+            self.env.kind == EnvKind::PickPlace && !self.env.belief,
+            field,
+            "set",
+            "unset here: exact figures need the lesson's task without env.belief",
+        )?;
+        check(
+            !self.env.noise.has_sensor(),
+            field,
+            "set",
+            "unset under sensor noise (exact figures are of a fully observed world)",
         )
     }
 
@@ -1345,8 +1359,12 @@ mod tests {
         };
         assert!(sp("", "replay_probability = 2").contains("replay_probability = 2"));
         assert!(sp("", "refresh_every = 0").contains("refresh_every = 0"));
-        assert!(sp("kind = \"bit-flip\"", "").contains("it needs the lesson's task"));
+        assert!(sp("kind = \"bit-flip\"", "").contains("need the lesson's task"));
         assert!(sp("[env.noise]\nsensor = 0.1", "").contains("under sensor noise"));
+        assert!(
+            err("[env.noise]\nsensor = 0.1\n[evaluator]\nexact = true")
+                .contains("evaluator.exact = set is invalid: expected unset under sensor noise")
+        );
         assert!(
             sp("objects = 4\nlocations = 12", "")
                 .contains("at most 50000 starts, not 4 objects on 12 locations")

@@ -23,7 +23,7 @@ use crate::replay::{Batch, ReplayBuffer, StoredReplay};
 use crate::seed::{self, Stream};
 
 pub mod starts;
-use starts::{StartPrioritizer, StoredStarts};
+use starts::{ExactEvaluator, StartPrioritizer, StoredStarts};
 
 /// One row of `episodes.csv`: what MATLAB's training monitor shows, and a little more.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -222,6 +222,8 @@ pub struct TrainState<E: Env> {
     pub last_finite: Mlp,
     /// Start prioritisation by exact regret (`training.start_prioritization`), if asked for.
     pub starts: Option<StartPrioritizer>,
+    /// The exact evaluator (`evaluator.exact`), if asked for.
+    pub exact_evaluator: Option<ExactEvaluator>,
 }
 
 /// A [`TrainState`] at an episode boundary, as a training-state checkpoint stores it (serde;
@@ -356,6 +358,7 @@ impl<E: GoalEnv> TrainState<E> {
             wall_before: Duration::ZERO,
             last_evaluation: None,
             starts: None,
+            exact_evaluator: None,
         }
     }
 
@@ -457,6 +460,8 @@ impl<E: GoalEnv> TrainState<E> {
         state.last_evaluation = snapshot.last_evaluation;
         state.starts = StartPrioritizer::for_config(config)
             .map_err(|e| bad(format!("its config does not run: {e}")))?;
+        state.exact_evaluator = ExactEvaluator::for_config(config)
+            .map_err(|e| bad(format!("its config does not run: {e}")))?;
         match (&mut state.starts, snapshot.starts) {
             (Some(p), Some(stored)) => p.restore(stored.into_owned())?,
             (None, None) => {}
@@ -514,10 +519,12 @@ pub fn train<Err: From<ConfigError>>(
 ) -> Result<TrainOutcome, Err> {
     config.validate()?;
     let starts = StartPrioritizer::for_config(config)?;
+    let exact_evaluator = ExactEvaluator::for_config(config)?;
     crate::with_env!(config.env.build()?, |env| train_env(
         config,
         TrainState {
             starts,
+            exact_evaluator,
             ..TrainState::new(config, env)
         },
         stop,
@@ -772,7 +779,8 @@ fn learn<E: GoalEnv + Clone>(
 }
 
 /// The greedy evaluation after `episode`, when the evaluator is due (every
-/// `evaluation_frequency` episodes): its record, kept as the state's last evaluation.
+/// `evaluation_frequency` episodes) — exact with `evaluator.exact`, else one sampled episode per
+/// start: its record, kept as the state's last evaluation.
 fn evaluate_if_due<E: GoalEnv + Clone + Send + Sync>(
     config: &TrainConfig,
     s: &mut TrainState<E>,
@@ -783,6 +791,19 @@ fn evaluate_if_due<E: GoalEnv + Clone + Send + Sync>(
         .as_ref()
         .filter(|ev| episode.is_multiple_of(ev.evaluation_frequency))?;
     let (net, view) = (&s.dqn.online, config.agent_view());
+    if let Some(exact) = &s.exact_evaluator {
+        let e = exact.evaluate(net, ev.evaluation_statistic_type);
+        let rec = EvaluationRecord {
+            episode,
+            total_steps: s.total_steps,
+            statistic: e.statistic,
+            mean_reward: e.mean_reward,
+            success_rate: e.success_rate,
+            mean_steps: e.mean_steps,
+        };
+        s.last_evaluation = Some(rec.clone());
+        return Some(rec);
+    }
     // Copies of the unwrapped training env: `evaluate_split` enforces the step limit itself
     // and reseeds every episode, so the training episodes' generator is not touched.
     let summary = evaluate_split(
@@ -1172,6 +1193,48 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(e.contains("start-prioritisation state"), "{e}");
+    }
+
+    /// Without noise one episode per start is the exact figure, so the exact evaluator records
+    /// what the sampled one does: the same success rates and mean steps, returns equal to
+    /// rounding (the exact recursion sums a return from its end), the same episodes. Under push
+    /// noise the two differ.
+    #[test]
+    fn the_exact_evaluator_is_the_sampled_one_in_a_deterministic_world() {
+        let mut sampled = small_config();
+        let ev = sampled.evaluator.as_mut().unwrap();
+        (ev.evaluation_frequency, ev.num_episodes) = (5, 12);
+        let mut exact = sampled.clone();
+        exact.evaluator.as_mut().unwrap().exact = true;
+        let evaluations = |c: &TrainConfig| {
+            let (mut evals, mut episodes) = (Vec::new(), Vec::new());
+            train::<ConfigError>(c, &StopFlag::new(), |e| {
+                match e {
+                    Event::Evaluation { record, .. } => evals.push(record.clone()),
+                    Event::Episode { record, .. } => episodes.push(record.reward),
+                    _ => {}
+                }
+                Ok(())
+            })
+            .unwrap();
+            (evals, episodes)
+        };
+        let ((a, ea), (b, eb)) = (evaluations(&sampled), evaluations(&exact));
+        assert_eq!(ea, eb);
+        assert_eq!(a.len(), b.len());
+        assert!(!a.is_empty());
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(
+                (x.success_rate, x.mean_steps),
+                (y.success_rate, y.mean_steps)
+            );
+            assert!((x.mean_reward - y.mean_reward).abs() < 1e-9, "{x:?} {y:?}");
+        }
+        let mut noisy = exact.clone();
+        noisy.env.noise = "push=0.3".parse().unwrap();
+        let mut noisy_sampled = noisy.clone();
+        noisy_sampled.evaluator.as_mut().unwrap().exact = false;
+        assert_ne!(evaluations(&noisy).0, evaluations(&noisy_sampled).0);
     }
 
     /// The evaluation threads change nothing a run records: the records, the evaluations,

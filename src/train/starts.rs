@@ -1,19 +1,140 @@
-//! train › starts: start prioritisation by exact regret — Prioritized Level Replay (Jiang et al.,
-//! 2021) with each start's regret computed exactly instead of estimated. The optimum of the
-//! agent's own objective is known per start (`stochastic`), and so is the greedy agent's value,
-//! so training can start more often where the agent is furthest from its optimum.
+//! train › starts: the greedy agent evaluated exactly during training (`stochastic`'s
+//! recursion over every reachable state), for an exact evaluator and for start prioritisation by
+//! exact regret — Prioritized Level Replay (Jiang et al., 2021) with each start's regret
+//! computed instead of estimated: the optimum of the agent's own objective is known per start,
+//! and so is the greedy agent's value, so training can start more often where the agent is
+//! furthest from its optimum.
 
 use rand::Rng as _;
 use rustc_hash::FxHashMap as HashMap;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{MAX_PRIORITIZED_STARTS, StartPrioritization, TrainConfig};
+use crate::config::{MAX_PRIORITIZED_STARTS, StartPrioritization, Statistic, TrainConfig};
 use crate::env::pick_place::{PickPlace, State};
 use crate::error::{CheckpointError, ConfigError};
 use crate::learner::qnet::Mlp;
 use crate::policy::{AgentView, Greedy, Policy as _};
 use crate::seed::{self, Stream};
-use crate::stochastic::{ActionSet, Objective, StochasticSolver};
+use crate::stochastic::{ActionSet, Objective, PolicyFigures, SolveError, StochasticSolver};
+
+/// A run's greedy agent evaluated exactly: the lesson's task of its config (encoding, reward,
+/// fully observed noise), the agent's view, the step limit.
+#[derive(Clone, Debug)]
+pub struct ExactGreedy {
+    /// The task, for the agent's encoding.
+    env: PickPlace,
+    solver: StochasticSolver,
+    view: AgentView,
+    horizon: u32,
+}
+
+impl ExactGreedy {
+    /// The exact evaluation of `config`'s agents; `field` names the config part that asked
+    /// for it in the error when the solver refuses the task.
+    pub fn for_config(config: &TrainConfig, field: &'static str) -> Result<Self, ConfigError> {
+        let env = config.env.pick_place()?;
+        let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)
+            .map_err(|e| too_large(field, e.to_string()))?;
+        Ok(ExactGreedy {
+            env,
+            solver,
+            view: config.agent_view(),
+            horizon: config.training.max_steps_per_episode,
+        })
+    }
+
+    /// The start of the reset seed `seed` (the environment's draw; fully observed, so the
+    /// observation is the state).
+    pub fn start_of(&self, seed: u64) -> State {
+        use crate::env::Env as _;
+        self.env.clone().reset(Some(seed))
+    }
+
+    /// The exact figures of the greedy agent of `net` (its encoding, mask and step input)
+    /// from each of `starts` within the step limit, its return discounted by `gamma`.
+    pub fn figures(
+        &self,
+        net: &Mlp,
+        starts: &[State],
+        gamma: Option<f64>,
+    ) -> Result<Vec<PolicyFigures>, SolveError> {
+        let mut greedy = Greedy::with_view(net, self.view);
+        let stationary = self.view.time_limit.is_none();
+        let mut memo: HashMap<State, usize> = HashMap::default();
+        let env = &self.env;
+        self.solver
+            .evaluate_policy(starts, self.horizon, gamma, &mut |s, t| {
+                if stationary {
+                    *memo.entry(*s).or_insert_with(|| greedy.act(env, s, t))
+                } else {
+                    greedy.act(env, s, t)
+                }
+            })
+    }
+}
+
+/// The evaluator of a run with `evaluator.exact`: its starts (those of its reset seeds) and the
+/// exact evaluation of the greedy agent from them.
+#[derive(Clone, Debug)]
+pub struct ExactEvaluator {
+    exact: ExactGreedy,
+    starts: Vec<State>,
+}
+
+/// An exact evaluation's figures, as the evaluation record takes them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ExactEvaluation {
+    /// Mean over the starts of the success probability within the step limit.
+    pub success_rate: f64,
+    /// Mean over the starts of E[min(τ, T)].
+    pub mean_steps: f64,
+    /// Mean over the starts of the expected return.
+    pub mean_reward: f64,
+    /// The evaluator's statistic of the starts' expected returns.
+    pub statistic: f64,
+}
+
+impl ExactEvaluator {
+    /// The exact evaluator of `config`'s run, if its evaluator asks for one.
+    pub fn for_config(config: &TrainConfig) -> Result<Option<ExactEvaluator>, ConfigError> {
+        let Some(ev) = config.evaluator.as_ref().filter(|ev| ev.exact) else {
+            return Ok(None);
+        };
+        let exact = ExactGreedy::for_config(config, "evaluator.exact")?;
+        let starts: Vec<State> = ev.seeds().into_iter().map(|s| exact.start_of(s)).collect();
+        // The tables are built once here, so that a task too large is a config error.
+        exact
+            .figures(&Mlp::zeros(&config.critic_sizes()?), &starts, None)
+            .map_err(|e| too_large("evaluator.exact", e.to_string()))?;
+        Ok(Some(ExactEvaluator { exact, starts }))
+    }
+
+    /// The greedy agent of `net` evaluated exactly from every start of the evaluator.
+    pub fn evaluate(&self, net: &Mlp, statistic: Statistic) -> ExactEvaluation {
+        let figures = self
+            .exact
+            .figures(net, &self.starts, None)
+            .expect("the tables fit: for_config built the same ones");
+        let n = figures.len() as f64;
+        let mean = |f: fn(&PolicyFigures) -> f64| figures.iter().map(f).sum::<f64>() / n;
+        let returns: Vec<f64> = figures.iter().map(|f| f.expected_return).collect();
+        ExactEvaluation {
+            success_rate: mean(|f| f.success_probability),
+            mean_steps: mean(|f| f.expected_steps),
+            mean_reward: mean(|f| f.expected_return),
+            statistic: statistic.of(&returns),
+        }
+    }
+}
+
+/// The config error of an exact evaluation whose tables do not fit.
+fn too_large(field: &'static str, detail: String) -> ConfigError {
+    ConfigError::Invalid {
+        field,
+        value: "set".into(),
+        expected: format!("a task whose exact tables fit ({detail})"),
+    }
+}
 
 /// What a training state keeps of a prioritiser: its generator and the regrets of the last
 /// refresh.
@@ -30,12 +151,9 @@ pub struct StoredStarts {
 #[derive(Clone, Debug)]
 pub struct StartPrioritizer {
     settings: StartPrioritization,
-    /// The task, for the agent's encoding.
-    env: PickPlace,
-    solver: StochasticSolver,
-    objective: Objective,
-    view: AgentView,
-    horizon: u32,
+    exact: ExactGreedy,
+    /// The agent's discount.
+    discount: f64,
     /// Every start of the reset law.
     pool: Vec<State>,
     /// The objective's optimal value (expected discounted return within the horizon) per start.
@@ -53,43 +171,33 @@ impl StartPrioritizer {
         let Some(settings) = config.training.start_prioritization else {
             return Ok(None);
         };
-        let env = config.env.pick_place()?;
         let field = "training.start_prioritization";
-        let too_large = |detail: String| ConfigError::Invalid {
-            field,
-            value: "set".into(),
-            expected: format!("a task whose exact tables fit ({detail})"),
-        };
-        let pool: Vec<State> = env
+        let exact = ExactGreedy::for_config(config, field)?;
+        let pool: Vec<State> = exact
+            .env
             .task
             .starts(MAX_PRIORITIZED_STARTS)
-            .ok_or_else(|| too_large(format!("more than {MAX_PRIORITIZED_STARTS} starts")))?
+            .ok_or_else(|| too_large(field, format!("more than {MAX_PRIORITIZED_STARTS} starts")))?
             .into_iter()
             .map(|(s, _)| s)
             .collect();
-        let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)
-            .map_err(|e| too_large(e.to_string()))?;
-        let view = config.agent_view();
         let objective = Objective {
-            reward: env.reward,
+            reward: exact.env.reward,
             discount: config.agent.discount_factor,
-            actions: ActionSet::of_view(view),
+            actions: ActionSet::of_view(exact.view),
             time_aware: config.agent.time_aware,
         };
-        let horizon = config.training.max_steps_per_episode;
-        let optimum = solver
-            .objective_optimum(&pool, horizon, &objective)
-            .map_err(|e| too_large(e.to_string()))?
+        let optimum = exact
+            .solver
+            .objective_optimum(&pool, exact.horizon, &objective)
+            .map_err(|e| too_large(field, e.to_string()))?
             .iter()
             .map(|f| f.expected_discounted_return)
             .collect();
         Ok(Some(StartPrioritizer {
             settings,
-            env,
-            solver,
-            objective,
-            view,
-            horizon,
+            discount: objective.discount,
+            exact,
             pool,
             optimum,
             cumulative: Vec::new(),
@@ -120,24 +228,9 @@ impl StartPrioritizer {
     /// at least 0 (a stationary optimum can fall a rounding or a truncation short of a policy
     /// within the horizon).
     pub fn refresh(&mut self, net: &Mlp) {
-        let mut greedy = Greedy::with_view(net, self.view);
-        let stationary = self.view.time_limit.is_none();
-        let mut memo: HashMap<State, usize> = HashMap::default();
-        let env = &self.env;
         let figures = self
-            .solver
-            .evaluate_policy(
-                &self.pool,
-                self.horizon,
-                Some(self.objective.discount),
-                &mut |s, t| {
-                    if stationary {
-                        *memo.entry(*s).or_insert_with(|| greedy.act(env, s, t))
-                    } else {
-                        greedy.act(env, s, t)
-                    }
-                },
-            )
+            .exact
+            .figures(net, &self.pool, Some(self.discount))
             .expect("the tables fit: for_config built the same ones");
         self.state.regrets = figures
             .iter()
