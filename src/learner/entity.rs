@@ -23,11 +23,14 @@
 //! # Batches of mixed sizes
 //! [`EntityBatch`] holds rows of encoded states padded to a common `max_locations`, with each
 //! row's location count and arm location, so rows of different (N, M) mix in one batch. The
-//! forward pass first gathers the rows' real locations into one contiguous matrix (padding is
-//! never read, so it cannot change any output, bit for bit), runs φ over all of them in one
-//! matrix product per layer, pools row by row in a fixed order, and computes ψ's first layer
-//! as `h_k · W_h + (g · W_g + b)` with `g · W_g` done once per row. Outputs past a row's
-//! `2 + M` are `−∞`. Everything runs on the calling thread in a fixed summation order.
+//! forward pass reads only the rows' real locations (padding is never read, so it cannot
+//! change any output, bit for bit) and numbers their distinct feature vectors — most locations
+//! of a batch are alike, and the encoder's features are 0/1 — so φ runs once per distinct
+//! vector, one matrix product per layer; it pools row by row in a fixed order, and computes
+//! ψ's first layer as `(h_k · W_h) + (g · W_g + b)` with `h · W_h` done once per distinct
+//! vector and `g · W_g` once per row. The backward pass sums the gradients of a distinct
+//! vector's locations before φ. Outputs past a row's `2 + M` are `−∞`. Everything runs on the
+//! calling thread in a fixed summation order.
 
 use std::ops::Range;
 
@@ -510,6 +513,10 @@ impl EntityCritic {
     /// Q-values of rows `rows` of `batch` (all rows of up to the workspace's size); the
     /// outputs, `rows.len() × batch.outputs()` with `−∞` past each row's `2 + M`, are
     /// `ws.output()`. Keeps what [`EntityCritic::backward`] needs in `ws`.
+    ///
+    /// φ runs once per distinct feature vector of the rows (bit for bit the same vector, the
+    /// same embedding), and so does ψ's `h · W_h`: most locations of a batch are alike (an
+    /// empty location off every target, its neighbours empty).
     pub fn forward(
         &self,
         batch: &EntityBatch,
@@ -529,7 +536,8 @@ impl EntityCritic {
         ws.rows = n_rows;
         ws.stride = stride;
 
-        // Gather the rows' real locations into one matrix (padding is never read).
+        // The rows' real locations (padding is never read), each mapped to its distinct vector.
+        ws.dedup.clear();
         ws.start[0] = 0;
         for (b, r) in rows.clone().enumerate() {
             let count = batch.counts[r];
@@ -537,23 +545,30 @@ impl EntityCritic {
             ws.start[b + 1] = to;
             ws.arm[b] = from + batch.arms[r];
             let src = &batch.features[r * stride * FEATURES..][..count * FEATURES];
-            ws.x[from * FEATURES..to * FEATURES].copy_from_slice(src);
+            for (e, x) in (from..to).zip(src.chunks_exact(FEATURES)) {
+                let (u, new) = ws.dedup.index(x);
+                if new {
+                    ws.x[u * FEATURES..(u + 1) * FEATURES].copy_from_slice(x);
+                }
+                ws.unique[e] = u;
+            }
         }
-        let e = ws.start[n_rows];
+        let (e, u_len) = (ws.start[n_rows], ws.dedup.len);
 
-        // φ over every location of every row.
+        // φ over the distinct vectors.
         for (l, layer) in self.phi().iter().enumerate() {
             let (before, after) = ws.phi_acts.split_at_mut(l);
             let input: &[f32] = if l == 0 {
-                &ws.x[..e * FEATURES]
+                &ws.x[..u_len * FEATURES]
             } else {
-                &before[l - 1][..e * layer.fan_in]
+                &before[l - 1][..u_len * layer.fan_in]
             };
-            let out = &mut after[0][..e * layer.fan_out];
-            affine(&self.params, layer, input, e, out);
+            let out = &mut after[0][..u_len * layer.fan_out];
+            affine(&self.params, layer, input, u_len, out);
             relu(out);
         }
-        let emb = &ws.phi_acts[self.phi_len - 1][..e * h];
+        let emb = &ws.phi_acts[self.phi_len - 1][..u_len * h];
+        let unique = &ws.unique[..e];
 
         // Pool row by row, locations in order.
         let g = &mut ws.g[..n_rows * c];
@@ -561,8 +576,8 @@ impl EntityCritic {
             let gb = &mut g[b * c..(b + 1) * c];
             let (mean, rest) = gb.split_at_mut(h);
             mean.fill(0.0);
-            for k in ws.start[b]..ws.start[b + 1] {
-                for (s, &v) in mean.iter_mut().zip(&emb[k * h..(k + 1) * h]) {
+            for &u in &unique[ws.start[b]..ws.start[b + 1]] {
+                for (s, &v) in mean.iter_mut().zip(&emb[u * h..(u + 1) * h]) {
                     *s += v;
                 }
             }
@@ -577,34 +592,30 @@ impl EntityCritic {
             }
         }
 
-        // ψ: the first layer as h_k · W_h + (g · W_g + b), g's part once per row.
+        // ψ: the first layer as (h · W_h) + (g · W_g + b), h's part once per distinct vector
+        // and g's once per row.
         let psi = self.psi();
         let first = &psi[0];
-        let (w_h, w_g) = self.params[first.weight.clone()].split_at(h * first.fan_out);
-        let ctx = &mut ws.psi_ctx[..n_rows * first.fan_out];
-        for row in ctx.chunks_exact_mut(first.fan_out) {
+        let out0 = first.fan_out;
+        let (w_h, w_g) = self.params[first.weight.clone()].split_at(h * out0);
+        let ctx = &mut ws.psi_ctx[..n_rows * out0];
+        for row in ctx.chunks_exact_mut(out0) {
             row.copy_from_slice(&self.params[first.bias.clone()]);
         }
-        gemm(
-            row_major(g, n_rows, c),
-            row_major(w_g, c, first.fan_out),
-            1.0,
-            ctx,
-        );
+        gemm(row_major(g, n_rows, c), row_major(w_g, c, out0), 1.0, ctx);
+        let proj = &mut ws.psi_proj[..u_len * out0];
+        gemm(row_major(emb, u_len, h), row_major(w_h, h, out0), 0.0, proj);
         {
-            let z = &mut ws.psi_acts[0][..e * first.fan_out];
+            let z = &mut ws.psi_acts[0][..e * out0];
             for b in 0..n_rows {
-                let src = &ctx[b * first.fan_out..(b + 1) * first.fan_out];
+                let cb = &ctx[b * out0..(b + 1) * out0];
                 for k in ws.start[b]..ws.start[b + 1] {
-                    z[k * first.fan_out..(k + 1) * first.fan_out].copy_from_slice(src);
+                    let p = &proj[unique[k] * out0..(unique[k] + 1) * out0];
+                    for ((z, &p), &cv) in z[k * out0..(k + 1) * out0].iter_mut().zip(p).zip(cb) {
+                        *z = p + cv;
+                    }
                 }
             }
-            gemm(
-                row_major(emb, e, h),
-                row_major(w_h, h, first.fan_out),
-                1.0,
-                z,
-            );
             if psi.len() > 1 {
                 relu(z);
             }
@@ -612,13 +623,14 @@ impl EntityCritic {
         for (l, layer) in psi.iter().enumerate().skip(1) {
             let (before, after) = ws.psi_acts.split_at_mut(l);
             let out = &mut after[0][..e * layer.fan_out];
-            affine(
-                &self.params,
-                layer,
-                &before[l - 1][..e * layer.fan_in],
-                e,
-                out,
-            );
+            let input = &before[l - 1][..e * layer.fan_in];
+            if layer.fan_out == 1 {
+                // The output layer, one value a location: dot products, not a thin sgemm.
+                let bias = self.params[layer.bias.start];
+                dot_rows(input, &self.params[layer.weight.clone()], bias, out);
+            } else {
+                affine(&self.params, layer, input, e, out);
+            }
             if l + 1 < psi.len() {
                 relu(out);
             }
@@ -629,7 +641,7 @@ impl EntityCritic {
         let rho_in = &mut ws.rho_in[..n_rows * (h + c)];
         for b in 0..n_rows {
             let dst = &mut rho_in[b * (h + c)..(b + 1) * (h + c)];
-            let a = ws.arm[b];
+            let a = unique[ws.arm[b]];
             dst[..h].copy_from_slice(&emb[a * h..(a + 1) * h]);
             dst[h..].copy_from_slice(&g[b * c..(b + 1) * c]);
         }
@@ -703,9 +715,13 @@ impl EntityCritic {
         }
         let (h, c) = (self.sizes.embedding(), self.sizes.context());
         let e = ws.start[rows];
+        // The distinct vectors of the forward pass (some may belong to rows past `rows` only:
+        // their gradients are 0).
+        let u_len = ws.dedup.len;
         let EntityWorkspace {
             start,
             arm,
+            unique,
             x,
             phi_acts,
             phi_deltas,
@@ -713,6 +729,7 @@ impl EntityCritic {
             psi_acts,
             psi_deltas,
             psi_row_sums,
+            psi_unique_sums,
             rho_in,
             rho_acts,
             rho_deltas,
@@ -720,7 +737,8 @@ impl EntityCritic {
             d_g,
             ..
         } = ws;
-        let emb = &phi_acts[self.phi_len - 1][..e * h];
+        let unique = &unique[..e];
+        let emb = &phi_acts[self.phi_len - 1][..u_len * h];
         let g = &g[..rows * c];
 
         // ψ, from ∂loss/∂Q(move to k) down to its first layer.
@@ -739,42 +757,58 @@ impl EntityCritic {
             let delta = &upper[0][..e * layer.fan_out];
             let input = &psi_acts[l - 1][..e * layer.fan_in];
             let next = &mut lower[l - 1][..e * layer.fan_in];
-            layer_backward(&self.params, layer, input, delta, e, grads, Some(next));
+            if layer.fan_out == 1 {
+                single_output_backward(&self.params, layer, input, delta, grads, next);
+            } else {
+                layer_backward(&self.params, layer, input, delta, e, grads, Some(next));
+            }
             relu_backward(next, input);
         }
         let first = &psi[0];
         let out0 = first.fan_out;
         let delta0 = &psi_deltas[0][..e * out0];
-        let sums = &mut psi_row_sums[..rows * out0];
+        // Sums of the first layer's deltas by row (for W_g, g) and by distinct vector (W_h, h).
+        let row_sums = &mut psi_row_sums[..rows * out0];
+        let u_sums = &mut psi_unique_sums[..u_len * out0];
+        u_sums.fill(0.0);
         for b in 0..rows {
-            let s = &mut sums[b * out0..(b + 1) * out0];
+            let s = &mut row_sums[b * out0..(b + 1) * out0];
             s.fill(0.0);
             for k in start[b]..start[b + 1] {
-                for (s, &d) in s.iter_mut().zip(&delta0[k * out0..(k + 1) * out0]) {
+                let d = &delta0[k * out0..(k + 1) * out0];
+                let su = &mut u_sums[unique[k] * out0..(unique[k] + 1) * out0];
+                for ((s, su), &d) in s.iter_mut().zip(su.iter_mut()).zip(d) {
                     *s += d;
+                    *su += d;
                 }
             }
         }
         column_sums(delta0, &mut grads[first.bias.clone()]);
         let (dw_h, dw_g) = grads[first.weight.clone()].split_at_mut(h * out0);
-        gemm(transposed(emb, e, h), row_major(delta0, e, out0), 0.0, dw_h);
+        gemm(
+            transposed(emb, u_len, h),
+            row_major(u_sums, u_len, out0),
+            0.0,
+            dw_h,
+        );
         gemm(
             transposed(g, rows, c),
-            row_major(sums, rows, out0),
+            row_major(row_sums, rows, out0),
             0.0,
             dw_g,
         );
         let (w_h, w_g) = self.params[first.weight.clone()].split_at(h * out0);
-        let d_h = &mut phi_deltas[self.phi_len - 1][..e * h];
+        // d_h: ∂loss/∂h summed over the locations of each distinct vector.
+        let d_h = &mut phi_deltas[self.phi_len - 1][..u_len * h];
         gemm(
-            row_major(delta0, e, out0),
+            row_major(u_sums, u_len, out0),
             transposed(w_h, h, out0),
             0.0,
             d_h,
         );
         let d_g = &mut d_g[..rows * c];
         gemm(
-            row_major(sums, rows, out0),
+            row_major(row_sums, rows, out0),
             transposed(w_g, c, out0),
             0.0,
             d_g,
@@ -806,7 +840,7 @@ impl EntityCritic {
         }
         for b in 0..rows {
             let d_in = &rho_d_in[b * (h + c)..(b + 1) * (h + c)];
-            let a = arm[b];
+            let a = unique[arm[b]];
             for (t, &v) in d_h[a * h..(a + 1) * h].iter_mut().zip(&d_in[..h]) {
                 *t += v;
             }
@@ -820,8 +854,8 @@ impl EntityCritic {
             let (from, to) = (start[b], start[b + 1]);
             let n = (to - from) as f32;
             let dg = &d_g[b * c..(b + 1) * c];
-            for k in from..to {
-                let dh = &mut d_h[k * h..(k + 1) * h];
+            for &u in &unique[from..to] {
+                let dh = &mut d_h[u * h..(u + 1) * h];
                 for (t, &v) in dh.iter_mut().zip(&dg[..h]) {
                     *t += v / n;
                 }
@@ -833,19 +867,20 @@ impl EntityCritic {
             }
         }
 
-        // φ, through the ReLU of its embedding down to its first layer.
+        // φ over the distinct vectors, through the ReLU of its embedding down to its first
+        // layer.
         relu_backward(d_h, emb);
         for l in (0..self.phi_len).rev() {
             let layer = &self.phi()[l];
             let (lower, upper) = phi_deltas.split_at_mut(l);
-            let delta = &upper[0][..e * layer.fan_out];
+            let delta = &upper[0][..u_len * layer.fan_out];
             if l == 0 {
-                let input = &x[..e * FEATURES];
-                layer_backward(&self.params, layer, input, delta, e, grads, None);
+                let input = &x[..u_len * FEATURES];
+                layer_backward(&self.params, layer, input, delta, u_len, grads, None);
             } else {
-                let input = &phi_acts[l - 1][..e * layer.fan_in];
-                let next = &mut lower[l - 1][..e * layer.fan_in];
-                layer_backward(&self.params, layer, input, delta, e, grads, Some(next));
+                let input = &phi_acts[l - 1][..u_len * layer.fan_in];
+                let next = &mut lower[l - 1][..u_len * layer.fan_in];
+                layer_backward(&self.params, layer, input, delta, u_len, grads, Some(next));
                 relu_backward(next, input);
             }
         }
@@ -854,8 +889,9 @@ impl EntityCritic {
 
     /// Q-values of one row of features (`M × FEATURES`, M ≥ 1) with the arm at 0-based location
     /// `arm`, into `out` (`2 + M`), without a workspace: the decision-time path, batch-1 loops
-    /// (the kernels' `axpy_layer`, skipping zero inputs) instead of matrix products. Agrees with
-    /// [`EntityCritic::forward`] to rounding, not bit for bit (the sums run in another order).
+    /// (the kernels' `axpy_layer`, skipping zero inputs) instead of matrix products, φ and
+    /// `h · W_h` once per distinct feature vector. Agrees with [`EntityCritic::forward`] to
+    /// rounding, not bit for bit (the sums run in another order).
     pub fn forward_one(
         &self,
         features: &[f32],
@@ -882,22 +918,44 @@ impl EntityCritic {
             });
         }
         let (h, c) = (self.sizes.embedding(), self.sizes.context());
+        let psi = self.psi();
+        let first = &psi[0];
+        let out0 = first.fan_out;
+        let (w_h, w_g) = self.params[first.weight.clone()].split_at(h * out0);
         let EntityScratch {
-            emb, g, ctx, a, b, ..
+            dedup,
+            unique,
+            emb,
+            proj,
+            g,
+            ctx,
+            a,
+            b,
+            ..
         } = scratch;
+        dedup.clear();
+        unique.clear();
         emb.clear();
+        proj.clear();
         for x in features.chunks_exact(FEATURES) {
-            a.clear();
-            a.extend_from_slice(x);
-            for layer in self.phi() {
-                self.layer_one(layer, a, b, true);
+            let (u, new) = dedup.index(x);
+            unique.push(u);
+            if new {
+                a.clear();
+                a.extend_from_slice(x);
+                for layer in self.phi() {
+                    self.layer_one(layer, a, b, true);
+                }
+                emb.extend_from_slice(a);
+                let start = proj.len();
+                proj.resize(start + out0, 0.0);
+                axpy_layer(w_h, a, &mut proj[start..]);
             }
-            emb.extend_from_slice(a);
         }
         g.clear();
         g.resize(c, 0.0);
-        for k in 0..m {
-            for (s, &v) in g[..h].iter_mut().zip(&emb[k * h..(k + 1) * h]) {
+        for &u in unique.iter() {
+            for (s, &v) in g[..h].iter_mut().zip(&emb[u * h..(u + 1) * h]) {
                 *s += v;
             }
         }
@@ -910,16 +968,17 @@ impl EntityCritic {
             *v /= m as f32;
         }
 
-        let psi = self.psi();
-        let first = &psi[0];
-        let (w_h, w_g) = self.params[first.weight.clone()].split_at(h * first.fan_out);
         ctx.clear();
         ctx.extend_from_slice(&self.params[first.bias.clone()]);
         axpy_layer(w_g, g, ctx);
-        for k in 0..m {
+        for (k, &u) in unique.iter().enumerate() {
             a.clear();
-            a.extend_from_slice(ctx);
-            axpy_layer(w_h, &emb[k * h..(k + 1) * h], a);
+            a.extend(
+                proj[u * out0..(u + 1) * out0]
+                    .iter()
+                    .zip(ctx.iter())
+                    .map(|(&p, &cv)| p + cv),
+            );
             if psi.len() > 1 {
                 relu(a);
             }
@@ -930,8 +989,9 @@ impl EntityCritic {
         }
 
         let rho = self.rho();
+        let ua = unique[arm];
         a.clear();
-        a.extend_from_slice(&emb[arm * h..(arm + 1) * h]);
+        a.extend_from_slice(&emb[ua * h..(ua + 1) * h]);
         a.extend_from_slice(g);
         for (l, layer) in rho.iter().enumerate() {
             self.layer_one(layer, a, b, l + 1 < rho.len());
@@ -969,18 +1029,6 @@ impl EntityCritic {
         }
         std::mem::swap(a, b);
     }
-
-    /// Multiply–adds of a forward pass over one row of `m` locations (matrix products only).
-    pub fn macs(&self, m: usize) -> usize {
-        let (h, c) = (self.sizes.embedding(), self.sizes.context());
-        let per = |layers: &[Layer]| layers.iter().map(|l| l.fan_in * l.fan_out).sum::<usize>();
-        let psi = self.psi();
-        let psi_rest = per(&psi[1..]);
-        per(self.phi()) * m
-            + c * psi[0].fan_out
-            + (h * psi[0].fan_out + psi_rest) * m
-            + per(self.rho())
-    }
 }
 
 /// A row-major `rows × cols` matrix over `data`.
@@ -1016,6 +1064,53 @@ fn affine(params: &[f32], layer: &Layer, input: &[f32], rows: usize, out: &mut [
         1.0,
         out,
     );
+}
+
+/// `out[r] = bias + a_r · w` for every row `a_r` of `a` (rows of `w.len()`): sixteen
+/// partial sums a row in a fixed order, so the reduction vectorises.
+fn dot_rows(a: &[f32], w: &[f32], bias: f32, out: &mut [f32]) {
+    for (row, o) in a.chunks_exact(w.len()).zip(out.iter_mut()) {
+        let mut acc = [0.0f32; 16];
+        let (rc, wc) = (row.chunks_exact(16), w.chunks_exact(16));
+        let (rr, wr) = (rc.remainder(), wc.remainder());
+        for (r, w) in rc.zip(wc) {
+            for i in 0..16 {
+                acc[i] += r[i] * w[i];
+            }
+        }
+        let mut total = bias;
+        for (r, w) in rr.iter().zip(wr) {
+            total += r * w;
+        }
+        *o = total + acc.iter().sum::<f32>();
+    }
+}
+
+/// The backward pass of a layer with one output (ψ's last) over the rows of `input`:
+/// `dW = Σ_r δ_r · input_r`, `db = Σ_r δ_r`, `d_input_r = δ_r · w`, rows in order.
+fn single_output_backward(
+    params: &[f32],
+    layer: &Layer,
+    input: &[f32],
+    delta: &[f32],
+    grads: &mut [f32],
+    d_input: &mut [f32],
+) {
+    let w = &params[layer.weight.clone()];
+    let dw = &mut grads[layer.weight.clone()];
+    dw.fill(0.0);
+    let mut db = 0.0f32;
+    let rows = input
+        .chunks_exact(layer.fan_in)
+        .zip(d_input.chunks_exact_mut(layer.fan_in));
+    for ((x, dx), &d) in rows.zip(delta) {
+        db += d;
+        for ((g, dx), (&x, &w)) in dw.iter_mut().zip(dx.iter_mut()).zip(x.iter().zip(w)) {
+            *g += d * x;
+            *dx = d * w;
+        }
+    }
+    grads[layer.bias.start] = db;
 }
 
 /// The weight and bias gradients of `layer` from its input and `delta` (∂loss/∂pre-activation)
@@ -1061,15 +1156,21 @@ pub struct EntityWorkspace {
     start: Vec<usize>,
     /// The entity index of each row's arm location.
     arm: Vec<usize>,
-    /// The gathered features, entities × F.
+    /// The distinct feature vectors of the last forward pass.
+    dedup: Dedup,
+    /// The distinct vector of each entity.
+    unique: Vec<usize>,
+    /// The distinct feature vectors, in order of first appearance × F.
     x: Vec<f32>,
     phi_acts: Vec<Vec<f32>>,
     phi_deltas: Vec<Vec<f32>>,
     g: Vec<f32>,
     psi_ctx: Vec<f32>,
+    psi_proj: Vec<f32>,
     psi_acts: Vec<Vec<f32>>,
     psi_deltas: Vec<Vec<f32>>,
     psi_row_sums: Vec<f32>,
+    psi_unique_sums: Vec<f32>,
     rho_in: Vec<f32>,
     rho_acts: Vec<Vec<f32>>,
     rho_deltas: Vec<Vec<f32>>,
@@ -1094,14 +1195,18 @@ impl EntityWorkspace {
             stride: max_locations,
             start: vec![0; max_rows + 1],
             arm: vec![0; max_rows],
+            dedup: Dedup::default(),
+            unique: vec![0; e],
             x: vec![0.0; e * FEATURES],
             phi_acts: per(net.phi(), e),
             phi_deltas: per(net.phi(), e),
             g: vec![0.0; max_rows * c],
             psi_ctx: vec![0.0; max_rows * net.psi()[0].fan_out],
+            psi_proj: vec![0.0; e * net.psi()[0].fan_out],
             psi_acts: per(net.psi(), e),
             psi_deltas: per(net.psi(), e),
             psi_row_sums: vec![0.0; max_rows * net.psi()[0].fan_out],
+            psi_unique_sums: vec![0.0; e * net.psi()[0].fan_out],
             rho_in: vec![0.0; max_rows * (h + c)],
             rho_acts: per(net.rho(), max_rows),
             rho_deltas: per(net.rho(), max_rows),
@@ -1142,11 +1247,78 @@ impl EntityWorkspace {
 #[derive(Clone, Debug, Default)]
 pub struct EntityScratch {
     features: Vec<f32>,
+    dedup: Dedup,
+    unique: Vec<usize>,
     emb: Vec<f32>,
+    proj: Vec<f32>,
     g: Vec<f32>,
     ctx: Vec<f32>,
     a: Vec<f32>,
     b: Vec<f32>,
+}
+
+/// Codes of the binary feature vectors (every entry exactly 0.0 or 1.0): one bit a feature.
+const BINARY_CODES: usize = 1 << FEATURES;
+
+/// Numbers the distinct feature vectors of a pass in order of first appearance, by their
+/// bits: a binary vector (the encoder's) through a table indexed by its 12-bit code, any other
+/// (a belief's expected features) through a hash map.
+#[derive(Clone, Debug, Default)]
+struct Dedup {
+    /// `BINARY_CODES` entries (allocated on first use): the index of the binary vector of each
+    /// code, `u32::MAX` when not seen in this pass.
+    table: Vec<u32>,
+    /// The codes set in `table` this pass.
+    touched: Vec<u16>,
+    /// The other vectors, by their bits.
+    others: rustc_hash::FxHashMap<[u32; FEATURES], u32>,
+    /// Distinct vectors seen this pass.
+    len: usize,
+}
+
+impl Dedup {
+    /// Forgets every vector.
+    fn clear(&mut self) {
+        if self.table.is_empty() {
+            self.table = vec![u32::MAX; BINARY_CODES];
+        }
+        for &code in &self.touched {
+            self.table[code as usize] = u32::MAX;
+        }
+        self.touched.clear();
+        self.others.clear();
+        self.len = 0;
+    }
+
+    /// The index of vector `x` (`FEATURES` long), and whether it is new in this pass.
+    #[inline]
+    fn index(&mut self, x: &[f32]) -> (usize, bool) {
+        let (one, zero) = (1.0f32.to_bits(), 0.0f32.to_bits());
+        let mut code = 0usize;
+        let mut binary = true;
+        for (i, v) in x.iter().enumerate() {
+            let bits = v.to_bits();
+            binary &= bits == zero || bits == one;
+            code |= usize::from(bits == one) << i;
+        }
+        let next = self.len as u32;
+        let slot = if binary {
+            let slot = &mut self.table[code];
+            if *slot == u32::MAX {
+                *slot = next;
+                self.touched.push(code as u16);
+            }
+            *slot
+        } else {
+            let key: [u32; FEATURES] = std::array::from_fn(|i| x[i].to_bits());
+            *self.others.entry(key).or_insert(next)
+        };
+        let new = slot == next;
+        if new {
+            self.len += 1;
+        }
+        (slot as usize, new)
+    }
 }
 
 #[cfg(test)]

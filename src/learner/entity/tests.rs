@@ -75,14 +75,16 @@ fn reference(net: &EntityCritic, p: &[f64], x: &[f64], arm: usize) -> (Vec<f64>,
     (q, pat)
 }
 
-/// The ReLU pattern the fast forward pass left in `ws` for row `b`, in [`reference`]'s order.
+/// The ReLU pattern the fast forward pass left in `ws` for row `b`, in [`reference`]'s order
+/// (φ's through each location's distinct vector).
 fn fast_pattern(net: &EntityCritic, ws: &EntityWorkspace, b: usize) -> Vec<bool> {
     let mut pat = Vec::new();
     let (from, to) = (ws.start[b], ws.start[b + 1]);
     for k in from..to {
+        let u = ws.unique[k];
         for (l, layer) in net.phi().iter().enumerate() {
             let w = layer.fan_out;
-            pat.extend(ws.phi_acts[l][k * w..(k + 1) * w].iter().map(|&a| a > 0.0));
+            pat.extend(ws.phi_acts[l][u * w..(u + 1) * w].iter().map(|&a| a > 0.0));
         }
     }
     for k in from..to {
@@ -118,8 +120,8 @@ struct GradientCheck {
 }
 
 /// Backward's gradient of loss = Σ c ⊙ Q over the first `rows` rows of a forward pass over
-/// `2 · rows` rows (DQN's s then s'), of random real features (1–5 locations a row, padded to
-/// 6, arms anywhere), against central finite differences (step 1e-6) of the f64 [`reference`],
+/// `2 · rows` rows (DQN's s then s'), of random features (1–5 locations a row, padded to 6,
+/// arms anywhere; distinct vectors repeating), against central finite differences (step 1e-6) of the f64 [`reference`],
 /// within 1e-3 + 1e-3 · |numeric| — the tolerance and kink method of the MLP's check
 /// (`qnet::tests::check_gradients`). `c` is random on the padding outputs too, which backward
 /// must ignore.
@@ -139,11 +141,29 @@ fn check_gradients(
     let net = random_critic(sizes, &mut rng);
     let stride = 6;
     let mut batch = EntityBatch::new(2 * rows, stride).unwrap();
+    // Locations of three kinds, so that distinct vectors repeat within and across rows: a real
+    // vector drawn afresh, a copy of one of two real vectors (the hash map's path), one of four
+    // binary vectors (the code table's).
+    let real: Vec<Vec<f32>> = (0..2)
+        .map(|_| (0..FEATURES).map(|_| rng.random_range(-1.0..1.0)).collect())
+        .collect();
+    let binary: Vec<Vec<f32>> = (0..4)
+        .map(|_| {
+            (0..FEATURES)
+                .map(|_| rng.random_range(0..2) as f32)
+                .collect()
+        })
+        .collect();
     for _ in 0..2 * rows {
         let m = rng.random_range(1..=5);
-        let x: Vec<f32> = (0..m * FEATURES)
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect();
+        let mut x = Vec::new();
+        for _ in 0..m {
+            match rng.random_range(0..3) {
+                0 => x.extend((0..FEATURES).map(|_| rng.random_range(-1.0f32..1.0))),
+                1 => x.extend(&real[rng.random_range(0..2)]),
+                _ => x.extend(&binary[rng.random_range(0..4)]),
+            }
+        }
         batch.push_features(&x, rng.random_range(0..m)).unwrap();
     }
     let width = batch.outputs();
@@ -356,6 +376,14 @@ fn the_same_parameters_evaluate_tasks_of_different_sizes() {
         }
         let mut ws = EntityWorkspace::new(&net, 6, 16);
         net.forward(&batch, 0..6, &mut ws).unwrap();
+        // Locations repeat: φ ran on fewer distinct vectors than three quarters of the
+        // 2 · (6 + 12 + 16) = 68 locations.
+        assert!(
+            ws.dedup.len < ws.start[6] * 3 / 4,
+            "{} of {}",
+            ws.dedup.len,
+            ws.start[6]
+        );
         let p64: Vec<f64> = net.params.iter().map(|&p| p as f64).collect();
         let mut scratch = EntityScratch::default();
         for (b, (task, s)) in states.iter().enumerate() {
