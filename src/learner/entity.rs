@@ -983,9 +983,17 @@ impl EntityCritic {
                 relu(a);
             }
             for (l, layer) in psi.iter().enumerate().skip(1) {
-                self.layer_one(layer, a, b, l + 1 < psi.len());
+                if l + 1 == psi.len() {
+                    // The one-output layer: a dot product, as the batched pass.
+                    let w = &self.params[layer.weight.clone()];
+                    dot_rows(a, w, self.params[layer.bias.start], &mut out[2 + k..3 + k]);
+                } else {
+                    self.layer_one(layer, a, b, true);
+                }
             }
-            out[2 + k] = a[0];
+            if psi.len() == 1 {
+                out[2 + k] = a[0];
+            }
         }
 
         let rho = self.rho();

@@ -121,10 +121,11 @@ struct GradientCheck {
 
 /// Backward's gradient of loss = Σ c ⊙ Q over the first `rows` rows of a forward pass over
 /// `2 · rows` rows (DQN's s then s'), of random features (1–5 locations a row, padded to 6,
-/// arms anywhere; distinct vectors repeating), against central finite differences (step 1e-6) of the f64 [`reference`],
-/// within 1e-3 + 1e-3 · |numeric| — the tolerance and kink method of the MLP's check
-/// (`qnet::tests::check_gradients`). `c` is random on the padding outputs too, which backward
-/// must ignore.
+/// arms anywhere; distinct vectors repeating), against central finite differences (step 1e-6)
+/// of the f64 [`reference`], within 1e-3 + 1e-3 · |numeric| — the tolerance and kink method of
+/// the MLP's check (`qnet::tests::check_gradients`). `c` is random on the padding outputs too,
+/// which backward must ignore. Also checks [`EntityCritic::forward_one`] on every row against
+/// the batched outputs, within 1e-4 · (1 + |Q|).
 ///
 /// Kinks: with the ReLU pattern fixed, each pre-activation is affine in any one parameter — a
 /// parameter lies on every input-to-output path at most once, even a shared one of φ, which
@@ -174,6 +175,22 @@ fn check_gradients(
     net.forward(&batch, 0..2 * rows, &mut ws).unwrap();
     let mut grads = vec![f32::NAN; net.params.len()];
     net.backward(&mut ws, rows, &c, &mut grads).unwrap();
+    // The batch-1 path on every row of this shape agrees with the batched one to rounding.
+    let mut scratch = EntityScratch::default();
+    for r in 0..2 * rows {
+        let m = batch.counts()[r];
+        let mut q = vec![0.0; 2 + m];
+        let x = &batch.row(r).unwrap()[..m * FEATURES];
+        net.forward_one(x, batch.arms()[r], &mut scratch, &mut q)
+            .unwrap();
+        for (j, (&one, &fast)) in q.iter().zip(&ws.output()[r * width..]).enumerate() {
+            if (one - fast).abs() >= 1e-4 * (1.0 + fast.abs()) {
+                return Err(format!(
+                    "seed {seed}, {sizes:?}, row {r}, output {j}: batch-1 {one}, batched {fast}"
+                ));
+            }
+        }
+    }
 
     let p64: Vec<f64> = net.params.iter().map(|&p| p as f64).collect();
     let rows64: Vec<(Vec<f64>, usize)> = (0..rows)
@@ -292,6 +309,12 @@ proptest! {
             let row = &ws.output()[b * width..(b + 1) * width];
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             prop_assert_eq!(bits(&row[..2 + m]), bits(ws1.output()));
+            // The batch-1 path agrees to rounding (see the sizes test for the tolerance).
+            let mut q1 = vec![0.0; 2 + m];
+            net.q_values(*task, s, &mut EntityScratch::default(), &mut q1).unwrap();
+            for (j, (&fast, &one)) in row.iter().zip(&q1).enumerate() {
+                prop_assert!((fast - one).abs() < 1e-4 * (1.0 + fast.abs()), "output {}: {} vs {}", j, fast, one);
+            }
             prop_assert!(row[2 + m..].iter().all(|&q| q == f32::NEG_INFINITY));
 
             // The gradient of one row: unpadded, and padded to 16 with NaN everywhere padding is.
