@@ -294,6 +294,13 @@ fn agents(
         let dir = root.join(&setting.slug).join(format!("seed-{seed}"));
         let mut config = base.clone();
         config.env.noise = setting.model.clone();
+        // Under sensor noise there are no exact figures: a learner that evaluates exactly
+        // evaluates by sampled episodes there (the one change a row makes besides the noise).
+        if config.env.noise.has_sensor()
+            && let Some(ev) = config.evaluator.as_mut()
+        {
+            ev.exact = false;
+        }
         config.seed = seed;
         config.name = format!(
             "robustness-{}x{}-{}",
