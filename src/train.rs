@@ -1278,6 +1278,8 @@ mod tests {
             plain.training.max_episodes = 8;
             plain.evaluator.as_mut().unwrap().evaluation_frequency = 3;
             plain.evaluator.as_mut().unwrap().num_episodes = 20;
+            // A belief agent's evaluations are sampled (exact figures need no belief).
+            plain.evaluator.as_mut().unwrap().exact = false;
             let mut belief = plain.clone();
             belief.env.belief = true;
             let (a, _, agent_a) = records_and_last_state(&plain, None);
