@@ -92,6 +92,9 @@ pub fn max_non_final_reward(reward: RewardKind) -> f64 {
     }
 }
 
+/// The bound [`Planner::new`] gives a search: 5 million states (about 200 MB).
+pub const DEFAULT_MAX_STATES: usize = 5_000_000;
+
 /// A* over PickPlace states.
 #[derive(Clone, Debug)]
 pub struct Planner {
@@ -111,12 +114,12 @@ struct Node {
 }
 
 impl Planner {
-    /// A planner with a bound of 5 million states per search (about 200 MB).
+    /// A planner with a bound of [`DEFAULT_MAX_STATES`] states per search.
     pub fn new(task: Task, reward: RewardKind) -> Planner {
         Planner {
             task,
             reward,
-            max_states: 5_000_000,
+            max_states: DEFAULT_MAX_STATES,
         }
     }
 
@@ -179,9 +182,81 @@ impl Planner {
         }
     }
 
+    /// A lower bound on the cost of a best-return plan from `s` (not solved), in hundredths,
+    /// for pruning (shaped reward): every step but the last costs 2 per object misplaced after
+    /// it, less at most 1.5 (the largest action part: a move onto the carried object's
+    /// target); the last step costs nothing. The misplaced count falls only by a place on a
+    /// target, by one. The first such fall takes at least `first` steps (the fewest one object
+    /// needs, as [`Self::steps_bound`] counts them); each further net fall takes at least 4
+    /// more: the arm stands empty on the target it just filled, so it moves, picks an object
+    /// from a place that is not its target (a pick from a target would raise the count), moves
+    /// to that target and places it. At least one object stays misplaced until the last step,
+    /// and a plan has at least `steps_bound` steps, each costing at least 0.5.
+    fn return_bound(&self, s: &State) -> i64 {
+        let (mut misplaced, mut first) = (0i64, i64::MAX);
+        for i in 0..pick_place::MAX_OBJECTS {
+            let (p, t) = (s.objects_pos[i], s.target_pos[i]);
+            if p == t {
+                continue;
+            }
+            misplaced += 1;
+            first = first.min(if p == 0 {
+                1 + (s.arm_pos != t) as i64
+            } else {
+                3 + (s.arm_pos != p) as i64
+            });
+        }
+        let steps = Self::steps_bound(s);
+        (1..steps)
+            .map(|t| {
+                let placed = if t < first { 0 } else { 1 + (t - first) / 4 };
+                200 * (misplaced - placed).max(1) - 150
+            })
+            .sum()
+    }
+
     /// An optimal plan from `start` (ties broken deterministically: lower f, then lower h, then
     /// earlier discovery). A start that is already solved gets the empty plan.
+    ///
+    /// A best-return search under the shaped reward first finds a shortest plan and then leaves
+    /// out every state whose cost so far plus a lower bound on the cost still to come (two per
+    /// misplaced object a step, the objects placed at most one per four steps after the first)
+    /// exceeds that plan's: no such state lies on a plan at least as good, so the search
+    /// returns the same plan as one without the cut (it expands the same states in the same
+    /// order up to the first optimal goal), holding far fewer states — on (8,16) some
+    /// thousands where the uncut search outgrows 5 million.
     pub fn plan(&self, start: &State, objective: Objective) -> Result<Plan, PlanError> {
+        let incumbent = match (objective, self.reward) {
+            // The sparse heuristic is already the steps bound: a cut would gain nothing.
+            (Objective::Steps, _) | (Objective::Return, RewardKind::Sparse) => None,
+            (Objective::Return, RewardKind::Shaped) => {
+                match self.search(start, Objective::Steps, None) {
+                    Ok(shortest) => Some(self.plan_cost(Objective::Return, &shortest)),
+                    Err(e @ PlanError::Unreachable { .. }) => return Err(e),
+                    Err(PlanError::TooLarge { .. }) => None,
+                }
+            }
+        };
+        self.search(start, objective, incumbent)
+    }
+
+    /// The cost of `plan` in `objective`'s integer units.
+    fn plan_cost(&self, objective: Objective, plan: &Plan) -> i64 {
+        plan.actions
+            .iter()
+            .zip(plan.states.windows(2))
+            .map(|(&a, w)| self.cost(objective, &w[0], a, &w[1]))
+            .sum()
+    }
+
+    /// A* from `start`; with an `incumbent` cost (best-return searches only) every state whose
+    /// cost so far plus [`Self::return_bound`] exceeds it is left out.
+    fn search(
+        &self,
+        start: &State,
+        objective: Objective,
+        incumbent: Option<i64>,
+    ) -> Result<Plan, PlanError> {
         let unreachable = |reason: String| PlanError::Unreachable {
             state: format!("{:?}", self.task.state_vec(start)),
             reason,
@@ -211,6 +286,9 @@ impl Planner {
                 let next = transition(&state, a);
                 let ng = g + self.cost(objective, &state, a, &next);
                 if best.get(&next).is_some_and(|&b| b <= ng) {
+                    continue;
+                }
+                if incumbent.is_some_and(|c| !is_done(&next) && ng + self.return_bound(&next) > c) {
                     continue;
                 }
                 if nodes.len() >= self.max_states {
@@ -473,6 +551,101 @@ mod tests {
         let s = env.reset(Some(0));
         let err = tiny.plan(&s, Objective::Steps).unwrap_err().to_string();
         assert!(err.contains("more than 10 states"), "{err}");
+    }
+
+    /// Every state of (2,5) and (3,5) that is not solved — every arm position and load, every
+    /// placement, every target tuple: the pruning bound never exceeds the cost of a best-return
+    /// plan (found without the cut), so the cut leaves out no state of an optimal plan.
+    #[test]
+    fn the_return_bound_never_overestimates() {
+        for (n, m) in [(2, 5), (3, 5)] {
+            let p = planner(n, m);
+            let mut checked = 0;
+            let len = p.task.state_len();
+            let mut v = vec![0i64; len];
+            // Every vector of the right ranges; the task's own checks keep the states.
+            let radix: Vec<i64> = (0..len)
+                .map(|k| match k {
+                    0 => m as i64,
+                    1 => n as i64 + 1,
+                    k if k < 2 + n => m as i64 + 1,
+                    _ => m as i64,
+                })
+                .collect();
+            let total: i64 = radix.iter().product();
+            for code in 0..total {
+                let mut c = code;
+                for k in 0..len {
+                    let lo = if k == 0 || k >= 2 + n { 1 } else { 0 };
+                    v[k] = lo + c % radix[k];
+                    c /= radix[k];
+                }
+                let Ok(s) = p.task.state_from_slice(&v) else {
+                    continue;
+                };
+                if p.task.check_goal(&s).is_err() || is_done(&s) {
+                    continue;
+                }
+                let plan = p.search(&s, Objective::Return, None).unwrap();
+                let cost = p.plan_cost(Objective::Return, &plan);
+                assert!(
+                    p.return_bound(&s) <= cost,
+                    "{v:?}: {} > {cost}",
+                    p.return_bound(&s)
+                );
+                checked += 1;
+            }
+            assert!(checked > 1000, "({n},{m}): {checked} states");
+        }
+    }
+
+    /// The cut changes nothing but the work: best-return plans with it equal those without it,
+    /// action for action, from starts and from states a random walk leads to, for both rewards.
+    #[test]
+    fn best_return_plans_are_the_same_with_the_cut() {
+        use rand::Rng;
+        let mut rng = crate::seed::stream(3, crate::seed::Stream::Eval);
+        for reward in [RewardKind::Shaped, RewardKind::Sparse] {
+            for (n, m, count) in [(2, 6, 400), (3, 8, 200), (4, 12, 40), (5, 12, 10)] {
+                let task = Task::new(n, m).unwrap();
+                let p = Planner::new(task, reward);
+                let mut env = PickPlace::new(task, reward, Encoding::Raw);
+                for seed in 0..count {
+                    let mut s = env.reset(Some(seed));
+                    if seed % 2 == 1 {
+                        for _ in 0..rng.random_range(0..12) {
+                            let a = Action::from_index(rng.random_range(0..task.num_actions()));
+                            let next = transition(&s, a);
+                            if !is_done(&next) {
+                                s = next;
+                            }
+                        }
+                    }
+                    let cut = p.plan(&s, Objective::Return).unwrap();
+                    assert_eq!(cut, p.search(&s, Objective::Return, None).unwrap(), "{s:?}");
+                }
+            }
+        }
+    }
+
+    /// With the cut a best-return search on (8,16) fits the default bound with room to spare
+    /// (without it the first held-out start needs more than 5 M states), and its plan is at
+    /// least as good as a shortest one.
+    #[test]
+    fn best_return_plans_fit_on_eight_objects() {
+        let task = Task::new(8, 16).unwrap();
+        let p = Planner {
+            max_states: 500_000,
+            ..Planner::new(task, RewardKind::Shaped)
+        };
+        let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
+        for seed in 1_000_000_000..1_000_000_005 {
+            let s = env.reset(Some(seed));
+            let best = p.plan(&s, Objective::Return).unwrap();
+            assert_valid(&p, &s, &best);
+            let shortest = p.plan(&s, Objective::Steps).unwrap();
+            assert!(best.total_return() >= shortest.total_return());
+        }
     }
 
     /// V* of (1,3) is the discounted return of its 4-step plan (rewards −1.5, −1, −0.5, +2):
