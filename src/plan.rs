@@ -223,8 +223,8 @@ impl Planner {
     /// misplaced object a step, the objects placed at most one per four steps after the first)
     /// exceeds that plan's: no such state lies on a plan at least as good, so the search
     /// returns the same plan as one without the cut (it expands the same states in the same
-    /// order up to the first optimal goal), holding far fewer states — on (8,16) some
-    /// thousands where the uncut search outgrows 5 million.
+    /// order up to the first optimal goal), holding far fewer states — on (8,16) at most
+    /// 50,000 over the first 100 held-out starts, where the uncut search outgrows 5 million.
     pub fn plan(&self, start: &State, objective: Objective) -> Result<Plan, PlanError> {
         let incumbent = match (objective, self.reward) {
             // The sparse heuristic is already the steps bound: a cut would gain nothing.

@@ -287,6 +287,113 @@ fn an_unreachable_goal_is_refused_by_every_planner_with_exit_2() {
     }
 }
 
+/// The gap at every size: on (8,16) the evaluation completes with the gap from shortest plans
+/// and, within the default bound, every start's best return; with a bound too small for any
+/// best-return search each start's best return is missing, counted in the table and in
+/// `--json`, and the rest is unchanged; an agent's evaluation goes on the same way. Bad bounds
+/// exit 2 naming the value.
+#[test]
+fn the_planner_is_evaluated_with_its_gap_on_eight_objects() {
+    let task = [
+        "eval",
+        "--planner",
+        "--objects",
+        "8",
+        "--locations",
+        "16",
+        "--episodes",
+        "20",
+    ];
+    let table = pickplace(&task);
+    let text = String::from_utf8_lossy(&table.stdout);
+    assert!(
+        table.status.success(),
+        "{}",
+        String::from_utf8_lossy(&table.stderr)
+    );
+    assert!(text.contains("optimality gap:      1.0000"), "{text}");
+    assert!(text.contains("(best-return optimum -"), "{text}");
+    let json = |extra: &[&str]| {
+        let args: Vec<&str> = task.iter().chain(extra).copied().collect();
+        let o = pickplace(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
+    };
+    let full = json(&["--json"]);
+    assert_eq!(full["episodes"], 20);
+    assert_eq!(full["success_rate"], 1.0);
+    assert_eq!(full["optimality_gap"], 1.0);
+    assert_eq!(full["optimal_return_missing"], 0);
+    assert!(full["optimal_mean_return"].as_f64().unwrap() >= full["mean_return"].as_f64().unwrap());
+
+    let bounded = json(&["--best-return-states", "1000", "--json", "--per-start"]);
+    assert_eq!(bounded["optimal_return_missing"], 20);
+    assert!(bounded["optimal_mean_return"].is_null());
+    for key in [
+        "optimality_gap",
+        "optimal_mean_steps",
+        "mean_steps",
+        "optimal_share",
+    ] {
+        assert_eq!(bounded[key], full[key], "{key}");
+    }
+    let starts = bounded["starts"].as_array().unwrap();
+    assert!(
+        starts
+            .iter()
+            .all(|s| s["optimal_return"].is_null() && s["optimal_steps"].as_u64() >= Some(32))
+    );
+    let args: Vec<&str> = task
+        .iter()
+        .chain(&["--best-return-states", "1000"])
+        .copied()
+        .collect();
+    let text = String::from_utf8(pickplace(&args).stdout).unwrap();
+    assert!(
+        text.contains("best-return optimum: missing for 20 of 20 starts, whose searches needed more than 1000 states"),
+        "{text}"
+    );
+    let off = json(&["--no-best-return", "--json"]);
+    assert!(off["optimal_return_missing"].is_null() && off["optimal_mean_return"].is_null());
+    assert_eq!(off["optimality_gap"], 1.0);
+
+    // An agent: a best-return bound of one state fits no search; its evaluation completes.
+    let agent = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/runs/format1-94d868a-fast-1obj"
+    );
+    let o = pickplace(&[
+        "eval",
+        "--agent",
+        agent,
+        "--episodes",
+        "30",
+        "--best-return-states",
+        "1",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["optimal_return_missing"], 30);
+    assert_eq!(v["optimal_mean_steps"], 4.0);
+    assert!(v["optimality_gap"].as_f64().is_some());
+
+    for bad in ["0", "-3", "many", "1e6", ""] {
+        let args: Vec<&str> = task
+            .iter()
+            .chain(&["--best-return-states", bad])
+            .copied()
+            .collect();
+        let o = pickplace(&args);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{bad:?}: {stderr}");
+        assert!(
+            stderr.contains(&format!("invalid value '{bad}' for '--best-return-states")),
+            "{bad:?}: {stderr}"
+        );
+    }
+}
+
 #[test]
 fn plan_and_planner_evaluation_match_the_reference() {
     // The (2,6) swap start: 12 steps, return −26.51 (the lesson's code gives the same).

@@ -9,6 +9,7 @@ use pyo3::prelude::*;
 use pickplace_rl::env::RewardKind;
 use pickplace_rl::env::noise::Noise;
 use pickplace_rl::experiment::evaluation::{EvalSpec, Who, evaluate as run_eval};
+use pickplace_rl::optimum::BestReturnSearch;
 use pickplace_rl::plan::Objective;
 use pickplace_rl::stochastic::PolicyKind;
 
@@ -82,6 +83,7 @@ pub fn evaluate(
         state,
         max_steps,
         split: exact,
+        best_return: BestReturnSearch::DEFAULT,
     };
     let report = py
         .detach(|| run_eval(&spec))

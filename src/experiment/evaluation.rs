@@ -17,7 +17,7 @@ use crate::eval::{
 };
 pub use crate::optimum::split::ExactSplit;
 use crate::optimum::{
-    Critic, ExactFigures, NoisyEvaluation, NoisyOptimumSummary, NoisyStartReport,
+    BestReturnSearch, Critic, ExactFigures, NoisyEvaluation, NoisyOptimumSummary, NoisyStartReport,
     OptimumEvaluation, OptimumSummary, Start, StartReport, all_starts, evaluate_against_optimum,
     evaluate_under_noise, optimality_gap, seeded_starts, solve_exact_figures,
 };
@@ -62,6 +62,10 @@ pub struct EvalSpec {
     pub max_steps: Option<u32>,
     /// An agent's exact figures and gap split ([`ExactSplit`]), where the tables fit.
     pub split: bool,
+    /// Without noise: whether each start's best-return plan is searched for, and within how
+    /// many states (the gap needs only shortest plans; a start beyond the bound has its best
+    /// return missing, counted, and the evaluation goes on).
+    pub best_return: BestReturnSearch,
 }
 
 /// Most starts `all_starts` enumerates for the optimal policy's exact figures (every (3,8)
@@ -87,12 +91,16 @@ pub struct EvalHead {
     pub state: Option<Vec<i64>>,
     /// Every start, weighted by its reset probability.
     pub all_starts: bool,
+    /// The best-return search asked for (without noise; its bound is said in the table).
+    #[serde(skip)]
+    pub best_return: BestReturnSearch,
 }
 
 /// What `eval` measured.
 #[derive(Clone, Debug, PartialEq)]
 pub enum EvalBody {
-    /// Without noise: against the planner's shortest and best-return plans.
+    /// Without noise: against the planner's shortest plans (the gap) and, when asked, its
+    /// best-return plans.
     NoiseFree {
         /// The figures of the episodes.
         summary: EvalSummary,
@@ -312,6 +320,7 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
         first_seed,
         state: spec.state.clone(),
         all_starts: spec.all_starts,
+        best_return: spec.best_return,
     };
     let body = if noise.is_zero() {
         noise_free(spec, &mut env, agent.as_ref(), &starts, max_steps)?
@@ -386,8 +395,8 @@ fn starts(
     Ok((seeded_starts(env, &seeds), Some(first)))
 }
 
-/// The critic of an agent, for Q0 against V*.
-/// Without noise: against the planner's shortest and best-return plans.
+/// Without noise: against the planner's shortest plans (the gap) and, as `spec.best_return`
+/// asks, its best-return plans.
 fn noise_free(
     spec: &EvalSpec,
     env: &mut PickPlace,
@@ -409,17 +418,34 @@ fn noise_free(
                 starts,
                 max_steps,
                 &planner,
+                spec.best_return,
                 Some(a.critic()),
             )?
         }
         (None, Who::Policy(kind)) => {
             let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
             let mut policy = PlanningPolicy::new(*kind, solver, max_steps)?;
-            evaluate_against_optimum(env, &mut policy, starts, max_steps, &planner, None)?
+            evaluate_against_optimum(
+                env,
+                &mut policy,
+                starts,
+                max_steps,
+                &planner,
+                spec.best_return,
+                None,
+            )?
         }
         (None, Who::Planner(objective)) => {
             let mut policy = PlannerPolicy::new(planner.clone(), *objective);
-            evaluate_against_optimum(env, &mut policy, starts, max_steps, &planner, None)?
+            evaluate_against_optimum(
+                env,
+                &mut policy,
+                starts,
+                max_steps,
+                &planner,
+                spec.best_return,
+                None,
+            )?
         }
         (None, Who::Agent(_)) => unreachable!("an agent is loaded before"),
     };
@@ -567,6 +593,7 @@ fn evaluate_bit_flip(spec: &EvalSpec, agent: &Agent) -> Result<EvalReport> {
             first_seed: Some(first),
             state: None,
             all_starts: false,
+            best_return: spec.best_return,
         },
         body: EvalBody::BitFlip {
             summary,
@@ -593,6 +620,7 @@ mod tests {
             state: None,
             max_steps: None,
             split: true,
+            best_return: BestReturnSearch::DEFAULT,
         }
     }
 

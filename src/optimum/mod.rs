@@ -120,8 +120,9 @@ pub struct StartReport {
     pub reward: f64,
     /// Steps of a shortest plan.
     pub optimal_steps: usize,
-    /// Return of a best-return plan.
-    pub optimal_return: f64,
+    /// Return of a best-return plan: `None` when the best-return optimum was not asked for or
+    /// its search from this start outgrew its state bound ([`BestReturnSearch`]).
+    pub optimal_return: Option<f64>,
     /// The agent's max_a Q(s0, a), when the policy is an agent.
     pub q0: Option<f32>,
     /// The optimal discounted return V*(s0) under the training discount (None if too large).
@@ -133,8 +134,11 @@ pub struct StartReport {
 pub struct OptimumSummary {
     /// Mean steps of shortest plans.
     pub optimal_mean_steps: f64,
-    /// Mean return of best-return plans.
-    pub optimal_mean_return: f64,
+    /// Mean return of best-return plans: `None` unless every start has one.
+    pub optimal_mean_return: Option<f64>,
+    /// Starts whose best-return search outgrew its state bound, their best return missing
+    /// (`None` when the best-return optimum was not asked for).
+    pub optimal_return_missing: Option<usize>,
     /// [`optimality_gap`]: mean steps with failures counted at the step limit ÷ optimal mean
     /// steps, over the same starts (1 = optimal).
     pub optimality_gap: f64,
@@ -171,14 +175,41 @@ pub fn optimality_gap(mean_steps: f64, optimal_mean_steps: f64) -> f64 {
     }
 }
 
+/// Whether an evaluation against the optimum also finds every start's best-return plan, and
+/// the most states each of those searches may hold. The optimality gap needs only shortest
+/// plans; the best return is a figure beside the mean return, and a start whose search outgrows
+/// the bound has it missing (counted) rather than stopping the evaluation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BestReturnSearch {
+    /// Not computed.
+    Off,
+    /// Computed, each start's search holding at most this many states.
+    Within(usize),
+}
+
+impl BestReturnSearch {
+    /// The default: computed within the planner's default bound, 5 M states a start.
+    pub const DEFAULT: BestReturnSearch = BestReturnSearch::Within(crate::plan::DEFAULT_MAX_STATES);
+}
+
+impl Default for BestReturnSearch {
+    fn default() -> Self {
+        BestReturnSearch::DEFAULT
+    }
+}
+
 /// Runs `policy` from each start, at most `max_steps` steps each, and compares with the
-/// planner's optimum. With a `critic` it also compares the critic's Q0 with V*(s0).
+/// planner's optimum: shortest plans (`planner`'s search; the optimality gap) and, as
+/// `best_return` asks, best-return plans, a start whose search outgrows that bound reported
+/// with its best return missing. With a `critic` it also compares the critic's Q0 with V*(s0).
+/// Fails only when a shortest-plan search outgrows `planner`'s bound or a goal is unreachable.
 pub fn evaluate_against_optimum(
     env: &mut PickPlace,
     policy: &mut impl Policy<PickPlace>,
     starts: &[Start],
     max_steps: u32,
     planner: &Planner,
+    best_return: BestReturnSearch,
     critic: Option<Critic<'_>>,
 ) -> Result<OptimumEvaluation, PlanError> {
     let mut results = Vec::with_capacity(starts.len());
@@ -188,6 +219,14 @@ pub fn evaluate_against_optimum(
         max_states: 200_000,
         ..planner.clone()
     };
+    let return_planner = match best_return {
+        BestReturnSearch::Off => None,
+        BestReturnSearch::Within(max_states) => Some(Planner {
+            max_states,
+            ..planner.clone()
+        }),
+    };
+    let mut missing = 0usize;
     for start in starts {
         let r = run_episode_with(
             env,
@@ -201,7 +240,17 @@ pub fn evaluate_against_optimum(
             |_| {},
         );
         let shortest = planner.plan(&start.state, Objective::Steps)?;
-        let best = planner.plan(&start.state, Objective::Return)?;
+        let best = match &return_planner {
+            None => None,
+            Some(p) => match p.plan(&start.state, Objective::Return) {
+                Ok(plan) => Some(plan.total_return()),
+                Err(PlanError::TooLarge { .. }) => {
+                    missing += 1;
+                    None
+                }
+                Err(e) => return Err(e),
+            },
+        };
         let q0 = q_policy.as_mut().map(|g| g.max_q(env, &start.state));
         let v_star =
             critic.and_then(|c| value_planner.optimal_value(&start.state, c.discount).ok());
@@ -213,7 +262,7 @@ pub fn evaluate_against_optimum(
             success: r.success,
             reward: r.reward,
             optimal_steps: shortest.steps(),
-            optimal_return: best.total_return(),
+            optimal_return: best,
             q0,
             v_star,
         });
@@ -227,7 +276,8 @@ pub fn evaluate_against_optimum(
     let optimal_mean_steps = wmean(&|r| r.optimal_steps as f64);
     let optimum = OptimumSummary {
         optimal_mean_steps,
-        optimal_mean_return: wmean(&|r| r.optimal_return),
+        optimal_mean_return: all_some(&|r| r.optimal_return),
+        optimal_return_missing: return_planner.as_ref().map(|_| missing),
         optimality_gap: optimality_gap(summary.mean_steps, optimal_mean_steps),
         optimal_share: wmean(&|r| (r.success && r.steps as usize == r.optimal_steps) as u8 as f64),
         q0_mean: all_some(&|r| r.q0.map(f64::from)),
@@ -746,6 +796,7 @@ mod tests {
             &starts,
             45,
             &small,
+            BestReturnSearch::DEFAULT,
             Some(critic(&net, false)),
         )
         .unwrap();
@@ -759,6 +810,60 @@ mod tests {
             error += (f64::from(r.q0.unwrap()) - v).abs() / 4.0;
         }
         assert!((e.optimum.q0_mean_abs_error.unwrap() - error).abs() < 1e-12);
+    }
+
+    /// A start whose best-return search outgrows its bound has its best return missing, not an
+    /// error: with a bound some (2,6) starts' searches fit and others do not, each start's
+    /// figure is the planner's when it fits and missing when it does not, the missing ones are
+    /// counted, the mean best return is unknown, and everything else — the shortest plans and
+    /// the gap — is as with no bound. Off, nothing is searched or counted.
+    #[test]
+    fn a_best_return_search_beyond_its_bound_is_missing_not_an_error() {
+        let task = Task::new(2, 6).unwrap();
+        let p = Planner::new(task, RewardKind::Shaped);
+        let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
+        let starts = seeded_starts(&mut env, &holdout_seeds(None, 40));
+        // The smallest bound at which some but not every start's search fits.
+        let fits = |bound: usize, s: &Start| {
+            Planner {
+                max_states: bound,
+                ..p.clone()
+            }
+            .plan(&s.state, Objective::Return)
+            .is_ok()
+        };
+        let bound = (1..1000)
+            .find(|&b| starts.iter().any(|s| fits(b, s)))
+            .unwrap();
+        let too_large = starts.iter().filter(|s| !fits(bound, s)).count();
+        assert!(too_large > 0 && too_large < starts.len(), "{too_large}");
+        let mut run = |best_return| {
+            let mut policy = PlannerPolicy::new(p.clone(), Objective::Steps);
+            evaluate_against_optimum(&mut env, &mut policy, &starts, 30, &p, best_return, None)
+                .unwrap()
+        };
+        let full = run(BestReturnSearch::DEFAULT);
+        let bounded = run(BestReturnSearch::Within(bound));
+        let off = run(BestReturnSearch::Off);
+        assert_eq!(full.optimum.optimal_return_missing, Some(0));
+        assert!(full.optimum.optimal_mean_return.is_some());
+        assert_eq!(bounded.optimum.optimal_return_missing, Some(too_large));
+        assert_eq!(bounded.optimum.optimal_mean_return, None);
+        for ((b, f), s) in bounded.starts.iter().zip(&full.starts).zip(&starts) {
+            let expected = fits(bound, s).then_some(f.optimal_return.unwrap());
+            assert_eq!(b.optimal_return, expected, "{:?}", s.state);
+        }
+        assert_eq!(off.optimum.optimal_return_missing, None);
+        assert!(off.starts.iter().all(|r| r.optimal_return.is_none()));
+        for e in [&bounded, &off] {
+            assert_eq!(e.summary, full.summary);
+            assert_eq!(
+                e.optimum.optimal_mean_steps,
+                full.optimum.optimal_mean_steps
+            );
+            assert_eq!(e.optimum.optimality_gap, full.optimum.optimality_gap);
+            assert_eq!(e.optimum.optimal_share, full.optimum.optimal_share);
+        }
     }
 
     #[test]
@@ -785,7 +890,16 @@ mod tests {
             summary: s,
             optimum: opt,
             starts: reports,
-        } = evaluate_against_optimum(&mut env, &mut policy, &starts, 45, &planner, None).unwrap();
+        } = evaluate_against_optimum(
+            &mut env,
+            &mut policy,
+            &starts,
+            45,
+            &planner,
+            BestReturnSearch::DEFAULT,
+            None,
+        )
+        .unwrap();
         assert_eq!(s.success_rate, 1.0);
         assert!((opt.optimality_gap - 1.0).abs() < 1e-12);
         assert!((opt.optimal_share - 1.0).abs() < 1e-12);
@@ -807,7 +921,16 @@ mod tests {
         let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
         let starts = all_starts(task, 10_000).unwrap();
         let mut policy = PlannerPolicy::new(p.clone(), Objective::Steps);
-        let e = evaluate_against_optimum(&mut env, &mut policy, &starts, 10, &p, None).unwrap();
+        let e = evaluate_against_optimum(
+            &mut env,
+            &mut policy,
+            &starts,
+            10,
+            &p,
+            BestReturnSearch::DEFAULT,
+            None,
+        )
+        .unwrap();
         assert!((e.summary.success_rate - 0.96).abs() < 1e-12);
         assert!((e.summary.mean_steps - 8.08).abs() < 1e-9);
         assert!((e.optimum.optimality_gap - 8.08 / 8.16).abs() < 1e-9);
@@ -823,7 +946,16 @@ mod tests {
         let p = Planner::new(task, RewardKind::Shaped);
         let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
         let starts = all_starts(task, 100).unwrap();
-        let e = evaluate_against_optimum(&mut env, &mut Stay, &starts, 10, &p, None).unwrap();
+        let e = evaluate_against_optimum(
+            &mut env,
+            &mut Stay,
+            &starts,
+            10,
+            &p,
+            BestReturnSearch::DEFAULT,
+            None,
+        )
+        .unwrap();
         assert_eq!(e.summary.success_rate, 0.0);
         assert!((e.optimum.optimality_gap - 2.5).abs() < 1e-12);
         assert_eq!(e.optimum.optimal_share, 0.0);

@@ -123,3 +123,19 @@ pub fn existing_folder(flag: &str, out: &std::path::Path) -> Result<()> {
         _ => Ok(()),
     }
 }
+
+/// The value parser of a count flag (`--max-transitions`, `--best-return-states`): a whole
+/// number of at least 1, digits with optional `_` separators (`30_000_000`); anything else is
+/// refused naming the value (clap adds the flag; exit 2).
+pub fn count(text: &str) -> std::result::Result<u64, String> {
+    let digits: String = text.chars().filter(|&c| c != '_').collect();
+    let expected = "expected a whole number of at least 1 (digits, `_` allowed: 30_000_000)";
+    if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return Err(format!("{expected}, got {text:?}"));
+    }
+    match digits.parse::<u64>() {
+        Ok(0) => Err(format!("{expected}, got 0")),
+        Ok(n) => Ok(n),
+        Err(_) => Err(format!("{expected} and at most {}, got {text}", u64::MAX)),
+    }
+}

@@ -15,7 +15,7 @@ use pickplace_rl::experiment::evaluation::{
     EvalBody, EvalReport, EvalSpec, ExactSplit, Who, evaluate,
 };
 use pickplace_rl::optimum::split::{ExactPoint, Gap, GapSplit};
-use pickplace_rl::optimum::{ExactFigures, NoisyOptimumSummary, OptimumSummary};
+use pickplace_rl::optimum::{BestReturnSearch, ExactFigures, NoisyOptimumSummary, OptimumSummary};
 use pickplace_rl::plan::Objective;
 use pickplace_rl::stochastic::{ActionSet, PolicyKind};
 
@@ -70,6 +70,14 @@ pub struct EvalArgs {
     /// evaluated, no sampling; computed wherever the noise is fully observed and the tables fit).
     #[arg(long)]
     no_exact: bool,
+    /// Without noise: most states each start's best-return search may hold (A* for the largest
+    /// return, beside the gap's shortest plans); a start whose search needs more has its best
+    /// return reported missing, and the evaluation goes on [default: 5000000].
+    #[arg(long, value_name = "N", value_parser = crate::common::count, allow_negative_numbers = true)]
+    best_return_states: Option<u64>,
+    /// Without noise: skip the best-return optimum (the gap, from shortest plans, is kept).
+    #[arg(long, conflicts_with = "best_return_states")]
+    no_best_return: bool,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -103,6 +111,11 @@ pub fn run(args: EvalArgs) -> Result<()> {
         state: args.state.clone(),
         max_steps: args.max_steps,
         split: !args.no_exact,
+        best_return: match (args.no_best_return, args.best_return_states) {
+            (true, _) => BestReturnSearch::Off,
+            (false, Some(n)) => BestReturnSearch::Within(usize::try_from(n).unwrap_or(usize::MAX)),
+            (false, None) => BestReturnSearch::DEFAULT,
+        },
     })?;
     let mut out = std::io::stdout().lock();
     if args.json {
@@ -207,7 +220,7 @@ fn print_body(out: &mut impl std::io::Write, report: &EvalReport) -> Result<()> 
     match &report.body {
         EvalBody::NoiseFree {
             summary, optimum, ..
-        } => print_noise_free(out, summary, optimum, max_steps),
+        } => print_noise_free(out, report, summary, optimum, max_steps),
         EvalBody::Noisy {
             noise,
             summary: s,
@@ -273,16 +286,37 @@ fn print_body(out: &mut impl std::io::Write, report: &EvalReport) -> Result<()> 
 /// Without noise: beside the planner's optimum.
 fn print_noise_free(
     out: &mut impl std::io::Write,
+    report: &EvalReport,
     s: &EvalSummary,
     opt: &OptimumSummary,
     max_steps: u32,
 ) -> Result<()> {
     writeln!(out, "success rate:        {:.2} %", 100.0 * s.success_rate)?;
-    writeln!(
-        out,
-        "mean return:         {:.3} (optimal {:.3}; median {:.3}, min {:.3}, max {:.3})",
-        s.mean_return, opt.optimal_mean_return, s.median_return, s.min_return, s.max_return
-    )?;
+    let spread = format!(
+        "median {:.3}, min {:.3}, max {:.3}",
+        s.median_return, s.min_return, s.max_return
+    );
+    match opt.optimal_mean_return {
+        Some(best) => writeln!(
+            out,
+            "mean return:         {:.3} (best-return optimum {best:.3}; {spread})",
+            s.mean_return
+        )?,
+        None => writeln!(out, "mean return:         {:.3} ({spread})", s.mean_return)?,
+    }
+    match (opt.optimal_return_missing, report.head.best_return) {
+        (Some(k), BestReturnSearch::Within(bound)) if k > 0 => writeln!(
+            out,
+            "best-return optimum: missing for {k} of {} starts, whose searches needed more than \
+             {bound} states (raise --best-return-states); the gap uses shortest plans",
+            s.episodes
+        )?,
+        (None, _) => writeln!(
+            out,
+            "best-return optimum: not computed (--no-best-return); the gap uses shortest plans"
+        )?,
+        _ => {}
+    }
     writeln!(
         out,
         "mean steps:          {:.3} (successful: {:.3}; optimal {:.3})",
