@@ -394,6 +394,117 @@ fn the_planner_is_evaluated_with_its_gap_on_eight_objects() {
     }
 }
 
+/// The exact solver's cap is an option of every command that uses the solver: below a task's
+/// transition bound `eval` reports without the stochastic optimum, naming the limit, and `plan
+/// --noise` and `--policy optimal` refuse with exit 2; at the bound they solve. Bad values
+/// exit 2 naming the value, and a cap without noise is refused.
+#[test]
+fn the_solver_cap_is_an_option_with_clear_errors() {
+    // (2,6) under push 0.3: 6 · (30 + 2 · 6) = 252 states × 5 · (1 + 1 + 1 + 5) = 10,080
+    // transitions at most.
+    let task = ["--objects", "2", "--locations", "6", "--noise", "push=0.3"];
+    let run = |args: &[&str]| {
+        let all: Vec<&str> = args.iter().chain(&task).copied().collect();
+        pickplace(&all)
+    };
+    let o = run(&[
+        "eval",
+        "--policy",
+        "replan",
+        "--episodes",
+        "20",
+        "--json",
+        "--max-transitions",
+        "10079",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let reference = v["reference"].as_str().unwrap();
+    assert!(
+        reference.starts_with("none: ")
+            && reference.contains("up to 10080 transitions, more than the limit of 10079"),
+        "{reference}"
+    );
+    let o = run(&[
+        "eval",
+        "--policy",
+        "replan",
+        "--episodes",
+        "20",
+        "--json",
+        "--max-transitions",
+        "10_080",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["reference"], "stochastic optimum");
+    for args in [
+        &["eval", "--policy", "optimal", "--episodes", "5"][..],
+        &["plan", "--seed", "1"],
+        &["sim", "--policy", "optimal", "--episodes", "1"],
+    ] {
+        let small: Vec<&str> = args
+            .iter()
+            .chain(&["--max-transitions", "1000"])
+            .copied()
+            .collect();
+        let o = run(&small);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains("more than the limit of 1000"),
+            "{args:?}: {stderr}"
+        );
+        let fits: Vec<&str> = args
+            .iter()
+            .chain(&["--max-transitions", "10080"])
+            .copied()
+            .collect();
+        let o = run(&fits);
+        assert!(
+            o.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    for bad in ["0", "-1", "ten", "2.5e7", ""] {
+        for cmd in [
+            &["eval", "--policy", "replan"][..],
+            &["plan", "--seed", "1"],
+            &["sim", "--policy", "optimal"],
+        ] {
+            let args: Vec<&str> = cmd
+                .iter()
+                .chain(&["--max-transitions", bad])
+                .copied()
+                .collect();
+            let o = run(&args);
+            let stderr = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{args:?}: {stderr}");
+            assert!(
+                stderr.contains(&format!(
+                    "invalid value '{bad}' for '--max-transitions <N>'"
+                )) && stderr.contains("expected a whole number of at least 1"),
+                "{args:?}: {stderr}"
+            );
+        }
+    }
+    let o = pickplace(&[
+        "plan",
+        "--objects",
+        "2",
+        "--locations",
+        "6",
+        "--seed",
+        "1",
+        "--max-transitions",
+        "5",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--max-transitions applies with --noise only")
+    );
+}
+
 #[test]
 fn plan_and_planner_evaluation_match_the_reference() {
     // The (2,6) swap start: 12 steps, return −26.51 (the lesson's code gives the same).

@@ -395,7 +395,7 @@ fn eval_labels_the_upper_bound_and_refuses_too_large_tables() {
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains("(4,12) task") && err.contains("(3,8)"),
+        err.contains("(4,12) task") && err.contains("--max-transitions"),
         "{err}"
     );
     let v = json(&[

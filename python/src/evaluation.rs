@@ -11,7 +11,7 @@ use pickplace_rl::env::noise::Noise;
 use pickplace_rl::experiment::evaluation::{EvalSpec, Who, evaluate as run_eval};
 use pickplace_rl::optimum::BestReturnSearch;
 use pickplace_rl::plan::Objective;
-use pickplace_rl::stochastic::PolicyKind;
+use pickplace_rl::stochastic::{PolicyKind, SolverLimits};
 
 use crate::convert::value_error;
 
@@ -84,6 +84,7 @@ pub fn evaluate(
         max_steps,
         split: exact,
         best_return: BestReturnSearch::DEFAULT,
+        solver_limits: SolverLimits::DEFAULT,
     };
     let report = py
         .detach(|| run_eval(&spec))

@@ -19,12 +19,15 @@ pub use crate::optimum::split::ExactSplit;
 use crate::optimum::{
     BestReturnSearch, Critic, ExactFigures, NoisyEvaluation, NoisyOptimumSummary, NoisyStartReport,
     OptimumEvaluation, OptimumSummary, Start, StartReport, all_starts, evaluate_against_optimum,
-    evaluate_under_noise, optimality_gap, seeded_starts, solve_exact_figures,
+    evaluate_under_noise, evaluate_under_noise_solving, optimality_gap, seeded_starts,
+    solve_exact_figures,
 };
 use crate::plan::{Objective, Planner, PlannerPolicy};
 use crate::policy::Policy;
 use crate::run::Agent;
-use crate::stochastic::{PlanningPolicy, PolicyKind, SolveError, StochasticSolver, Tables};
+use crate::stochastic::{
+    PlanningPolicy, PolicyKind, SolveError, SolverLimits, StochasticSolver, Tables,
+};
 
 /// Who is evaluated.
 #[derive(Clone, Debug, PartialEq)]
@@ -66,6 +69,9 @@ pub struct EvalSpec {
     /// many states (the gap needs only shortest plans; a start beyond the bound has its best
     /// return missing, counted, and the evaluation goes on).
     pub best_return: BestReturnSearch,
+    /// The exact solver's caps (`--max-transitions`): the stochastic optimum, the optimal
+    /// policy and an agent's split exist where one table fits them.
+    pub solver_limits: SolverLimits,
 }
 
 /// Most starts `all_starts` enumerates for the optimal policy's exact figures (every (3,8)
@@ -328,26 +334,37 @@ pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
         noisy(spec, &mut env, agent.as_ref(), &starts, max_steps)?
     };
     let split = match &agent {
-        Some(a) if spec.split => exact_split(&env, a, &starts, max_steps)?,
+        Some(a) if spec.split => exact_split(&env, a, &starts, max_steps, spec.solver_limits)?,
         _ => ExactSplit::NotAsked,
     };
     Ok(EvalReport { head, body, split })
 }
 
 /// The agent's exact figures and gap split over `starts` in `env` (its encoding and reward,
-/// the evaluation's noise), or why there are none ([`crate::optimum::split::exact_split`]).
+/// the evaluation's noise) within the solver's caps `limits`, or why there are none
+/// ([`crate::optimum::split::exact_split`]).
 pub fn exact_split(
     env: &PickPlace,
     agent: &Agent,
     starts: &[Start],
     max_steps: u32,
+    limits: SolverLimits,
 ) -> Result<ExactSplit> {
-    Ok(crate::optimum::split::exact_split(
+    Ok(crate::optimum::split::exact_split_within(
         env,
         &agent.critic(),
         starts,
         max_steps,
+        limits,
     )?)
+}
+
+/// The exact solver of `env`'s task, noise and reward, with `spec`'s caps.
+fn solver(spec: &EvalSpec, env: &PickPlace) -> Result<StochasticSolver> {
+    Ok(
+        StochasticSolver::new(env.task, env.noise().clone(), env.reward)?
+            .with_limits(spec.solver_limits),
+    )
 }
 
 /// The starts `spec` asks for in `env`, and the first reset seed when they are seeded.
@@ -423,8 +440,7 @@ fn noise_free(
             )?
         }
         (None, Who::Policy(kind)) => {
-            let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
-            let mut policy = PlanningPolicy::new(*kind, solver, max_steps)?;
+            let mut policy = PlanningPolicy::new(*kind, solver(spec, env)?, max_steps)?;
             evaluate_against_optimum(
                 env,
                 &mut policy,
@@ -456,24 +472,9 @@ fn noise_free(
     })
 }
 
-/// The stochastic optimum's tables for the starts (V* under `gamma` when given); `Err` with the
-/// reason when the task is too large for them.
-fn reference(
-    env: &PickPlace,
-    starts: &[Start],
-    horizon: u32,
-    gamma: Option<f64>,
-) -> Result<std::result::Result<Tables, SolveError>> {
-    let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
-    let states: Vec<_> = starts.iter().map(|s| s.state).collect();
-    match solver.tables(&states, horizon, gamma) {
-        Ok(t) => Ok(Ok(t)),
-        Err(e @ SolveError::TooLarge { .. }) => Ok(Err(e)),
-        Err(e) => Err(e.into()),
-    }
-}
-
-/// Under noise: against the exact stochastic optimum.
+/// Under noise: against the exact stochastic optimum, solved one target tuple at a time beside
+/// the episodes of its starts ([`evaluate_under_noise_solving`]) when one table fits the
+/// solver's caps; without it, and saying why, when it does not.
 fn noisy(
     spec: &EvalSpec,
     env: &mut PickPlace,
@@ -483,42 +484,68 @@ fn noisy(
 ) -> Result<EvalBody> {
     let gamma = agent.map(|a| a.discount());
     let optimal = spec.who == Who::Policy(PolicyKind::Optimal);
-    if optimal {
-        // The optimal policy needs its tables: refuse a task too large for them up front.
-        StochasticSolver::new(env.task, env.noise().clone(), env.reward)?.check_size(max_steps)?;
-    }
+    let solver = solver(spec, env)?;
+    let fits = match solver.check_size(max_steps) {
+        Ok(()) => Ok(solver.clone()),
+        // The optimal policy needs its tables: a task too large for them is refused up front.
+        Err(e @ SolveError::TooLarge { .. }) if !optimal => Err(e),
+        Err(e) => return Err(e.into()),
+    };
     if optimal && spec.all_starts {
-        let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
         return Ok(EvalBody::Exact {
             noise: env.noise().clone(),
             exact: solve_exact_figures(&solver, starts, max_steps, gamma)?,
         });
     }
-    let tables = reference(env, starts, max_steps, gamma)?;
-    let table_ref = tables.as_ref().ok();
+    let reference = fits.as_ref().ok();
     let mut replans = None;
     let (evaluation, us_per_decision) = match (agent, &spec.who) {
         (Some(a), _) => {
             let greedy = a.reading_policy(env);
-            let (e, us, _) =
-                timed_under_noise(env, greedy, starts, max_steps, table_ref, Some(a.critic()));
+            let (e, us, _) = timed_under_noise(
+                env,
+                greedy,
+                starts,
+                max_steps,
+                reference,
+                gamma,
+                Some(a.critic()),
+                |_, _| {},
+            )?;
             (e, us)
         }
         (None, Who::Policy(kind)) => {
-            let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
-            let mut policy = PlanningPolicy::new(*kind, solver, max_steps)?;
-            if let (PlanningPolicy::Optimal(p), Some(t)) = (&mut policy, table_ref) {
-                p.adopt(t.clone());
-            }
-            let (e, us, policy) =
-                timed_under_noise(env, policy, starts, max_steps, table_ref, None);
+            let policy = PlanningPolicy::new(*kind, solver.clone(), max_steps)?;
+            let (e, us, policy) = timed_under_noise(
+                env,
+                policy,
+                starts,
+                max_steps,
+                reference,
+                gamma,
+                None,
+                |p, tables| {
+                    if let PlanningPolicy::Optimal(o) = &mut p.inner {
+                        o.adopt(tables.clone());
+                    }
+                },
+            )?;
             replans = Some(policy.inner.planning().replans as f64 / starts.len() as f64);
             (e, us)
         }
         (None, Who::Planner(objective)) => {
             let planner = Planner::new(env.task, env.reward);
             let policy = PlannerPolicy::new(planner, *objective);
-            let (e, us, _) = timed_under_noise(env, policy, starts, max_steps, table_ref, None);
+            let (e, us, _) = timed_under_noise(
+                env,
+                policy,
+                starts,
+                max_steps,
+                reference,
+                gamma,
+                None,
+                |_, _| {},
+            )?;
             (e, us)
         }
         (None, Who::Agent(_)) => unreachable!("an agent is loaded before"),
@@ -532,27 +559,43 @@ fn noisy(
         noise: env.noise().clone(),
         summary,
         optimum,
-        no_reference: tables.err().map(|e| e.to_string()),
+        no_reference: fits.err().map(|e| e.to_string()),
         us_per_decision,
         replans_per_episode: replans,
         starts,
     })
 }
 
-/// `policy` from every start under `env`'s noise, timed: the evaluation, the µs per decision
-/// and the policy afterwards (for its planning counts).
+/// `policy` from every start under `env`'s noise, timed, against `solver`'s optimum when there
+/// is one (each table handed to `on_table` before its starts' episodes): the evaluation, the µs
+/// per decision and the policy afterwards (for its planning counts).
+#[allow(clippy::too_many_arguments)]
 fn timed_under_noise<P: Policy<PickPlace>>(
     env: &mut PickPlace,
     policy: P,
     starts: &[Start],
     max_steps: u32,
-    tables: Option<&Tables>,
+    solver: Option<&StochasticSolver>,
+    gamma: Option<f64>,
     critic: Option<Critic<'_>>,
-) -> (NoisyEvaluation, f64, Timed<P>) {
+    on_table: impl FnMut(&mut Timed<P>, &Tables),
+) -> Result<(NoisyEvaluation, f64, Timed<P>)> {
     let mut policy = Timed::new(policy);
-    let e = evaluate_under_noise(env, &mut policy, starts, max_steps, tables, critic);
+    let e = match solver {
+        Some(solver) => evaluate_under_noise_solving(
+            env,
+            &mut policy,
+            starts,
+            max_steps,
+            solver,
+            gamma,
+            critic,
+            on_table,
+        )?,
+        None => evaluate_under_noise(env, &mut policy, starts, max_steps, None, critic),
+    };
     let us = policy.us_per_decision();
-    (e, us, policy)
+    Ok((e, us, policy))
 }
 
 /// A bit-flip agent on held-out starts: success, steps and return, against the optimum (one
@@ -621,6 +664,7 @@ mod tests {
             max_steps: None,
             split: true,
             best_return: BestReturnSearch::DEFAULT,
+            solver_limits: SolverLimits::DEFAULT,
         }
     }
 

@@ -399,21 +399,94 @@ pub fn evaluate_under_noise(
     let mut results = Vec::with_capacity(starts.len());
     let mut reports = Vec::with_capacity(starts.len());
     for start in starts {
-        let (r, first) = run_noisy_start(env, policy, start, max_steps);
         let table = reference.and_then(|t| t.get(&start.state));
-        reports.push(NoisyStartReport {
-            id: start.id,
-            state: env.task.state_vec(&start.state),
-            weight: start.weight,
-            steps: r.steps,
-            success: r.success,
-            reward: r.reward,
-            optimal: table.and_then(|t| t.value(&start.state)),
-            q0: critic.map(|c| c.q0(env, &first)),
-            v_star: table.and_then(|t| t.optimal_value(&start.state)),
-        });
+        let (r, report) = noisy_start(env, policy, start, max_steps, table, critic);
         results.push(r);
+        reports.push(report);
     }
+    noisy_evaluation(env, starts, results, reports)
+}
+
+/// [`evaluate_under_noise`] against the stochastic optimum of `solver`, solved one target
+/// tuple at a time: each tuple's table (step limit `max_steps`, V* under `gamma` when given) is
+/// solved just before the episodes of the starts with those targets, handed to `on_table`
+/// (an optimal policy adopts it there), and dropped after them — the memory of one table,
+/// whatever the number of starts ((4,12) under push noise: some 960 tables of 0.4 GB to solve
+/// for 1,000 starts, 25 MB each once solved). Every start's episode, report and figure is the
+/// one [`evaluate_under_noise`] gives with all the tables at once, in the starts' order: the
+/// episodes are seeded by their starts and the policies' actions do not depend on the order.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_under_noise_solving<P: Policy<PickPlace>>(
+    env: &mut PickPlace,
+    policy: &mut P,
+    starts: &[Start],
+    max_steps: u32,
+    solver: &StochasticSolver,
+    gamma: Option<f64>,
+    critic: Option<Critic<'_>>,
+    mut on_table: impl FnMut(&mut P, &Tables),
+) -> Result<NoisyEvaluation, SolveError> {
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    let mut group_of: rustc_hash::FxHashMap<[u8; crate::env::pick_place::MAX_OBJECTS], usize> =
+        Default::default();
+    for (i, s) in starts.iter().enumerate() {
+        let g = *group_of.entry(s.state.target_pos).or_insert_with(|| {
+            groups.push(Vec::new());
+            groups.len() - 1
+        });
+        groups[g].push(i);
+    }
+    let mut done: Vec<Option<(crate::eval::EpisodeResult, NoisyStartReport)>> =
+        vec![None; starts.len()];
+    for group in groups {
+        let roots: Vec<State> = group.iter().map(|&i| starts[i].state).collect();
+        let tables = solver.tables(&roots, max_steps, gamma)?;
+        on_table(policy, &tables);
+        for i in group {
+            let table = tables.get(&starts[i].state);
+            done[i] = Some(noisy_start(
+                env, policy, &starts[i], max_steps, table, critic,
+            ));
+        }
+    }
+    let (results, reports) = done
+        .into_iter()
+        .map(|x| x.expect("every start is in a group"))
+        .unzip();
+    Ok(noisy_evaluation(env, starts, results, reports))
+}
+
+/// One start's episode under noise and its report, against `table` when there is one.
+fn noisy_start(
+    env: &mut PickPlace,
+    policy: &mut impl Policy<PickPlace>,
+    start: &Start,
+    max_steps: u32,
+    table: Option<&Solution>,
+    critic: Option<Critic<'_>>,
+) -> (crate::eval::EpisodeResult, NoisyStartReport) {
+    let (r, first) = run_noisy_start(env, policy, start, max_steps);
+    let report = NoisyStartReport {
+        id: start.id,
+        state: env.task.state_vec(&start.state),
+        weight: start.weight,
+        steps: r.steps,
+        success: r.success,
+        reward: r.reward,
+        optimal: table.and_then(|t| t.value(&start.state)),
+        q0: critic.map(|c| c.q0(env, &first)),
+        v_star: table.and_then(|t| t.optimal_value(&start.state)),
+    };
+    (r, report)
+}
+
+/// The figures of the episodes and reports of `starts`, in their order.
+fn noisy_evaluation(
+    env: &PickPlace,
+    starts: &[Start],
+    results: Vec<crate::eval::EpisodeResult>,
+    reports: Vec<NoisyStartReport>,
+) -> NoisyEvaluation {
     let weights: Vec<f64> = starts.iter().map(|s| s.weight).collect();
     let summary = EvalSummary::weighted(results, &weights);
     let mean = |f: &dyn Fn(&NoisyStartReport) -> Option<f64>| weighted_mean(&reports, &weights, f);
@@ -1024,6 +1097,54 @@ mod tests {
         let solver = StochasticSolver::new(task, env.noise().clone(), env.reward).unwrap();
         let streamed = solve_exact_figures(&solver, &starts, 10, Some(0.9)).unwrap();
         assert_eq!(streamed, exact);
+    }
+
+    /// Solving one target tuple's table at a time beside its starts' episodes gives the
+    /// evaluation all the tables at once give, start by start and in the starts' order — for
+    /// replanning and for the optimal policy adopting each table as it comes, on 200 (2,6)
+    /// starts under push noise (about 30 target tuples), with V* under a discount.
+    #[test]
+    fn solving_table_by_table_gives_the_evaluation_of_all_the_tables() {
+        let task = Task::new(2, 6).unwrap();
+        let noise: noise::Noise = "push=0.3".parse().unwrap();
+        let mut env =
+            PickPlace::with_noise(task, RewardKind::Shaped, Encoding::Raw, noise.clone()).unwrap();
+        let solver = StochasticSolver::new(task, noise, RewardKind::Shaped).unwrap();
+        let starts = seeded_starts(&mut env, &holdout_seeds(None, 200));
+        let states: Vec<State> = starts.iter().map(|s| s.state).collect();
+        let tables = solver.tables(&states, 30, Some(0.9)).unwrap();
+        assert!(tables.len() > 20, "{}", tables.len());
+        let mut replan = crate::stochastic::Replan::new(task, RewardKind::Shaped);
+        let all = evaluate_under_noise(&mut env, &mut replan, &starts, 30, Some(&tables), None);
+        let streamed = evaluate_under_noise_solving(
+            &mut env,
+            &mut replan,
+            &starts,
+            30,
+            &solver,
+            Some(0.9),
+            None,
+            |_, _| {},
+        )
+        .unwrap();
+        assert_eq!(streamed, all);
+        let mut optimal = crate::stochastic::OptimalPolicy::new(solver.clone(), 30).unwrap();
+        optimal.adopt(tables.clone());
+        let all = evaluate_under_noise(&mut env, &mut optimal, &starts, 30, Some(&tables), None);
+        let mut fresh = crate::stochastic::OptimalPolicy::new(solver.clone(), 30).unwrap();
+        let streamed = evaluate_under_noise_solving(
+            &mut env,
+            &mut fresh,
+            &starts,
+            30,
+            &solver,
+            Some(0.9),
+            None,
+            |p, t| p.adopt(t.clone()),
+        )
+        .unwrap();
+        assert_eq!(streamed, all);
+        assert_eq!(fresh.stats.solves, 0, "every start found its adopted table");
     }
 
     /// Over every (2,6) start (30 target tuples) the one-table-at-a-time figures equal those

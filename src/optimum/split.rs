@@ -15,7 +15,7 @@ use super::{Critic, Start};
 use crate::env::{PickPlace, RewardKind, State};
 use crate::policy::{Greedy, Policy};
 use crate::stochastic::{
-    ActionSet, Objective, PolicyFigures, SolveError, SplitFigures, StochasticSolver,
+    ActionSet, Objective, PolicyFigures, SolveError, SolverLimits, SplitFigures, StochasticSolver,
 };
 
 /// A policy's exact figures over a set of starts (weighted means).
@@ -147,13 +147,26 @@ pub fn exact_split(
     starts: &[Start],
     max_steps: u32,
 ) -> Result<ExactSplit, SolveError> {
+    exact_split_within(env, critic, starts, max_steps, SolverLimits::DEFAULT)
+}
+
+/// [`exact_split`] with the solver's caps `limits` (`eval --max-transitions`): a task beyond
+/// them has no split, and says why.
+pub fn exact_split_within(
+    env: &PickPlace,
+    critic: &Critic<'_>,
+    starts: &[Start],
+    max_steps: u32,
+    limits: SolverLimits,
+) -> Result<ExactSplit, SolveError> {
     if env.noise().has_sensor() {
         return Ok(ExactSplit::Unavailable(
             "sensor noise: the agent acts on observations the exact figures do not model"
                 .to_string(),
         ));
     }
-    let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
+    let solver =
+        StochasticSolver::new(env.task, env.noise().clone(), env.reward)?.with_limits(limits);
     match gap_split(&solver, env, critic, env.reward, starts, max_steps) {
         Ok(s) => Ok(ExactSplit::Split(s)),
         Err(e @ SolveError::TooLarge { .. }) => Ok(ExactSplit::Unavailable(e.to_string())),

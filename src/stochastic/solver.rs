@@ -24,8 +24,10 @@ pub enum SolveError {
 
     #[error(
         "exact optimisation of the ({objects},{locations}) task under this noise would need up \
-         to {needed} {what}, more than the limit of {limit}; it is meant for tasks up to (3,8) \
-         (4,032 states): use a smaller task or the replan policy"
+         to {needed} {what}, more than the limit of {limit}, and up to {gib:.2} GiB of memory per \
+         table; raise the limit where memory allows (--max-transitions, SolverLimits), or use a \
+         smaller task or the replan policy",
+        gib = *memory as f64 / GIB
     )]
     TooLarge {
         objects: usize,
@@ -33,6 +35,8 @@ pub enum SolveError {
         what: &'static str,
         needed: u128,
         limit: u64,
+        /// [`StochasticSolver::memory_bound`] of the refused solve, in bytes.
+        memory: u128,
     },
 
     #[error("discount factor {got} is invalid: expected a number in [0, 1]")]
@@ -54,14 +58,55 @@ pub struct StochasticSolver {
     pub noise: Noise,
     /// The reward V* and the expected return are computed with.
     pub reward: RewardKind,
-    /// Most reachable states (by the bound) a solve may hold.
+    /// The caps a solve is checked against before anything is allocated.
+    pub limits: SolverLimits,
+}
+
+/// The caps of one solve (one target tuple's table), each compared with its bound
+/// ([`StochasticSolver::state_bound`], [`StochasticSolver::transition_bound`], the state
+/// bound × T) before anything is allocated: what fits the caps fits in memory
+/// ([`StochasticSolver::memory_bound`]). `eval`, `plan`, `sim` take `--max-transitions`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SolverLimits {
+    /// Most reachable states a solve may hold.
     pub max_states: u64,
-    /// Most transitions (by the bound) a solve may store, 28 bytes each.
+    /// Most transitions a solve may store, [`BYTES_PER_TRANSITION`] each.
     pub max_transitions: u64,
-    /// Most (state, step) policy entries (by the state bound × T) a solve may store, 1 byte
-    /// each.
+    /// Most (state, step) policy entries a solve may store, 1 byte each.
     pub max_policy_entries: u64,
 }
+
+impl SolverLimits {
+    /// The default caps: 1 M states, 40 M transitions (about 0.8 GB; (4,12) under push noise
+    /// needs 26 M), 100 M policy entries — every task up to (3,8) under any noise, and (4,12)
+    /// under push or grasp noise alone.
+    pub const DEFAULT: SolverLimits = SolverLimits {
+        max_states: 1_000_000,
+        max_transitions: 40_000_000,
+        max_policy_entries: 100_000_000,
+    };
+
+    /// These caps with at most `n` transitions.
+    pub fn with_max_transitions(self, n: u64) -> SolverLimits {
+        SolverLimits {
+            max_transitions: n,
+            ..self
+        }
+    }
+}
+
+impl Default for SolverLimits {
+    fn default() -> Self {
+        SolverLimits::DEFAULT
+    }
+}
+
+/// The memory one stored transition takes: its next state's index (4 bytes), probability and
+/// reward (8 each).
+pub const BYTES_PER_TRANSITION: u64 = 20;
+
+/// Bytes in a GiB.
+const GIB: f64 = (1u64 << 30) as f64;
 
 /// What the optimal policy achieves from one state with the whole step limit ahead.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -257,10 +302,13 @@ impl StochasticSolver {
             task,
             noise,
             reward,
-            max_states: 1_000_000,
-            max_transitions: 10_000_000,
-            max_policy_entries: 100_000_000,
+            limits: SolverLimits::DEFAULT,
         })
+    }
+
+    /// This solver with the caps `limits`.
+    pub fn with_limits(self, limits: SolverLimits) -> Self {
+        StochasticSolver { limits, ..self }
     }
 
     /// Refuses a start that is no state of the task, or whose goal no state reaches.
@@ -302,6 +350,22 @@ impl StochasticSolver {
         self.state_bound().saturating_mul(per_state)
     }
 
+    /// The most memory one solve (one target tuple's table) for step limit `horizon` takes, in
+    /// bytes: [`BYTES_PER_TRANSITION`] per transition of the bound, and per state of the bound
+    /// its copy, its hash-map entry (with the map's spare buckets: up to 16/7 of an entry and
+    /// its control byte), its flag, the outcome offsets of its actions (4 bytes each), the
+    /// three values of the backward induction (24 bytes each), its policy entries (1 byte per
+    /// step) and V* (8 bytes).
+    pub fn memory_bound(&self, horizon: u32) -> u128 {
+        let state = std::mem::size_of::<State>() as u128;
+        let entry = std::mem::size_of::<(State, u32)>() as u128 + 1;
+        let actions = self.task.num_actions() as u128;
+        let per_state = state + entry * 16 / 7 + 1 + 4 * actions + 3 * 24 + horizon as u128 + 8;
+        self.transition_bound()
+            .saturating_mul(BYTES_PER_TRANSITION as u128)
+            .saturating_add(self.state_bound().saturating_mul(per_state))
+    }
+
     /// Refuses a solve (of one target tuple) whose bounds exceed the limits, before anything
     /// is allocated.
     pub fn check_size(&self, horizon: u32) -> Result<(), SolveError> {
@@ -313,18 +377,23 @@ impl StochasticSolver {
                     what,
                     needed,
                     limit,
+                    memory: self.memory_bound(horizon),
                 })
             } else {
                 Ok(())
             }
         };
         let states = self.state_bound();
-        too_large("reachable states", states, self.max_states)?;
-        too_large("transitions", self.transition_bound(), self.max_transitions)?;
+        too_large("reachable states", states, self.limits.max_states)?;
+        too_large(
+            "transitions",
+            self.transition_bound(),
+            self.limits.max_transitions,
+        )?;
         too_large(
             "policy entries (states x step limit)",
             states.saturating_mul(horizon as u128),
-            self.max_policy_entries,
+            self.limits.max_policy_entries,
         )
     }
 
@@ -760,11 +829,12 @@ mod tests {
     fn the_size_check_admits_exactly_up_to_the_limits() {
         let base = solver(1, 3, "push=0.1");
         let (states, transitions) = (base.state_bound() as u64, base.transition_bound() as u64);
-        let with = |max_states, max_transitions, max_policy_entries| StochasticSolver {
-            max_states,
-            max_transitions,
-            max_policy_entries,
-            ..base.clone()
+        let with = |max_states, max_transitions, max_policy_entries| {
+            base.clone().with_limits(SolverLimits {
+                max_states,
+                max_transitions,
+                max_policy_entries,
+            })
         };
         assert!(
             with(states, transitions, states * 20)
@@ -998,15 +1068,44 @@ mod tests {
         assert!(replan.stats.replans > 0);
     }
 
+    /// The default caps admit (4,12) under push noise with T = 60 (15 · N): by hand
+    /// 205,920 states × 9 · (1 + 1 + 1 + 11) = 25,945,920 transitions, under the 40 M cap and
+    /// its memory bound under 0.6 GB (measured: 0.39 GB resident); the old cap of 10 M, or one
+    /// a transition short of the bound, refuses it, naming the limit.
+    #[test]
+    fn the_default_caps_admit_four_objects_under_push_noise() {
+        let s = solver(4, 12, "push=0.3");
+        assert_eq!(s.transition_bound(), 25_945_920);
+        assert!(s.check_size(60).is_ok());
+        assert!(s.memory_bound(60) < 600_000_000, "{}", s.memory_bound(60));
+        for limit in [10_000_000, 25_945_919] {
+            let capped = s
+                .clone()
+                .with_limits(SolverLimits::DEFAULT.with_max_transitions(limit));
+            let err = capped.check_size(60).unwrap_err().to_string();
+            assert!(err.contains(&format!("limit of {limit}")), "{err}");
+        }
+        let exact = s
+            .clone()
+            .with_limits(SolverLimits::DEFAULT.with_max_transitions(25_945_920));
+        assert!(exact.check_size(60).is_ok());
+    }
+
     #[test]
     fn too_large_tasks_are_refused_before_allocating() {
         let s = solver(4, 12, "grasp=0.1,slip=0.05,move=0.1,push=0.02");
         let start = PickPlace::new(s.task, RewardKind::Shaped, Encoding::Raw).true_state();
         let err = s.solve(&start, 45).unwrap_err().to_string();
+        // By hand: 12 · (11,880 + 4 · 1,320) = 205,920 states, each with at most
+        // 9 · (2 + 1 + 1 + 11 · 3 · 2) = 630 outcomes over its actions: 129,729,600
+        // transitions, 20 bytes each, and 18 + 57 + 1 + 56 + 72 + 45 + 8 = 257 bytes a state
+        // at T = 45: 2,647,513,440 bytes, 2.47 GiB.
         assert!(
             err.contains("(4,12) task")
-                && err.contains("transitions")
-                && err.contains("limit of 10000000"),
+                && err.contains("up to 129729600 transitions")
+                && err.contains("limit of 40000000")
+                && err.contains("2.47 GiB of memory per table")
+                && err.contains("--max-transitions"),
             "{err}"
         );
         let huge = solver(8, 250, "none");
@@ -1017,10 +1116,10 @@ mod tests {
             "{err}"
         );
         assert!(OptimalPolicy::new(huge, 45).is_err());
-        let tight = StochasticSolver {
+        let tight = solver(1, 3, "none").with_limits(SolverLimits {
             max_policy_entries: 100,
-            ..solver(1, 3, "none")
-        };
+            ..SolverLimits::DEFAULT
+        });
         let err = tight
             .solve(&st(tight.task, &[1, 0, 2, 3]), 45)
             .unwrap_err()

@@ -10,7 +10,7 @@ use pickplace_rl::env::{Encoding, Env, PickPlace, RewardKind, State, Task};
 use pickplace_rl::experiment::robustness::NoiseKind;
 use pickplace_rl::plan::Objective;
 use pickplace_rl::report::XAxis;
-use pickplace_rl::stochastic::PolicyKind;
+use pickplace_rl::stochastic::{PolicyKind, SolverLimits};
 
 /// `--objects N --locations M`: the task, for commands that run without a trained agent (with
 /// one, the agent's task is used and these flags are refused).
@@ -44,6 +44,29 @@ impl TaskArgs {
             }
         }
         Ok(())
+    }
+}
+
+/// `--max-transitions N`: the cap of the exact solver under noise, for the commands that use it
+/// (`eval`, `plan --noise`, `sim --policy optimal`).
+#[derive(Args, Clone, Debug)]
+pub struct SolverArgs {
+    /// The exact solver under noise: most transitions one table (one target tuple) may store,
+    /// 20 bytes each (with about 250 bytes per state the table's solve needs at most 0.6 GB at
+    /// (4,12) under push noise, 26 M transitions; under the mixed noise 130 M, 2.7 GB)
+    /// [default: 40000000]. Beyond it there is no exact optimum: eval reports without one,
+    /// plan --noise and --policy optimal refuse. Raise it only where memory allows.
+    #[arg(long, value_name = "N", value_parser = count, allow_negative_numbers = true)]
+    pub max_transitions: Option<u64>,
+}
+
+impl SolverArgs {
+    /// The solver's caps these flags give.
+    pub fn limits(&self) -> SolverLimits {
+        match self.max_transitions {
+            Some(n) => SolverLimits::DEFAULT.with_max_transitions(n),
+            None => SolverLimits::DEFAULT,
+        }
     }
 }
 

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 
-use crate::common::{TaskArgs, choice};
+use crate::common::{SolverArgs, TaskArgs, choice};
 use pickplace_rl::env::{Noise, RewardKind};
 use pickplace_rl::eval::EvalSummary;
 use pickplace_rl::experiment::evaluation::{
@@ -78,6 +78,8 @@ pub struct EvalArgs {
     /// Without noise: skip the best-return optimum (the gap, from shortest plans, is kept).
     #[arg(long, conflicts_with = "best_return_states")]
     no_best_return: bool,
+    #[command(flatten)]
+    solver: SolverArgs,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -116,6 +118,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             (false, Some(n)) => BestReturnSearch::Within(usize::try_from(n).unwrap_or(usize::MAX)),
             (false, None) => BestReturnSearch::DEFAULT,
         },
+        solver_limits: args.solver.limits(),
     })?;
     let mut out = std::io::stdout().lock();
     if args.json {

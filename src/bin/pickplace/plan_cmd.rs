@@ -35,6 +35,9 @@ pub struct PlanArgs {
     /// With --noise: the discount factor of V* [default: 0.99, the training default].
     #[arg(long)]
     discount: Option<f64>,
+    /// With --noise: the exact solver's cap.
+    #[command(flatten)]
+    solver: crate::common::SolverArgs,
     /// Reward function the return is counted with.
     #[arg(long, value_parser = crate::common::choice::<RewardKind>(), default_value = "shaped")]
     reward: RewardKind,
@@ -64,9 +67,13 @@ pub fn run(args: PlanArgs) -> Result<()> {
     for (flag, given) in [
         ("--max-steps", args.max_steps.is_some()),
         ("--discount", args.discount.is_some()),
+        ("--max-transitions", args.solver.max_transitions.is_some()),
     ] {
         if given {
-            bail!("{flag} applies with --noise only (a noise-free plan has no step limit)");
+            bail!(
+                "{flag} applies with --noise only (a noise-free plan is A*'s: it has no step \
+                 limit, discount or exact solver)"
+            );
         }
     }
     let objective = args.objective.unwrap_or_default();
@@ -147,7 +154,8 @@ fn plan_noisy(args: &PlanArgs, task: Task, start: &State, noise: Noise) -> Resul
     let gamma = args
         .discount
         .unwrap_or(TrainConfig::default().agent.discount_factor);
-    let solver = StochasticSolver::new(task, noise.clone(), args.reward)?;
+    let solver =
+        StochasticSolver::new(task, noise.clone(), args.reward)?.with_limits(args.solver.limits());
     let tables = solver.tables(std::slice::from_ref(start), horizon, Some(gamma))?;
     let solution = tables.get(start).expect("the start is on its table");
     let value = solution.value(start).expect("the start is on its table");

@@ -70,6 +70,9 @@ pub struct SimArgs {
     /// Print the frames one after another even on a terminal (no in-place animation).
     #[arg(long)]
     no_animation: bool,
+    /// --policy optimal: the exact solver's cap.
+    #[command(flatten)]
+    solver: crate::common::SolverArgs,
 }
 
 pub fn run(args: SimArgs) -> Result<()> {
@@ -123,7 +126,8 @@ pub fn run(args: SimArgs) -> Result<()> {
             simulate(&args, env, &mut policy, &policy_name, max_steps)
         }
         None if args.policy.is_some() => {
-            let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?;
+            let solver = StochasticSolver::new(env.task, env.noise().clone(), env.reward)?
+                .with_limits(args.solver.limits());
             let kind = args.policy.expect("checked");
             let mut policy = PlanningPolicy::new(kind, solver, max_steps)?;
             simulate(&args, env, &mut policy, &policy_name, max_steps)
