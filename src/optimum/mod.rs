@@ -120,8 +120,9 @@ pub struct StartReport {
     pub reward: f64,
     /// Steps of a shortest plan.
     pub optimal_steps: usize,
-    /// Return of a best-return plan.
-    pub optimal_return: f64,
+    /// Return of a best-return plan: `None` when the best-return optimum was not asked for or
+    /// its search from this start outgrew its state bound ([`BestReturnSearch`]).
+    pub optimal_return: Option<f64>,
     /// The agent's max_a Q(s0, a), when the policy is an agent.
     pub q0: Option<f32>,
     /// The optimal discounted return V*(s0) under the training discount (None if too large).
@@ -133,8 +134,11 @@ pub struct StartReport {
 pub struct OptimumSummary {
     /// Mean steps of shortest plans.
     pub optimal_mean_steps: f64,
-    /// Mean return of best-return plans.
-    pub optimal_mean_return: f64,
+    /// Mean return of best-return plans: `None` unless every start has one.
+    pub optimal_mean_return: Option<f64>,
+    /// Starts whose best-return search outgrew its state bound, their best return missing
+    /// (`None` when the best-return optimum was not asked for).
+    pub optimal_return_missing: Option<usize>,
     /// [`optimality_gap`]: mean steps with failures counted at the step limit ÷ optimal mean
     /// steps, over the same starts (1 = optimal).
     pub optimality_gap: f64,
@@ -171,14 +175,41 @@ pub fn optimality_gap(mean_steps: f64, optimal_mean_steps: f64) -> f64 {
     }
 }
 
+/// Whether an evaluation against the optimum also finds every start's best-return plan, and
+/// the most states each of those searches may hold. The optimality gap needs only shortest
+/// plans; the best return is a figure beside the mean return, and a start whose search outgrows
+/// the bound has it missing (counted) rather than stopping the evaluation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BestReturnSearch {
+    /// Not computed.
+    Off,
+    /// Computed, each start's search holding at most this many states.
+    Within(usize),
+}
+
+impl BestReturnSearch {
+    /// The default: computed within the planner's default bound, 5 M states a start.
+    pub const DEFAULT: BestReturnSearch = BestReturnSearch::Within(crate::plan::DEFAULT_MAX_STATES);
+}
+
+impl Default for BestReturnSearch {
+    fn default() -> Self {
+        BestReturnSearch::DEFAULT
+    }
+}
+
 /// Runs `policy` from each start, at most `max_steps` steps each, and compares with the
-/// planner's optimum. With a `critic` it also compares the critic's Q0 with V*(s0).
+/// planner's optimum: shortest plans (`planner`'s search; the optimality gap) and, as
+/// `best_return` asks, best-return plans, a start whose search outgrows that bound reported
+/// with its best return missing. With a `critic` it also compares the critic's Q0 with V*(s0).
+/// Fails only when a shortest-plan search outgrows `planner`'s bound or a goal is unreachable.
 pub fn evaluate_against_optimum(
     env: &mut PickPlace,
     policy: &mut impl Policy<PickPlace>,
     starts: &[Start],
     max_steps: u32,
     planner: &Planner,
+    best_return: BestReturnSearch,
     critic: Option<Critic<'_>>,
 ) -> Result<OptimumEvaluation, PlanError> {
     let mut results = Vec::with_capacity(starts.len());
@@ -188,6 +219,14 @@ pub fn evaluate_against_optimum(
         max_states: 200_000,
         ..planner.clone()
     };
+    let return_planner = match best_return {
+        BestReturnSearch::Off => None,
+        BestReturnSearch::Within(max_states) => Some(Planner {
+            max_states,
+            ..planner.clone()
+        }),
+    };
+    let mut missing = 0usize;
     for start in starts {
         let r = run_episode_with(
             env,
@@ -201,7 +240,17 @@ pub fn evaluate_against_optimum(
             |_| {},
         );
         let shortest = planner.plan(&start.state, Objective::Steps)?;
-        let best = planner.plan(&start.state, Objective::Return)?;
+        let best = match &return_planner {
+            None => None,
+            Some(p) => match p.plan(&start.state, Objective::Return) {
+                Ok(plan) => Some(plan.total_return()),
+                Err(PlanError::TooLarge { .. }) => {
+                    missing += 1;
+                    None
+                }
+                Err(e) => return Err(e),
+            },
+        };
         let q0 = q_policy.as_mut().map(|g| g.max_q(env, &start.state));
         let v_star =
             critic.and_then(|c| value_planner.optimal_value(&start.state, c.discount).ok());
@@ -213,7 +262,7 @@ pub fn evaluate_against_optimum(
             success: r.success,
             reward: r.reward,
             optimal_steps: shortest.steps(),
-            optimal_return: best.total_return(),
+            optimal_return: best,
             q0,
             v_star,
         });
@@ -227,7 +276,8 @@ pub fn evaluate_against_optimum(
     let optimal_mean_steps = wmean(&|r| r.optimal_steps as f64);
     let optimum = OptimumSummary {
         optimal_mean_steps,
-        optimal_mean_return: wmean(&|r| r.optimal_return),
+        optimal_mean_return: all_some(&|r| r.optimal_return),
+        optimal_return_missing: return_planner.as_ref().map(|_| missing),
         optimality_gap: optimality_gap(summary.mean_steps, optimal_mean_steps),
         optimal_share: wmean(&|r| (r.success && r.steps as usize == r.optimal_steps) as u8 as f64),
         q0_mean: all_some(&|r| r.q0.map(f64::from)),
@@ -349,21 +399,94 @@ pub fn evaluate_under_noise(
     let mut results = Vec::with_capacity(starts.len());
     let mut reports = Vec::with_capacity(starts.len());
     for start in starts {
-        let (r, first) = run_noisy_start(env, policy, start, max_steps);
         let table = reference.and_then(|t| t.get(&start.state));
-        reports.push(NoisyStartReport {
-            id: start.id,
-            state: env.task.state_vec(&start.state),
-            weight: start.weight,
-            steps: r.steps,
-            success: r.success,
-            reward: r.reward,
-            optimal: table.and_then(|t| t.value(&start.state)),
-            q0: critic.map(|c| c.q0(env, &first)),
-            v_star: table.and_then(|t| t.optimal_value(&start.state)),
-        });
+        let (r, report) = noisy_start(env, policy, start, max_steps, table, critic);
         results.push(r);
+        reports.push(report);
     }
+    noisy_evaluation(env, starts, results, reports)
+}
+
+/// [`evaluate_under_noise`] against the stochastic optimum of `solver`, solved one target
+/// tuple at a time: each tuple's table (step limit `max_steps`, V* under `gamma` when given) is
+/// solved just before the episodes of the starts with those targets, handed to `on_table`
+/// (an optimal policy adopts it there), and dropped after them — the memory of one table,
+/// whatever the number of starts ((4,12) under push noise: some 960 tables of 0.4 GB to solve
+/// for 1,000 starts, 25 MB each once solved). Every start's episode, report and figure is the
+/// one [`evaluate_under_noise`] gives with all the tables at once, in the starts' order: the
+/// episodes are seeded by their starts and the policies' actions do not depend on the order.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_under_noise_solving<P: Policy<PickPlace>>(
+    env: &mut PickPlace,
+    policy: &mut P,
+    starts: &[Start],
+    max_steps: u32,
+    solver: &StochasticSolver,
+    gamma: Option<f64>,
+    critic: Option<Critic<'_>>,
+    mut on_table: impl FnMut(&mut P, &Tables),
+) -> Result<NoisyEvaluation, SolveError> {
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    let mut group_of: rustc_hash::FxHashMap<[u8; crate::env::pick_place::MAX_OBJECTS], usize> =
+        Default::default();
+    for (i, s) in starts.iter().enumerate() {
+        let g = *group_of.entry(s.state.target_pos).or_insert_with(|| {
+            groups.push(Vec::new());
+            groups.len() - 1
+        });
+        groups[g].push(i);
+    }
+    let mut done: Vec<Option<(crate::eval::EpisodeResult, NoisyStartReport)>> =
+        vec![None; starts.len()];
+    for group in groups {
+        let roots: Vec<State> = group.iter().map(|&i| starts[i].state).collect();
+        let tables = solver.tables(&roots, max_steps, gamma)?;
+        on_table(policy, &tables);
+        for i in group {
+            let table = tables.get(&starts[i].state);
+            done[i] = Some(noisy_start(
+                env, policy, &starts[i], max_steps, table, critic,
+            ));
+        }
+    }
+    let (results, reports) = done
+        .into_iter()
+        .map(|x| x.expect("every start is in a group"))
+        .unzip();
+    Ok(noisy_evaluation(env, starts, results, reports))
+}
+
+/// One start's episode under noise and its report, against `table` when there is one.
+fn noisy_start(
+    env: &mut PickPlace,
+    policy: &mut impl Policy<PickPlace>,
+    start: &Start,
+    max_steps: u32,
+    table: Option<&Solution>,
+    critic: Option<Critic<'_>>,
+) -> (crate::eval::EpisodeResult, NoisyStartReport) {
+    let (r, first) = run_noisy_start(env, policy, start, max_steps);
+    let report = NoisyStartReport {
+        id: start.id,
+        state: env.task.state_vec(&start.state),
+        weight: start.weight,
+        steps: r.steps,
+        success: r.success,
+        reward: r.reward,
+        optimal: table.and_then(|t| t.value(&start.state)),
+        q0: critic.map(|c| c.q0(env, &first)),
+        v_star: table.and_then(|t| t.optimal_value(&start.state)),
+    };
+    (r, report)
+}
+
+/// The figures of the episodes and reports of `starts`, in their order.
+fn noisy_evaluation(
+    env: &PickPlace,
+    starts: &[Start],
+    results: Vec<crate::eval::EpisodeResult>,
+    reports: Vec<NoisyStartReport>,
+) -> NoisyEvaluation {
     let weights: Vec<f64> = starts.iter().map(|s| s.weight).collect();
     let summary = EvalSummary::weighted(results, &weights);
     let mean = |f: &dyn Fn(&NoisyStartReport) -> Option<f64>| weighted_mean(&reports, &weights, f);
@@ -746,6 +869,7 @@ mod tests {
             &starts,
             45,
             &small,
+            BestReturnSearch::DEFAULT,
             Some(critic(&net, false)),
         )
         .unwrap();
@@ -759,6 +883,60 @@ mod tests {
             error += (f64::from(r.q0.unwrap()) - v).abs() / 4.0;
         }
         assert!((e.optimum.q0_mean_abs_error.unwrap() - error).abs() < 1e-12);
+    }
+
+    /// A start whose best-return search outgrows its bound has its best return missing, not an
+    /// error: with a bound some (2,6) starts' searches fit and others do not, each start's
+    /// figure is the planner's when it fits and missing when it does not, the missing ones are
+    /// counted, the mean best return is unknown, and everything else — the shortest plans and
+    /// the gap — is as with no bound. Off, nothing is searched or counted.
+    #[test]
+    fn a_best_return_search_beyond_its_bound_is_missing_not_an_error() {
+        let task = Task::new(2, 6).unwrap();
+        let p = Planner::new(task, RewardKind::Shaped);
+        let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
+        let starts = seeded_starts(&mut env, &holdout_seeds(None, 40));
+        // The smallest bound at which some but not every start's search fits.
+        let fits = |bound: usize, s: &Start| {
+            Planner {
+                max_states: bound,
+                ..p.clone()
+            }
+            .plan(&s.state, Objective::Return)
+            .is_ok()
+        };
+        let bound = (1..1000)
+            .find(|&b| starts.iter().any(|s| fits(b, s)))
+            .unwrap();
+        let too_large = starts.iter().filter(|s| !fits(bound, s)).count();
+        assert!(too_large > 0 && too_large < starts.len(), "{too_large}");
+        let mut run = |best_return| {
+            let mut policy = PlannerPolicy::new(p.clone(), Objective::Steps);
+            evaluate_against_optimum(&mut env, &mut policy, &starts, 30, &p, best_return, None)
+                .unwrap()
+        };
+        let full = run(BestReturnSearch::DEFAULT);
+        let bounded = run(BestReturnSearch::Within(bound));
+        let off = run(BestReturnSearch::Off);
+        assert_eq!(full.optimum.optimal_return_missing, Some(0));
+        assert!(full.optimum.optimal_mean_return.is_some());
+        assert_eq!(bounded.optimum.optimal_return_missing, Some(too_large));
+        assert_eq!(bounded.optimum.optimal_mean_return, None);
+        for ((b, f), s) in bounded.starts.iter().zip(&full.starts).zip(&starts) {
+            let expected = fits(bound, s).then_some(f.optimal_return.unwrap());
+            assert_eq!(b.optimal_return, expected, "{:?}", s.state);
+        }
+        assert_eq!(off.optimum.optimal_return_missing, None);
+        assert!(off.starts.iter().all(|r| r.optimal_return.is_none()));
+        for e in [&bounded, &off] {
+            assert_eq!(e.summary, full.summary);
+            assert_eq!(
+                e.optimum.optimal_mean_steps,
+                full.optimum.optimal_mean_steps
+            );
+            assert_eq!(e.optimum.optimality_gap, full.optimum.optimality_gap);
+            assert_eq!(e.optimum.optimal_share, full.optimum.optimal_share);
+        }
     }
 
     #[test]
@@ -785,7 +963,16 @@ mod tests {
             summary: s,
             optimum: opt,
             starts: reports,
-        } = evaluate_against_optimum(&mut env, &mut policy, &starts, 45, &planner, None).unwrap();
+        } = evaluate_against_optimum(
+            &mut env,
+            &mut policy,
+            &starts,
+            45,
+            &planner,
+            BestReturnSearch::DEFAULT,
+            None,
+        )
+        .unwrap();
         assert_eq!(s.success_rate, 1.0);
         assert!((opt.optimality_gap - 1.0).abs() < 1e-12);
         assert!((opt.optimal_share - 1.0).abs() < 1e-12);
@@ -807,7 +994,16 @@ mod tests {
         let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
         let starts = all_starts(task, 10_000).unwrap();
         let mut policy = PlannerPolicy::new(p.clone(), Objective::Steps);
-        let e = evaluate_against_optimum(&mut env, &mut policy, &starts, 10, &p, None).unwrap();
+        let e = evaluate_against_optimum(
+            &mut env,
+            &mut policy,
+            &starts,
+            10,
+            &p,
+            BestReturnSearch::DEFAULT,
+            None,
+        )
+        .unwrap();
         assert!((e.summary.success_rate - 0.96).abs() < 1e-12);
         assert!((e.summary.mean_steps - 8.08).abs() < 1e-9);
         assert!((e.optimum.optimality_gap - 8.08 / 8.16).abs() < 1e-9);
@@ -823,7 +1019,16 @@ mod tests {
         let p = Planner::new(task, RewardKind::Shaped);
         let mut env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
         let starts = all_starts(task, 100).unwrap();
-        let e = evaluate_against_optimum(&mut env, &mut Stay, &starts, 10, &p, None).unwrap();
+        let e = evaluate_against_optimum(
+            &mut env,
+            &mut Stay,
+            &starts,
+            10,
+            &p,
+            BestReturnSearch::DEFAULT,
+            None,
+        )
+        .unwrap();
         assert_eq!(e.summary.success_rate, 0.0);
         assert!((e.optimum.optimality_gap - 2.5).abs() < 1e-12);
         assert_eq!(e.optimum.optimal_share, 0.0);
@@ -892,6 +1097,54 @@ mod tests {
         let solver = StochasticSolver::new(task, env.noise().clone(), env.reward).unwrap();
         let streamed = solve_exact_figures(&solver, &starts, 10, Some(0.9)).unwrap();
         assert_eq!(streamed, exact);
+    }
+
+    /// Solving one target tuple's table at a time beside its starts' episodes gives the
+    /// evaluation all the tables at once give, start by start and in the starts' order — for
+    /// replanning and for the optimal policy adopting each table as it comes, on 200 (2,6)
+    /// starts under push noise (about 30 target tuples), with V* under a discount.
+    #[test]
+    fn solving_table_by_table_gives_the_evaluation_of_all_the_tables() {
+        let task = Task::new(2, 6).unwrap();
+        let noise: noise::Noise = "push=0.3".parse().unwrap();
+        let mut env =
+            PickPlace::with_noise(task, RewardKind::Shaped, Encoding::Raw, noise.clone()).unwrap();
+        let solver = StochasticSolver::new(task, noise, RewardKind::Shaped).unwrap();
+        let starts = seeded_starts(&mut env, &holdout_seeds(None, 200));
+        let states: Vec<State> = starts.iter().map(|s| s.state).collect();
+        let tables = solver.tables(&states, 30, Some(0.9)).unwrap();
+        assert!(tables.len() > 20, "{}", tables.len());
+        let mut replan = crate::stochastic::Replan::new(task, RewardKind::Shaped);
+        let all = evaluate_under_noise(&mut env, &mut replan, &starts, 30, Some(&tables), None);
+        let streamed = evaluate_under_noise_solving(
+            &mut env,
+            &mut replan,
+            &starts,
+            30,
+            &solver,
+            Some(0.9),
+            None,
+            |_, _| {},
+        )
+        .unwrap();
+        assert_eq!(streamed, all);
+        let mut optimal = crate::stochastic::OptimalPolicy::new(solver.clone(), 30).unwrap();
+        optimal.adopt(tables.clone());
+        let all = evaluate_under_noise(&mut env, &mut optimal, &starts, 30, Some(&tables), None);
+        let mut fresh = crate::stochastic::OptimalPolicy::new(solver.clone(), 30).unwrap();
+        let streamed = evaluate_under_noise_solving(
+            &mut env,
+            &mut fresh,
+            &starts,
+            30,
+            &solver,
+            Some(0.9),
+            None,
+            |p, t| p.adopt(t.clone()),
+        )
+        .unwrap();
+        assert_eq!(streamed, all);
+        assert_eq!(fresh.stats.solves, 0, "every start found its adopted table");
     }
 
     /// Over every (2,6) start (30 target tuples) the one-table-at-a-time figures equal those
