@@ -448,18 +448,7 @@ impl EntityCritic {
         let mut layers = Vec::new();
         let mut offset = 0;
         for widths in &stacks {
-            for pair in widths.windows(2) {
-                let (fan_in, fan_out) = (pair[0], pair[1]);
-                let weight = offset..offset + fan_in * fan_out;
-                let bias = weight.end..weight.end + fan_out;
-                offset = bias.end;
-                layers.push(Layer {
-                    fan_in,
-                    fan_out,
-                    weight,
-                    bias,
-                });
-            }
+            Layer::chain(widths, &mut offset, &mut layers);
         }
         Ok(EntityCritic {
             sizes: sizes.clone(),

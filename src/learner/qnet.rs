@@ -34,6 +34,25 @@ pub struct Layer {
     pub bias: Range<usize>,
 }
 
+impl Layer {
+    /// The layers of a chain of `widths` (one layer per consecutive pair), their weights and
+    /// biases laid out one after another from `*offset`, which moves past them.
+    pub fn chain(widths: &[usize], offset: &mut usize, layers: &mut Vec<Layer>) {
+        for pair in widths.windows(2) {
+            let (fan_in, fan_out) = (pair[0], pair[1]);
+            let weight = *offset..*offset + fan_in * fan_out;
+            let bias = weight.end..weight.end + fan_out;
+            *offset = bias.end;
+            layers.push(Layer {
+                fan_in,
+                fan_out,
+                weight,
+                bias,
+            });
+        }
+    }
+}
+
 /// A multilayer perceptron: `sizes[0]` inputs, ReLU hidden layers, linear outputs.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp {
@@ -62,18 +81,7 @@ impl Mlp {
         assert!(sizes.len() >= 2 && sizes.iter().all(|&s| s > 0));
         let mut layers = Vec::with_capacity(sizes.len() - 1);
         let mut offset = 0;
-        for pair in sizes.windows(2) {
-            let (fan_in, fan_out) = (pair[0], pair[1]);
-            let weight = offset..offset + fan_in * fan_out;
-            let bias = weight.end..weight.end + fan_out;
-            offset = bias.end;
-            layers.push(Layer {
-                fan_in,
-                fan_out,
-                weight,
-                bias,
-            });
-        }
+        Layer::chain(sizes, &mut offset, &mut layers);
         Mlp {
             sizes: sizes.to_vec(),
             layers,
