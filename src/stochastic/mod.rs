@@ -25,9 +25,10 @@
 //!
 //! The reachable states of one target tuple are at most M · (M!/(M−N)! + N · M!/(M−N+1)!)
 //! (every arm location times every placement with at most one object carried), 4,032 for
-//! (3,8). Exact optimisation is meant for tasks up to that size: the solver checks this bound,
-//! and a bound on the transitions it would store, against its limits before it allocates
-//! anything, and refuses with an error naming the sizes.
+//! (3,8), 205,920 for (4,12). The solver checks this bound, a bound on the transitions it would
+//! store and one on its policy entries against its caps ([`SolverLimits`], an option of the
+//! commands that solve) before it allocates anything, and refuses with an error naming the
+//! sizes and the memory the table would need ([`StochasticSolver::memory_bound`]).
 //!
 //! # Policies
 //! All three are [`Policy`](crate::env::policy::Policy)s acting on observations (`act(env, obs, t)`, `t` the 0-based step

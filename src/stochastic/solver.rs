@@ -294,8 +294,9 @@ pub(super) const TIE: f64 = 1e-12;
 pub const SUCCESS_TIE: f64 = 1e-12;
 
 impl StochasticSolver {
-    /// A solver for `task` under `noise` (checked against the task), with limits that admit
-    /// every task up to (3,8) under any noise.
+    /// A solver for `task` under `noise` (checked against the task), with the default caps
+    /// ([`SolverLimits::DEFAULT`]: every task up to (3,8) under any noise, and (4,12) under
+    /// push or grasp noise alone).
     pub fn new(task: Task, noise: Noise, reward: RewardKind) -> Result<Self, SolveError> {
         noise.validate(task)?;
         Ok(StochasticSolver {

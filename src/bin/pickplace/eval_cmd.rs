@@ -31,7 +31,9 @@ pub struct EvalArgs {
     planner: bool,
     /// Evaluate a planning policy: open-loop (A* once, executed blindly), replan (A* again
     /// whenever the observation departs from the plan) or optimal (the exact value-iteration
-    /// policy under the noise, up to (3,8); with --all-starts its exact figures, no sampling).
+    /// policy under the noise, where one table fits --max-transitions: every task up to (3,8),
+    /// (4,12) under push or grasp noise alone; with --all-starts its exact figures, no
+    /// sampling).
     #[arg(long, value_parser = choice::<PolicyKind>())]
     policy: Option<PolicyKind>,
     /// Planners only (an agent brings its own task).
@@ -45,7 +47,8 @@ pub struct EvalArgs {
     reward: Option<RewardKind>,
     /// The uncertain world to evaluate in, e.g. grasp=0.1,slip=0.05,move=0.1,push=0.02
     /// (default: the agent's own noise; none for planners); "none" evaluates a noisy agent
-    /// without noise. Under noise the reference is the exact stochastic optimum (up to (3,8)).
+    /// without noise. Under noise the reference is the exact stochastic optimum where one table
+    /// fits --max-transitions (solved one target tuple at a time), else none.
     #[arg(long)]
     noise: Option<Noise>,
     /// Number of held-out starts.

@@ -25,8 +25,8 @@ pub struct PlanArgs {
     objective: Option<Objective>,
     /// The uncertain world, e.g. grasp=0.1,slip=0.05,move=0.1,push=0.02: the exact optimal
     /// policy by value iteration (tasks up to (3,8) under any noise; larger ones when their
-    /// tables fit, else exit 2) — its first action, success probability within --max-steps,
-    /// expected steps and return, and V* under --discount.
+    /// table fits --max-transitions, else exit 2) — its first action, success probability
+    /// within --max-steps, expected steps and return, and V* under --discount.
     #[arg(long)]
     noise: Option<Noise>,
     /// With --noise: the step limit T [default: 10·N + 10, as eval's].

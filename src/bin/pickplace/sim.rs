@@ -31,7 +31,7 @@ pub struct SimArgs {
     objective: Option<Objective>,
     /// Run a planning policy under the noise: open-loop (plan once with A*, execute blindly),
     /// replan (A* again whenever the observation departs from the plan) or optimal (the exact
-    /// value-iteration policy of the noisy task, up to (3,8)).
+    /// value-iteration policy of the noisy task, where one table fits --max-transitions).
     #[arg(long, value_parser = crate::common::choice::<PolicyKind>(), conflicts_with_all = ["agent", "planner"])]
     policy: Option<PolicyKind>,
     /// The task without an agent [default: 1 object, 3 locations]; an agent brings its own.
