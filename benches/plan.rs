@@ -93,10 +93,10 @@ fn replan_decision(bencher: Bencher, (n, m): (usize, usize)) {
 fn agent_decision(bencher: Bencher, (n, m): (usize, usize)) {
     let task = Task::new(n, m).unwrap();
     let inputs = Encoding::OneHot.len(task);
-    let net = Mlp::new(
+    let net = pickplace_rl::learner::critic::Critic::from(Mlp::new(
         &[inputs, 128, 128, task.num_actions()],
         &mut seed::stream(0, seed::Stream::Init),
-    );
+    ));
     decisions(bencher, n, m, Greedy::new(&net, true));
 }
 

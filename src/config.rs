@@ -9,7 +9,9 @@ use crate::env::belief::{BeliefEnv, MAX_BELIEF_LOCATIONS, MAX_BELIEF_SUPPORT, pr
 use crate::env::policy::AgentView;
 use crate::env::{BitFlip, Encoding, Noise, PickPlace, RewardKind, Task};
 use crate::error::ConfigError;
+use crate::learner::critic::CriticSpec;
 use crate::learner::dqn::{DqnSettings, Loss, ThresholdMethod};
+use crate::learner::entity::{EntitySizes, Pooling};
 use crate::replay::hindsight::HindsightConfig;
 use crate::replay::prioritized::PrioritizedConfig;
 
@@ -161,6 +163,70 @@ pub struct AgentConfig {
     pub prioritized_replay: Option<PrioritizedConfig>,
     /// `CriticOptimizerOptions`.
     pub optimizer: OptimizerOptions,
+    /// Ours: the critic's architecture. `"mlp"` (the default): MATLAB's default critic, an
+    /// MLP of `hidden` over the encoded observation. `"entity"`: the object-centric critic
+    /// (`[agent.entity]`), one small network shared by every location whose parameters do not
+    /// depend on N or M; it needs `env.encoding = "entity"`.
+    #[serde(skip_serializing_if = "CriticKind::is_mlp")]
+    pub critic: CriticKind,
+    /// Ours: the entity critic's widths (`agent.critic = "entity"`; absent: the defaults).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub entity: Option<EntityConfig>,
+}
+
+/// `agent.critic`: which network the agent's Q-values come from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CriticKind {
+    /// An MLP over the encoded observation (`agent.hidden`).
+    #[default]
+    Mlp,
+    /// The object-centric critic over the entity encoding (`[agent.entity]`).
+    Entity,
+}
+
+impl CriticKind {
+    /// Whether it is the default MLP (configs leave it out then).
+    pub fn is_mlp(&self) -> bool {
+        *self == CriticKind::Mlp
+    }
+}
+
+/// `[agent.entity]`: the widths of the object-centric critic (`learner::entity`). Location k's
+/// features x_k go through φ (`embed`, every layer ReLU), the embeddings are pooled into a
+/// context g, Q(move to k) = ψ([φ(x_k); g]) and [Q(pick), Q(place)] = ρ([φ(x_arm); g]), ψ and
+/// ρ with hidden layers `head`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EntityConfig {
+    /// φ's output widths; the last is the embedding width H.
+    pub embed: Vec<usize>,
+    /// The hidden widths of ψ and of ρ.
+    pub head: Vec<usize>,
+    /// `"mean-and-sum"` (g = [mean; sum/8] of the embeddings: the heads see counts, such as the
+    /// misplaced objects, that do not shrink as M grows) or `"mean"`.
+    pub pooling: Pooling,
+}
+
+impl Default for EntityConfig {
+    fn default() -> Self {
+        EntityConfig {
+            embed: vec![64, 64],
+            head: vec![64],
+            pooling: Pooling::MeanAndSum,
+        }
+    }
+}
+
+impl EntityConfig {
+    /// The critic's widths.
+    pub fn sizes(&self) -> EntitySizes {
+        EntitySizes {
+            embed: self.embed.clone(),
+            head: self.head.clone(),
+            pooling: self.pooling,
+        }
+    }
 }
 
 impl Default for AgentConfig {
@@ -185,6 +251,8 @@ impl Default for AgentConfig {
             hindsight: None,
             prioritized_replay: None,
             optimizer: OptimizerOptions::default(),
+            critic: CriticKind::Mlp,
+            entity: None,
         }
     }
 }
@@ -428,6 +496,9 @@ impl EvaluatorConfig {
 pub const MAX_WIDTH: usize = 16_384;
 /// Most hidden layers.
 pub const MAX_LAYERS: usize = 16;
+/// The widest layer of the entity critic (`agent.entity`): its φ runs over every distinct
+/// location of a batch, so it stays far below an MLP's width.
+pub const MAX_ENTITY_WIDTH: usize = 1024;
 /// Most weights between hidden layers (about 200 MB of parameters and optimiser state).
 pub const MAX_HIDDEN_WEIGHTS: usize = 16_777_216;
 /// Largest mini-batch.
@@ -525,9 +596,12 @@ fn f32_param(
 /// a prior small enough to enumerate.
 fn check_belief(task: Task, encoding: Encoding) -> Result<(), ConfigError> {
     check(
-        encoding != Encoding::Raw,
+        !matches!(encoding, Encoding::Raw | Encoding::Entity),
         "env.encoding",
-        "raw",
+        serde_json::to_value(encoding)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_default(),
         "\"one-hot\", \"one-hot-sorted\" or \"relational\" with env.belief (a belief is \
          encoded as each object's probabilities over the positions)",
     )?;
@@ -666,6 +740,7 @@ macro_rules! with_env {
 impl AgentConfig {
     fn validate(&self, obs_len: usize) -> Result<(), ConfigError> {
         self.check_hidden()?;
+        self.check_entity()?;
         in_range("agent.discount_factor", self.discount_factor, 0.0, 1.0)?;
         in_range(
             "agent.potential_shaping",
@@ -754,6 +829,49 @@ impl AgentConfig {
 
     /// Bounds that keep a typo from asking for more memory than the machine has: the critic's
     /// widths and weights.
+    /// The critic of this agent for observations of `obs_len` and `num_actions` actions.
+    pub fn critic_spec(&self, obs_len: usize, num_actions: usize) -> CriticSpec {
+        match self.critic {
+            CriticKind::Mlp => {
+                let mut sizes = vec![obs_len];
+                sizes.extend(&self.hidden);
+                sizes.push(num_actions);
+                CriticSpec::Mlp(sizes)
+            }
+            CriticKind::Entity => CriticSpec::Entity {
+                sizes: self.entity.clone().unwrap_or_default().sizes(),
+                locations: num_actions.saturating_sub(2),
+            },
+        }
+    }
+
+    /// `[agent.entity]`'s widths, bounded as `hidden`'s are; the table only with the entity
+    /// critic.
+    fn check_entity(&self) -> Result<(), ConfigError> {
+        let Some(e) = &self.entity else {
+            return Ok(());
+        };
+        check(
+            self.critic == CriticKind::Entity,
+            "agent.entity",
+            "set",
+            "absent unless agent.critic = \"entity\"",
+        )?;
+        for (field, widths, min) in [
+            ("agent.entity.embed", &e.embed, 1),
+            ("agent.entity.head", &e.head, 0),
+        ] {
+            check(
+                (min..=MAX_LAYERS).contains(&widths.len())
+                    && widths.iter().all(|&w| (1..=MAX_ENTITY_WIDTH).contains(&w)),
+                field,
+                format!("{widths:?}"),
+                &format!("{min} to {MAX_LAYERS} widths, each between 1 and {MAX_ENTITY_WIDTH}"),
+            )?;
+        }
+        Ok(())
+    }
+
     fn check_hidden(&self) -> Result<(), ConfigError> {
         check(
             (1..=MAX_LAYERS).contains(&self.hidden.len())
@@ -993,10 +1111,43 @@ impl TrainConfig {
     /// The critic's layer widths: the observation length (with a time-aware agent's time
     /// feature), the hidden widths, the actions.
     pub fn critic_sizes(&self) -> Result<Vec<usize>, ConfigError> {
-        let mut sizes = vec![self.env.obs_len()? + self.agent.time_aware as usize];
-        sizes.extend(&self.agent.hidden);
-        sizes.push(self.env.num_actions()?);
-        Ok(sizes)
+        Ok(self.critic_spec()?.summary())
+    }
+
+    /// The critic the agent of this config has: its kind and widths for the env's
+    /// observations and actions.
+    pub fn critic_spec(&self) -> Result<CriticSpec, ConfigError> {
+        let obs_len = self.env.obs_len()? + self.agent.time_aware as usize;
+        Ok(self.agent.critic_spec(obs_len, self.env.num_actions()?))
+    }
+
+    /// The entity critic's needs: the pick-place task observed through the entity encoding, no
+    /// time feature (its rows are the locations' facts alone).
+    fn check_critic(&self) -> Result<(), ConfigError> {
+        if self.agent.critic != CriticKind::Entity {
+            return Ok(());
+        }
+        check(
+            self.env.kind == EnvKind::PickPlace,
+            "agent.critic",
+            "entity",
+            "\"mlp\" on the bit-flip task (the entity critic reads PickPlace's locations)",
+        )?;
+        check(
+            self.env.encoding == Encoding::Entity,
+            "env.encoding",
+            serde_json::to_value(self.env.encoding)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_owned))
+                .unwrap_or_default(),
+            "\"entity\" with agent.critic = \"entity\"",
+        )?;
+        check(
+            !self.agent.time_aware,
+            "agent.time_aware",
+            true,
+            "false with agent.critic = \"entity\" (its rows hold the locations' facts alone)",
+        )
     }
 
     /// Checks every field; the error names the field, the value and what was expected. An
@@ -1013,6 +1164,7 @@ impl TrainConfig {
             "false with [agent.hindsight] (a relabelled belief would need the posterior under \
              another goal)",
         )?;
+        self.check_critic()?;
         self.training.validate()?;
         if let Some(sp) = &self.training.start_prioritization {
             self.check_start_prioritization(sp)?;
@@ -1093,15 +1245,13 @@ impl TrainConfig {
         )
     }
 
-    /// The learner's settings for observations of `obs_len` and `num_actions` actions.
+    /// The learner's settings for observations of `obs_len` and `num_actions` actions (the
+    /// entity critic reads `num_actions − 2` locations).
     pub fn dqn_settings(&self, obs_len: usize, num_actions: usize) -> DqnSettings {
         let a = &self.agent;
         let o = &a.optimizer;
-        let mut sizes = vec![obs_len];
-        sizes.extend(&a.hidden);
-        sizes.push(num_actions);
         DqnSettings {
-            sizes,
+            critic: self.agent.critic_spec(obs_len, num_actions),
             use_double_dqn: a.use_double_dqn,
             discount_factor: a.discount_factor as f32,
             target_smooth_factor: a.target_smooth_factor as f32,
@@ -1315,6 +1465,44 @@ mod tests {
             ..TrainConfig::default()
         };
         assert_eq!(TrainConfig::from_toml(text).unwrap(), expected);
+    }
+
+    #[test]
+    fn the_entity_critic_is_checked_against_its_encoding_and_widths() {
+        let err = |text: &str| TrainConfig::from_toml(text).unwrap_err().to_string();
+        let env = "[env]\nobjects = 2\nlocations = 5\n";
+        assert!(err(&format!("{env}[agent]\ncritic = \"entity\"")).contains(
+            "env.encoding = raw is invalid: expected \"entity\" with agent.critic = \"entity\""
+        ));
+        let entity = format!("{env}encoding = \"entity\"\n[agent]\ncritic = \"entity\"\n");
+        let c = TrainConfig::from_toml(&entity).unwrap();
+        // (2,5): rows of 5 × 12 inputs, 7 actions; the default widths.
+        assert_eq!(c.critic_sizes().unwrap(), [60, 64, 64, 64, 7]);
+        assert!(err(&format!("{entity}time_aware = true")).contains("agent.time_aware = true"));
+        assert!(
+            err(&format!("{entity}[agent.entity]\nembed = []"))
+                .contains("agent.entity.embed = [] is invalid: expected 1 to 16 widths")
+        );
+        assert!(
+            err(&format!("{entity}[agent.entity]\nhead = [0]")).contains("agent.entity.head = [0]")
+        );
+        assert!(
+            err(&format!("{entity}[agent.entity]\npooling = \"max\"")).contains("unknown variant")
+        );
+        assert!(
+            err(&format!("{env}[agent.entity]\nembed = [8]"))
+                .contains("absent unless agent.critic = \"entity\"")
+        );
+        assert!(
+            err(&format!(
+                "{env}encoding = \"entity\"\nbelief = true\n[env.noise]\nsensor = 0.1"
+            ))
+            .contains("env.encoding = entity is invalid")
+        );
+        // The default MLP leaves both fields out of a written config.
+        let plain = TrainConfig::preset("fast-2obj").unwrap().to_toml();
+        assert!(!plain.contains("critic") && !plain.contains("[agent.entity]"));
+        assert_eq!(TrainConfig::from_toml(&c.to_toml()).unwrap(), c);
     }
 
     #[test]

@@ -408,10 +408,10 @@ mod tests {
         };
         let env =
             PickPlace::with_noise(task, RewardKind::Shaped, Encoding::Relational, noise).unwrap();
-        let net = Mlp::new(
+        let net = crate::learner::critic::Critic::from(Mlp::new(
             &[Encoding::Relational.len(task), 16, task.num_actions()],
             &mut seed::stream(3, seed::Stream::Init),
-        );
+        ));
         let view = AgentView {
             mask_invalid: true,
             ..AgentView::default()

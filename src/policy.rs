@@ -1,12 +1,12 @@
-//! policy: the greedy policy of a learned critic, between learner and train/eval (it reads an
-//! `Mlp`). The `Policy` trait and the random policy live lower, in `env::policy`, so the planner
+//! policy: the greedy policy of a learned critic, between learner and train/eval (it reads a
+//! `Critic`). The `Policy` trait and the random policy live lower, in `env::policy`, so the planner
 //! shares them without the learner; they are re-exported here so callers import every policy
 //! from one place.
 
 use crate::env::Env;
 pub use crate::env::policy::{AgentView, Policy, Random, random_index};
+use crate::learner::critic::{Critic, CriticScratch};
 use crate::learner::dqn::argmax_where;
-use crate::learner::qnet::Mlp;
 
 /// The best action by `q` among the valid ones when `valid` is given (all when none is valid);
 /// the first on ties, as MATLAB's `max`.
@@ -21,18 +21,18 @@ pub fn greedy_index(q: &[f32], valid: Option<&[bool]>) -> usize {
 /// Greedy with respect to a Q-network, through an agent's view (its mask and observation). It
 /// keeps no per-episode state.
 pub struct Greedy<'a> {
-    net: &'a Mlp,
+    net: &'a Critic,
     view: AgentView,
     obs: Vec<f32>,
     q: Vec<f32>,
     valid: Vec<bool>,
-    scratch: [Vec<f32>; 2],
+    scratch: CriticScratch,
 }
 
 impl<'a> Greedy<'a> {
     /// The greedy policy of `net`, masking invalid actions when `mask_invalid` (and nothing
     /// else of a view).
-    pub fn new(net: &'a Mlp, mask_invalid: bool) -> Self {
+    pub fn new(net: &'a Critic, mask_invalid: bool) -> Self {
         Greedy::with_view(
             net,
             AgentView {
@@ -43,14 +43,14 @@ impl<'a> Greedy<'a> {
     }
 
     /// The greedy policy of `net` through `view`.
-    pub fn with_view(net: &'a Mlp, view: AgentView) -> Self {
+    pub fn with_view(net: &'a Critic, view: AgentView) -> Self {
         Greedy {
             net,
             view,
             obs: vec![0.0; net.inputs()],
             q: vec![0.0; net.outputs()],
             valid: vec![true; net.outputs()],
-            scratch: [Vec::new(), Vec::new()],
+            scratch: CriticScratch::default(),
         }
     }
 

@@ -15,8 +15,8 @@ use crate::config::{Criterion, TrainConfig};
 use crate::env::{Env, GoalEnv, TimeLimit};
 use crate::error::{CheckpointError, ConfigError};
 use crate::eval::{EvalSummary, evaluate_split};
+use crate::learner::critic::Critic;
 use crate::learner::dqn::Dqn;
-use crate::learner::qnet::Mlp;
 use crate::policy::{Greedy, greedy_index, random_index};
 use crate::replay::hindsight::{Memory, StateTransition};
 use crate::replay::{Batch, ReplayBuffer, StoredReplay};
@@ -76,21 +76,21 @@ pub enum Event<'a> {
         /// Its figures.
         record: &'a EpisodeRecord,
         /// The online critic after it.
-        agent: &'a Mlp,
+        agent: &'a Critic,
     },
     /// An evaluation ended.
     Evaluation {
         /// Its figures.
         record: &'a EvaluationRecord,
         /// The online critic it evaluated.
-        agent: &'a Mlp,
+        agent: &'a Critic,
     },
     /// `save_agent_criteria` was met after `episode`: save this critic.
     SaveAgent {
         /// The episode that met the criterion.
         episode: u64,
         /// The online critic.
-        agent: &'a Mlp,
+        agent: &'a Critic,
     },
     /// An episode boundary, after the episode's other events: the whole training state as it
     /// stands, from which [`resume`] continues exactly as this run does. Emitted after every
@@ -170,7 +170,7 @@ impl StopReason {
 #[derive(Clone, Debug)]
 pub struct TrainOutcome {
     /// The trained online critic.
-    pub agent: Mlp,
+    pub agent: Critic,
     /// Episodes run (those of the run it resumed included).
     pub episodes: u64,
     /// Environment steps.
@@ -219,7 +219,7 @@ pub struct TrainState<E: Env> {
     pub last_evaluation: Option<EvaluationRecord>,
     /// The critic at the end of the last episode whose weights were all finite: what a run that
     /// diverges keeps. A copy per episode, into a buffer allocated once.
-    pub last_finite: Mlp,
+    pub last_finite: Critic,
     /// Start prioritisation by exact regret (`training.start_prioritization`), if asked for.
     pub starts: Option<StartPrioritizer>,
     /// The exact evaluator (`evaluator.exact`), if asked for.
@@ -375,7 +375,7 @@ impl<E: GoalEnv> TrainState<E> {
             detail,
         };
         let mut state = TrainState::new(config, env);
-        let params = state.dqn.online.params.len();
+        let params = state.dqn.online.params().len();
         for (name, got) in [
             ("online critic", snapshot.online.len()),
             ("target critic", snapshot.target.len()),
@@ -384,8 +384,10 @@ impl<E: GoalEnv> TrainState<E> {
         ] {
             if got != params {
                 return Err(bad(format!(
-                    "the {name} has {got} parameters, expected {params} for layer sizes {:?}",
-                    state.dqn.online.sizes()
+                    "the {name} has {got} parameters, expected {params} for the {} critic of \
+                     sizes {:?}",
+                    state.dqn.settings.critic.kind(),
+                    state.dqn.settings.critic.summary()
                 )));
             }
         }
@@ -440,13 +442,24 @@ impl<E: GoalEnv> TrainState<E> {
                 )));
             }
         }
-        state.dqn.online.params.copy_from_slice(&snapshot.online);
-        state.dqn.target.params.copy_from_slice(&snapshot.target);
+        state
+            .dqn
+            .online
+            .params_mut()
+            .copy_from_slice(&snapshot.online);
+        state
+            .dqn
+            .target
+            .params_mut()
+            .copy_from_slice(&snapshot.target);
         state.dqn.adam.t = snapshot.adam_steps;
         state.dqn.adam.m.copy_from_slice(&snapshot.adam_m);
         state.dqn.adam.v.copy_from_slice(&snapshot.adam_v);
         state.dqn.updates = snapshot.updates;
-        state.last_finite.params.copy_from_slice(&snapshot.online);
+        state
+            .last_finite
+            .params_mut()
+            .copy_from_slice(&snapshot.online);
         state.memory.replay = replay;
         state.memory.set_generator(snapshot.hindsight.into_owned());
         state.explore = snapshot.explore.into_owned();
@@ -492,8 +505,8 @@ impl<E: GoalEnv> TrainState<E> {
             wall,
             epsilon: self.epsilon,
             window: Cow::Borrowed(&self.window),
-            online: Cow::Borrowed(&self.dqn.online.params),
-            target: Cow::Borrowed(&self.dqn.target.params),
+            online: Cow::Borrowed(self.dqn.online.params()),
+            target: Cow::Borrowed(self.dqn.target.params()),
             adam_steps: self.dqn.adam.t,
             adam_m: Cow::Borrowed(&self.dqn.adam.m),
             adam_v: Cow::Borrowed(&self.dqn.adam.v),
@@ -843,7 +856,7 @@ impl<E: GoalEnv + Clone + Send + Sync> TrainState<E> {
     /// Keeps the online critic as the last finite one after `episode`, or says where it stopped
     /// being finite.
     fn keep_finite(&mut self, episode: u64) -> Result<(), StopReason> {
-        let params = &self.dqn.online.params;
+        let params = self.dqn.online.params();
         if let Some(i) = params.iter().position(|p| !p.is_finite()) {
             return Err(StopReason::Diverged {
                 episode,
@@ -851,7 +864,7 @@ impl<E: GoalEnv + Clone + Send + Sync> TrainState<E> {
                 detail: format!("weight {i} is {}", params[i]),
             });
         }
-        self.last_finite.params.copy_from_slice(params);
+        self.last_finite.params_mut().copy_from_slice(params);
         Ok(())
     }
 
@@ -1029,7 +1042,7 @@ mod tests {
         assert!(episode < c.training.max_episodes, "{episode}");
         assert_eq!(out.episodes, episode - 1);
         assert_eq!(rows.len() as u64, episode - 1);
-        assert!(out.agent.params.iter().all(|p| p.is_finite()));
+        assert!(out.agent.params().iter().all(|p| p.is_finite()));
     }
 
     /// Everything a run tells its observer but wall times, as text, and the last boundary's
@@ -1048,7 +1061,7 @@ mod tests {
                         ..record.clone()
                     },
                     agent
-                        .params
+                        .params()
                         .iter()
                         .fold(0u32, |h, p| h.rotate_left(5) ^ p.to_bits())
                 )),
@@ -1074,7 +1087,7 @@ mod tests {
             })
             .unwrap(),
         };
-        (lines, last.unwrap(), out.agent.params)
+        (lines, last.unwrap(), out.agent.params().to_vec())
     }
 
     /// Training N episodes, taking the state at their end and training on from it to M gives

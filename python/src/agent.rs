@@ -15,6 +15,7 @@ use pickplace_rl::config::EnvKind;
 use pickplace_rl::env::bit_flip::Bits;
 use pickplace_rl::env::pick_place::decode_one_hot;
 use pickplace_rl::env::{BitFlip, Encoding, Env, PickPlace, State, Task};
+use pickplace_rl::learner::critic::CriticScratch;
 use pickplace_rl::export::onnx::Dim;
 use pickplace_rl::export::{ExportError, OnnxOptions, Port, write_onnx};
 use pickplace_rl::policy::greedy_index;
@@ -195,7 +196,7 @@ impl AgentCore {
         let k = self.agent.net.outputs();
         let mut q = vec![0.0f32; obs.nrows() * k];
         let mut valid = Vec::with_capacity(obs.nrows());
-        let mut scratch = [Vec::new(), Vec::new()];
+        let mut scratch = CriticScratch::default();
         for (r, values) in obs.rows().into_iter().enumerate() {
             let values: Vec<f64> = values.iter().copied().collect();
             let row = self.row(r, &values)?;
@@ -355,10 +356,17 @@ impl AgentCore {
         self.agent.mask_invalid_actions()
     }
 
-    /// Layer widths: observation length, hidden…, actions.
+    /// Layer widths: observation length, hidden…, actions (for the entity critic: its row's
+    /// inputs, φ's widths, the heads' hidden widths, its actions).
     #[getter]
     fn sizes(&self) -> Vec<usize> {
-        self.agent.net.sizes().to_vec()
+        self.agent.meta.sizes.clone()
+    }
+
+    /// The critic's kind: "mlp" or "entity" (the object-centric critic).
+    #[getter]
+    fn critic(&self) -> String {
+        self.agent.meta.critic.clone()
     }
 
     /// The training episode after which it was saved.

@@ -299,8 +299,8 @@ pub fn encode_expected(encoding: Encoding, task: Task, b: &BeliefState, out: &mu
             o
         }
         Encoding::OneHotSorted | Encoding::Relational => canonical_order(n, r),
-        Encoding::Raw => {
-            // The reading itself: validation keeps belief agents off `raw`.
+        Encoding::Raw | Encoding::Entity => {
+            // The reading itself: validation keeps belief agents off `raw` and `entity`.
             return encoding.encode(task, r, out);
         }
     };

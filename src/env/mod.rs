@@ -15,6 +15,7 @@
 pub mod belief;
 pub mod bit_flip;
 pub mod check;
+pub mod entities;
 pub mod noise;
 pub mod pick_place;
 pub mod policy;

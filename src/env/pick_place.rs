@@ -630,11 +630,17 @@ pub enum Encoding {
     /// "at the arm"; under a literal hindsight relabel with target 0 it is "on its target"
     /// (as `is_done` counts it), and another object then "lies on" a target 0 while carried.
     Relational,
+    /// The local facts of every location ([`super::entities`]: [`super::entities::FEATURES`]
+    /// 0/1 values per location, location 1 first; M × 12 inputs), the input of the
+    /// object-centric critic (`agent.critic = "entity"`). Symmetric in the objects, and the
+    /// same features whatever N and M are.
+    Entity,
 }
 
 impl Encoding {
     /// The names [`Encoding`] parses from (as configs write them), in order.
-    pub const NAMES: [&'static str; 4] = ["raw", "one-hot", "one-hot-sorted", "relational"];
+    pub const NAMES: [&'static str; 5] =
+        ["raw", "one-hot", "one-hot-sorted", "relational", "entity"];
 
     /// Length of the encoded observation for `task`.
     pub fn len(self, task: Task) -> usize {
@@ -643,6 +649,7 @@ impl Encoding {
             Encoding::Raw => task.state_len(),
             Encoding::OneHot | Encoding::OneHotSorted => m + (n + 1) + n * (m + 1) + n * m,
             Encoding::Relational => m + (n + 1) + n * (m + 1) + n * m + 4 * n,
+            Encoding::Entity => m * super::entities::FEATURES,
         }
     }
 
@@ -679,6 +686,7 @@ impl Encoding {
                     rel[3] = bit((0..n).any(|j| j != i && s.objects_pos[j] == target));
                 }
             }
+            Encoding::Entity => super::entities::encode(task, s, out),
         }
     }
 }
@@ -828,9 +836,10 @@ impl std::str::FromStr for Encoding {
             "one-hot" => Ok(Encoding::OneHot),
             "one-hot-sorted" => Ok(Encoding::OneHotSorted),
             "relational" => Ok(Encoding::Relational),
+            "entity" => Ok(Encoding::Entity),
             other => Err(format!(
-                "unknown encoding {other:?}: expected \"raw\", \"one-hot\", \"one-hot-sorted\" \
-                 or \"relational\""
+                "unknown encoding {other:?}: expected \"raw\", \"one-hot\", \"one-hot-sorted\", \
+                 \"relational\" or \"entity\""
             )),
         }
     }

@@ -51,6 +51,7 @@ pub fn observation(b: &mut Builder, task: Task, encoding: Encoding, state: &Valu
             let relations = relations(b, n, &sorted, &fields);
             b.concat(&[&hot, &relations], None)
         }
+        Encoding::Entity => unreachable!("export::check refuses the entity encoding's graph"),
     };
     debug_assert_eq!(out.width, encoding.len(task));
     out

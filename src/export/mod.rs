@@ -39,6 +39,7 @@ use std::path::Path;
 use crate::config::EnvKind;
 use crate::env::Encoding;
 use crate::error::WriteError;
+use crate::learner::critic::Critic;
 use crate::run::{Agent, write_atomic};
 use graph::{Builder, Value};
 use onnx::{Dim, FLOAT, INT64, attr_int, value_info};
@@ -124,12 +125,21 @@ fn encoding_name(e: Encoding) -> &'static str {
         Encoding::OneHot => "one-hot",
         Encoding::OneHotSorted => "one-hot-sorted",
         Encoding::Relational => "relational",
+        Encoding::Entity => "entity",
     }
 }
 
 /// Checks `options` against the agent: every env kind and encoding the project ships is
 /// either exported or refused here, by name.
 fn check(agent: &Agent, options: &OnnxOptions) -> Result<(), ExportError> {
+    if let Critic::Entity(_) = agent.net {
+        return Err(ExportError::Unsupported {
+            what: "the entity critic (agent.critic = \"entity\")".into(),
+            reason: "its shared per-location network and pooling are not exported to ONNX yet; \
+                     an MLP agent exports"
+                .into(),
+        });
+    }
     if options.q_only && options.mask {
         return Err(ExportError::Unsupported {
             what: "a mask input with only the q_values output".into(),
@@ -154,6 +164,15 @@ fn check(agent: &Agent, options: &OnnxOptions) -> Result<(), ExportError> {
                 | Encoding::OneHot
                 | Encoding::OneHotSorted
                 | Encoding::Relational => {}
+                Encoding::Entity => {
+                    return Err(ExportError::Unsupported {
+                        what: "the state-vector graph of the entity encoding".into(),
+                        reason: "its per-location facts (env::entities) are not built from \
+                                 the state vector inside the graph; export the observation \
+                                 graph (without the state vector) and feed it the encoding"
+                            .into(),
+                    });
+                }
             },
             EnvKind::BitFlip => {
                 return Err(ExportError::Unsupported {
@@ -172,7 +191,9 @@ fn check(agent: &Agent, options: &OnnxOptions) -> Result<(), ExportError> {
 /// The ONNX model of `agent`'s critic with `options` (see the module's documentation).
 pub fn onnx_model(agent: &Agent, options: &OnnxOptions) -> Result<OnnxModel, ExportError> {
     check(agent, options)?;
-    let net = &agent.net;
+    let Critic::Mlp(net) = &agent.net else {
+        unreachable!("check refuses every other critic")
+    };
     let view = agent.view();
     let actions = net.outputs();
     let mut b = Builder::default();
@@ -404,8 +425,7 @@ fn graph_doc(agent: &Agent, options: &OnnxOptions) -> String {
     format!(
         "critic {:?} (ReLU hidden layers) of a pickplace-rl agent ({task}) saved after episode \
          {}; input: {input}",
-        agent.net.sizes(),
-        agent.meta.episode
+        agent.meta.sizes, agent.meta.episode
     )
 }
 
@@ -428,7 +448,7 @@ fn metadata(agent: &Agent, options: &OnnxOptions) -> Vec<onnx::StringStringEntry
     };
     let mut entries = vec![
         ("pickplace.env", kind_name(agent)),
-        ("pickplace.sizes", format!("{:?}", agent.net.sizes())),
+        ("pickplace.sizes", format!("{:?}", agent.meta.sizes)),
         ("pickplace.episode", agent.meta.episode.to_string()),
         ("pickplace.checkpoint_sha256", agent.meta.sha256.clone()),
         (

@@ -269,7 +269,7 @@ fn agent(n: usize, m: usize, encoding: Encoding, configure: impl Fn(&mut TrainCo
     configure(&mut config);
     let sizes = config.critic_sizes().unwrap();
     let net = Mlp::new(&sizes, &mut seed::stream(7, seed::Stream::Init));
-    Agent::new(&config, net, 3)
+    Agent::new(&config, net.into(), 3)
 }
 
 /// `count` states reached by random valid actions from random starts (repeats included).
@@ -434,7 +434,7 @@ fn the_weights_round_trip_exactly_and_the_bytes_are_deterministic() {
     for (l, layer) in agent.net.layers().iter().enumerate() {
         let w = find(&format!("layers.{l}.weight"));
         assert_eq!(w.shape(), [layer.fan_out, layer.fan_in]);
-        let held = &agent.net.params[layer.weight.clone()];
+        let held = &agent.net.params()[layer.weight.clone()];
         for j in 0..layer.fan_out {
             for k in 0..layer.fan_in {
                 assert_eq!(
@@ -445,7 +445,7 @@ fn the_weights_round_trip_exactly_and_the_bytes_are_deterministic() {
         }
         let b = find(&format!("layers.{l}.bias"));
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(b.f()), bits(&agent.net.params[layer.bias.clone()]));
+        assert_eq!(bits(b.f()), bits(&agent.net.params()[layer.bias.clone()]));
     }
     let names: Vec<_> = graph
         .input
@@ -467,7 +467,7 @@ fn the_weights_round_trip_exactly_and_the_bytes_are_deterministic() {
 #[test]
 fn the_mask_input_picks_as_greedy_index_does_on_ties() {
     let mut agent = agent(1, 3, Encoding::OneHot, |_| {});
-    agent.net.params.fill(0.0);
+    agent.net.params_mut().fill(0.0);
     let options = OnnxOptions {
         mask: true,
         ..OnnxOptions::default()

@@ -86,7 +86,9 @@ impl UpdateFixture {
     /// weight gradients of every layer and the input gradients of every layer but the first.
     /// For 6-256-256-8 at B = 32: 2 · (69,120 · 32 · 4 + 67,584 · 32) = 22,020,096.
     pub fn flops(&self) -> u64 {
-        let net = &self.dqn.online;
+        let crate::learner::critic::Critic::Mlp(net) = &self.dqn.online else {
+            unreachable!("the update fixture's critic is an MLP")
+        };
         let macs = net.macs() as u64;
         let first = (net.sizes()[0] * net.sizes()[1]) as u64;
         let b = BATCH as u64;
@@ -123,7 +125,7 @@ mod tests {
         let buf = filled_buffer();
         assert_eq!((buf.len(), buf.capacity()), (BUFFER, BUFFER));
         let settings = DqnSettings {
-            sizes: vec![OBS, 16, ACTIONS],
+            critic: crate::learner::critic::CriticSpec::Mlp(vec![OBS, 16, ACTIONS]),
             use_double_dqn: true,
             discount_factor: 0.99,
             target_smooth_factor: 1e-3,
@@ -147,6 +149,6 @@ mod tests {
         assert!(a.batches.iter().all(|b| b.size == BATCH));
         assert_ne!(a.batches[0].x, a.batches[1].x);
         assert_eq!(a.update(), b.update());
-        assert_eq!(a.dqn.online.params, b.dqn.online.params);
+        assert_eq!(a.dqn.online.params(), b.dqn.online.params());
     }
 }

@@ -4,7 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::qnet::{Adam, Mlp, Segment, Workspace};
+use super::critic::{Critic, CriticScratch, CriticSpec, CriticWorkspace};
+use super::qnet::{Adam, Segment};
 use crate::kernels::regularized_sq_norm;
 use crate::replay::Batch;
 use crate::seed;
@@ -36,8 +37,9 @@ pub enum ThresholdMethod {
 /// `rlOptimizerOptions`, resolved from the config).
 #[derive(Clone, Debug, PartialEq)]
 pub struct DqnSettings {
-    /// Layer widths: observation length, hidden widths…, number of actions.
-    pub sizes: Vec<usize>,
+    /// The critic: an MLP's layer widths (observation length, hidden widths…, number of
+    /// actions) or the entity critic's.
+    pub critic: CriticSpec,
     /// Use the online network to choose the next action and the target to value it.
     pub use_double_dqn: bool,
     /// γ.
@@ -80,20 +82,20 @@ pub struct Dqn {
     /// The settings it was made with.
     pub settings: DqnSettings,
     /// The critic that acts and learns.
-    pub online: Mlp,
+    pub online: Critic,
     /// The slowly moving critic the targets are computed with.
-    pub target: Mlp,
+    pub target: Critic,
     /// The optimiser state.
     pub adam: Adam,
     /// Updates done.
     pub updates: u64,
     grads: Vec<f32>,
-    ws_online: Workspace,
-    ws_target: Workspace,
+    ws_online: CriticWorkspace,
+    ws_target: CriticWorkspace,
     d_out: Vec<f32>,
     targets: Vec<f32>,
     td_errors: Vec<f32>,
-    scratch: [Vec<f32>; 2],
+    scratch: CriticScratch,
     segments: Vec<Segment>,
     max_batch: usize,
 }
@@ -102,13 +104,14 @@ impl Dqn {
     /// A learner with freshly initialised critics (the target starts as a copy) for batches of
     /// up to `max_batch` transitions.
     pub fn new(settings: DqnSettings, max_batch: usize, rng: &mut seed::Rng) -> Dqn {
-        let online = Mlp::new(&settings.sizes, rng);
+        let online = Critic::new(&settings.critic, rng);
         Dqn::from_network(settings, online, max_batch)
     }
 
     /// A learner around a given online network (e.g. loaded from a checkpoint).
-    pub fn from_network(settings: DqnSettings, online: Mlp, max_batch: usize) -> Dqn {
-        let n = online.params.len();
+    pub fn from_network(settings: DqnSettings, online: impl Into<Critic>, max_batch: usize) -> Dqn {
+        let online = online.into();
+        let n = online.params().len();
         let adam = Adam::new(
             n,
             settings.learn_rate,
@@ -118,14 +121,14 @@ impl Dqn {
         );
         let outputs = online.outputs();
         Dqn {
-            ws_online: Workspace::new(&online, 2 * max_batch),
-            ws_target: Workspace::new(&online, max_batch),
+            ws_online: CriticWorkspace::new(&online, 2 * max_batch),
+            ws_target: CriticWorkspace::new(&online, max_batch),
             target: online.clone(),
             grads: vec![0.0; n],
             d_out: vec![0.0; max_batch * outputs],
             targets: vec![0.0; max_batch],
             td_errors: vec![0.0; max_batch],
-            scratch: [Vec::new(), Vec::new()],
+            scratch: CriticScratch::default(),
             segments: Vec::new(),
             settings,
             online,
@@ -228,9 +231,13 @@ impl Dqn {
             .updates
             .is_multiple_of(s.target_update_frequency.max(1));
         let tau = s.target_smooth_factor;
-        let target = move_target.then_some((&mut self.target.params[..], tau));
-        self.adam
-            .step(&mut self.online.params, &self.grads, &self.segments, target);
+        let target = move_target.then_some((self.target.params_mut(), tau));
+        self.adam.step(
+            self.online.params_mut(),
+            &self.grads,
+            &self.segments,
+            target,
+        );
         UpdateStats { loss }
     }
 
@@ -285,7 +292,7 @@ impl Dqn {
 /// The parameter segments of `net` (each weight matrix, each bias) with their L2 factor
 /// (weights only) and clipping scale, written into `segments`. Norms are taken of the
 /// regularised gradient, so clipping sees what Adam will use.
-fn clip_segments(net: &Mlp, grads: &[f32], s: &DqnSettings, segments: &mut Vec<Segment>) {
+fn clip_segments(net: &Critic, grads: &[f32], s: &DqnSettings, segments: &mut Vec<Segment>) {
     segments.clear();
     for layer in net.layers() {
         let l2 = s.l2_regularization_factor;
@@ -306,7 +313,7 @@ fn clip_segments(net: &Mlp, grads: &[f32], s: &DqnSettings, segments: &mut Vec<S
     }
     let sq_norm = |seg: &Segment| {
         let r = seg.range.clone();
-        regularized_sq_norm(&grads[r.clone()], &net.params[r], seg.l2)
+        regularized_sq_norm(&grads[r.clone()], &net.params()[r], seg.l2)
     };
     match s.gradient_threshold_method {
         ThresholdMethod::L2norm => {
@@ -343,11 +350,12 @@ pub fn argmax_where(values: &[f32], keep: impl Fn(usize) -> bool) -> Option<usiz
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learner::qnet::Mlp;
     use crate::replay::{ReplayBuffer, TransitionRef};
 
     fn settings(sizes: Vec<usize>) -> DqnSettings {
         DqnSettings {
-            sizes,
+            critic: CriticSpec::Mlp(sizes),
             use_double_dqn: true,
             discount_factor: 0.99,
             target_smooth_factor: 1e-3,
@@ -613,7 +621,9 @@ mod tests {
             let mut online = Mlp::zeros(&[1, 2]);
             online.params.copy_from_slice(&[1.0, -1.0, 0.0, 0.0]);
             let mut dqn = Dqn::from_network(s, online, 2);
-            dqn.target.params.copy_from_slice(&[10.0, 20.0, 0.0, 3.0]);
+            dqn.target
+                .params_mut()
+                .copy_from_slice(&[10.0, 20.0, 0.0, 3.0]);
             let batch = Batch {
                 size: 2,
                 x: vec![0.0, 0.0, 1.0, -1.0],
@@ -704,7 +714,7 @@ mod tests {
 
     #[test]
     fn l2norm_clips_each_tensor_and_global_clips_all() {
-        let net = Mlp::zeros(&[1, 2]); // W: 2 values, b: 2 values
+        let net = Critic::from(Mlp::zeros(&[1, 2])); // W: 2 values, b: 2 values
         let mut s = settings(vec![1, 2]);
         s.gradient_threshold = 1.0;
         let mut segs = Vec::new();
@@ -772,19 +782,19 @@ mod tests {
         let mut s = settings(vec![2, 4, 3]);
         s.target_update_frequency = 3;
         s.target_smooth_factor = 1.0;
-        let net = Mlp::new(&s.sizes, &mut seed::stream(2, seed::Stream::Init));
+        let net = Mlp::new(&[2, 4, 3], &mut seed::stream(2, seed::Stream::Init));
         let mut dqn = Dqn::from_network(s, net.clone(), 2);
         let (_, batch) = one_transition();
         for k in 1..=6u64 {
-            let before = dqn.target.params.clone();
+            let before = dqn.target.params().to_vec();
             dqn.update(&batch);
             assert_eq!(dqn.updates, k);
             if k % 3 == 0 {
-                assert_eq!(dqn.target.params, dqn.online.params, "update {k}");
-                assert_ne!(dqn.target.params, before, "update {k}");
+                assert_eq!(dqn.target.params(), dqn.online.params(), "update {k}");
+                assert_ne!(dqn.target.params(), before, "update {k}");
             } else {
-                assert_eq!(dqn.target.params, before, "update {k}");
-                assert_ne!(dqn.online.params, before, "update {k}");
+                assert_eq!(dqn.target.params(), before, "update {k}");
+                assert_ne!(dqn.online.params(), before, "update {k}");
             }
         }
     }

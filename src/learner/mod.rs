@@ -4,6 +4,7 @@
 
 #[doc(hidden)]
 pub mod bench;
+pub mod critic;
 pub mod dqn;
 pub mod entity;
 pub mod qnet;

@@ -6,7 +6,7 @@
 use crate::config::{Criterion, EnvKind, TrainConfig};
 use crate::env::{Env, PickPlace};
 use crate::eval::{HOLDOUT_SEED_BASE, holdout_seeds, run_episode};
-use crate::learner::qnet::Mlp;
+use crate::learner::critic::Critic;
 use crate::plan::{Objective, Planner};
 use crate::policy::Greedy;
 
@@ -128,7 +128,11 @@ fn optimal_mean_return(config: &TrainConfig) -> Option<f64> {
 
 /// One greedy episode of `net` from the evaluator's first start (PickPlace only), as frames
 /// for the lesson's figure — what the agent evaluated after `after_episode` does.
-pub fn greedy_frames(config: &TrainConfig, net: &Mlp, after_episode: u64) -> Option<EpisodeFrames> {
+pub fn greedy_frames(
+    config: &TrainConfig,
+    net: &Critic,
+    after_episode: u64,
+) -> Option<EpisodeFrames> {
     if config.env.kind != EnvKind::PickPlace {
         return None;
     }
@@ -168,6 +172,7 @@ pub fn greedy_frames(config: &TrainConfig, net: &Mlp, after_episode: u64) -> Opt
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learner::qnet::Mlp;
     use crate::seed;
 
     #[test]
@@ -214,7 +219,7 @@ mod tests {
         let c = TrainConfig::preset("fast-1obj").unwrap();
         let task = c.task().unwrap();
         let sizes = [c.env.encoding.len(task), 8, task.num_actions()];
-        let net = Mlp::new(&sizes, &mut seed::stream(3, seed::Stream::Init));
+        let net = Critic::from(Mlp::new(&sizes, &mut seed::stream(3, seed::Stream::Init)));
         let f = greedy_frames(&c, &net, 7).unwrap();
         assert_eq!(f.seed, c.evaluator.as_ref().unwrap().seeds()[0]);
         assert_eq!(f.after_episode, 7);
@@ -235,7 +240,10 @@ mod tests {
         }
         assert_eq!(f.success, s.misplaced() == 0);
         // A network of another shape gets no figure rather than a panic.
-        let other = Mlp::new(&[3, 4, 2], &mut seed::stream(3, seed::Stream::Init));
+        let other = Critic::from(Mlp::new(
+            &[3, 4, 2],
+            &mut seed::stream(3, seed::Stream::Init),
+        ));
         assert_eq!(greedy_frames(&c, &other, 7), None);
     }
 }

@@ -23,7 +23,7 @@ use crate::env::belief::{Belief, BeliefEnv};
 use crate::env::{Env, PickPlace, State, Task, noise};
 use crate::error::ConfigError;
 use crate::eval::{EvalSummary, run_episode_with};
-use crate::learner::qnet::Mlp;
+use crate::learner::critic::Critic as QNetwork;
 use crate::plan::{Objective, PlanError, Planner, max_non_final_reward};
 use crate::policy::{Greedy, Policy};
 use crate::seed;
@@ -76,7 +76,7 @@ pub fn all_starts(task: Task, limit: usize) -> Option<Vec<Start>> {
 #[derive(Clone, Copy, Debug)]
 pub struct Critic<'a> {
     /// The Q-network.
-    pub net: &'a Mlp,
+    pub net: &'a QNetwork,
     /// How the agent sees states (its Q0 is the max over the actions its mask leaves).
     pub view: crate::policy::AgentView,
     /// The training discount γ that V* is computed under.
@@ -788,12 +788,13 @@ mod tests {
     }
 
     /// A random critic of `env`'s observations (seeded), unmasked, γ 0.9.
-    fn critic_net(env: &PickPlace) -> Mlp {
+    fn critic_net(env: &PickPlace) -> QNetwork {
         let mut rng = seed::stream(11, seed::Stream::Init);
-        Mlp::new(&[env.obs_len(), 16, env.task.num_actions()], &mut rng)
+        crate::learner::qnet::Mlp::new(&[env.obs_len(), 16, env.task.num_actions()], &mut rng)
+            .into()
     }
 
-    fn critic(net: &Mlp, belief: bool) -> Critic<'_> {
+    fn critic(net: &QNetwork, belief: bool) -> Critic<'_> {
         Critic {
             net,
             view: crate::policy::AgentView::default(),

@@ -233,7 +233,8 @@ mod tests {
         let task = Task::new(1, 3).unwrap();
         let mut rng = seed::stream(7, seed::Stream::Init);
         let env = PickPlace::new(task, RewardKind::Shaped, Encoding::Raw);
-        let net = Mlp::new(&[env_obs(&env), 16, task.num_actions()], &mut rng);
+        let net: crate::learner::critic::Critic =
+            Mlp::new(&[env_obs(&env), 16, task.num_actions()], &mut rng).into();
         let critic = Critic {
             net: &net,
             view: AgentView {

@@ -1,6 +1,7 @@
 //! run › agent: agent checkpoints — `agent.safetensors` (the critic's weights as PyTorch's
 //! `nn.Linear` lays them out, with the pickplace metadata and a SHA-256 in its header) and the
-//! readable `agent.json` beside it; format 2, with format-1 checkpoints still loading.
+//! readable `agent.json` beside it; format 3 (the critic's kind named: an MLP or the entity
+//! critic), with format-2 and format-1 checkpoints (MLPs) still loading.
 
 use std::collections::HashMap;
 use std::fs;
@@ -14,7 +15,7 @@ use crate::config::{EnvConfig, EnvKind, TrainConfig};
 use crate::env::belief::BeliefPolicy;
 use crate::env::{PickPlace, State, Task};
 use crate::error::{CheckpointError, WriteError};
-use crate::learner::qnet::Mlp;
+use crate::learner::critic::{Critic, CriticSpec};
 use crate::policy::{AgentView, Greedy, Policy};
 
 /// What a checkpoint says about its agent, besides the weights: its format, the episode after
@@ -28,8 +29,13 @@ pub struct AgentMeta {
     pub crate_version: String,
     /// The training episode after which it was saved.
     pub episode: u64,
-    /// Layer widths: observation length, hidden…, actions.
+    /// Layer widths: observation length, hidden…, actions (for the entity critic: its row's
+    /// inputs, φ's widths, the heads' hidden widths, its actions).
     pub sizes: Vec<usize>,
+    /// The critic's kind, `"entity"` for the object-centric critic; left out for an MLP (so an
+    /// MLP's metadata reads, and checks its checksum, as in format 2).
+    #[serde(default = "mlp_kind", skip_serializing_if = "is_mlp_kind")]
+    pub critic: String,
     /// The run's resolved config, as TOML (`config.toml` of its run folder).
     pub config: String,
     /// SHA-256 (hex) of this metadata with an empty `sha256`, then every tensor's name and
@@ -60,10 +66,14 @@ impl Policy<PickPlace> for ReadingPolicy<'_> {
     }
 }
 
-/// The checkpoint format this build writes. Version 1 (`"pickplace-rl agent v1"`, with the
-/// task's fields copied beside the config and no checksum) still loads; newer versions are
-/// refused with a message saying so.
-pub const AGENT_FORMAT: u32 = 2;
+/// The checkpoint format this build writes. Version 3 names the critic's kind (`critic`, an
+/// MLP when absent) and its tensors by the critic's parts (`phi.{l}`, `psi.{l}`, `rho.{l}` for
+/// the entity critic; an MLP's stay `layers.{l}`). Version 2 (MLPs only) and version 1
+/// (`"pickplace-rl agent v1"`, with the task's fields copied beside the config and no
+/// checksum) still load; newer versions are refused with a message saying so.
+pub const AGENT_FORMAT: u32 = 3;
+/// The oldest numbered format read as it is (an MLP's metadata without `critic`).
+const AGENT_FORMAT_V2: u32 = 2;
 /// The `format` string of version-1 checkpoints.
 const AGENT_FORMAT_V1: &str = "pickplace-rl agent v1";
 /// The largest checkpoint file read: bigger files are refused before reading (the largest
@@ -78,18 +88,28 @@ pub struct Agent {
     /// The run's config, parsed from `meta.config`.
     pub config: TrainConfig,
     /// The critic.
-    pub net: Mlp,
+    pub net: Critic,
+}
+
+fn mlp_kind() -> String {
+    "mlp".into()
+}
+
+fn is_mlp_kind(kind: &str) -> bool {
+    kind == "mlp"
 }
 
 impl Agent {
     /// The agent of `config` with critic `net`, saved after `episode`.
-    pub fn new(config: &TrainConfig, net: Mlp, episode: u64) -> Agent {
+    pub fn new(config: &TrainConfig, net: Critic, episode: u64) -> Agent {
+        let spec = net.spec();
         Agent {
             meta: AgentMeta {
                 format: AGENT_FORMAT,
                 crate_version: env!("CARGO_PKG_VERSION").into(),
                 episode,
-                sizes: net.sizes().to_vec(),
+                sizes: spec.summary(),
+                critic: spec.kind().into(),
                 config: config.to_toml(),
                 sha256: String::new(),
             },
@@ -177,13 +197,15 @@ impl Agent {
             .expect("the config was validated when loaded"))
     }
 
-    /// The tensors as safetensors wants them: `layers.{l}.weight` (shape `[out, in]`, as
-    /// PyTorch's `nn.Linear`) and `layers.{l}.bias`, in name order.
+    /// The tensors as safetensors wants them: `{layer}.weight` (shape `[out, in]`, as
+    /// PyTorch's `nn.Linear`) and `{layer}.bias` for each of [`Critic::layer_names`], in name
+    /// order.
     fn tensors(&self) -> Vec<(String, Vec<u8>, Vec<usize>)> {
         let mut tensors = Vec::new();
-        for (l, layer) in self.net.layers().iter().enumerate() {
+        let params = self.net.params();
+        for (name, layer) in self.net.layer_names().into_iter().zip(self.net.layers()) {
             // Stored [in, out] for the forward pass; written [out, in].
-            let w = &self.net.params[layer.weight.clone()];
+            let w = &params[layer.weight.clone()];
             let mut bytes = Vec::with_capacity(w.len() * 4);
             for j in 0..layer.fan_out {
                 for k in 0..layer.fan_in {
@@ -191,15 +213,15 @@ impl Agent {
                 }
             }
             tensors.push((
-                format!("layers.{l}.weight"),
+                format!("{name}.weight"),
                 bytes,
                 vec![layer.fan_out, layer.fan_in],
             ));
-            let b: Vec<u8> = self.net.params[layer.bias.clone()]
+            let b: Vec<u8> = params[layer.bias.clone()]
                 .iter()
                 .flat_map(|x| x.to_le_bytes())
                 .collect();
-            tensors.push((format!("layers.{l}.bias"), b, vec![layer.fan_out]));
+            tensors.push((format!("{name}.bias"), b, vec![layer.fan_out]));
         }
         tensors.sort_by(|a, b| a.0.cmp(&b.0));
         tensors
@@ -257,7 +279,15 @@ impl Agent {
         let meta = read_meta(&bytes, &tensors, &errors)?;
         let config = TrainConfig::from_toml(&meta.config)
             .map_err(|e| errors.mismatch(format!("its stored config does not load: {e}")))?;
-        let expected_sizes = config.critic_sizes().map_err(|e| errors.mismatch(e))?;
+        let spec = config.critic_spec().map_err(|e| errors.mismatch(e))?;
+        if meta.critic != spec.kind() {
+            return Err(errors.mismatch(format!(
+                "its critic is {:?}, but its config asks for {:?} (agent.critic)",
+                meta.critic,
+                spec.kind()
+            )));
+        }
+        let expected_sizes = spec.summary();
         if meta.sizes != expected_sizes {
             return Err(errors.mismatch(format!(
                 "layer sizes {:?} do not fit its config ({} objects on {} locations with \
@@ -269,7 +299,7 @@ impl Agent {
                 config.agent.hidden
             )));
         }
-        let net = read_weights(&meta.sizes, &tensors, &errors)?;
+        let net = read_weights(&spec, &tensors, &errors)?;
         Ok(Agent { meta, config, net })
     }
 }
@@ -332,9 +362,19 @@ fn read_meta(
     match &value["format"] {
         serde_json::Value::String(f) if f == AGENT_FORMAT_V1 => upgrade_v1(&value)
             .map_err(|e| errors.mismatch(format!("unreadable version-1 metadata: {e}"))),
-        serde_json::Value::Number(n) if n.as_u64() == Some(AGENT_FORMAT as u64) => {
+        serde_json::Value::Number(n)
+            if n.as_u64()
+                .is_some_and(|v| (AGENT_FORMAT_V2 as u64..=AGENT_FORMAT as u64).contains(&v)) =>
+        {
             let meta: AgentMeta = serde_json::from_value(value)
                 .map_err(|e| errors.mismatch(format!("unreadable pickplace metadata: {e}")))?;
+            if meta.format == AGENT_FORMAT_V2 && meta.critic != "mlp" {
+                return Err(errors.mismatch(format!(
+                    "a format-{AGENT_FORMAT_V2} checkpoint with critic {:?}: that format \
+                     holds MLPs only",
+                    meta.critic
+                )));
+            }
             let mut names: Vec<&str> = tensors.names();
             names.sort();
             let mut data = Vec::with_capacity(names.len());
@@ -365,23 +405,25 @@ fn read_meta(
     }
 }
 
-/// The critic of layer widths `sizes` from the tensors `layers.{l}.weight` (`[out, in]`) and
-/// `layers.{l}.bias`, each checked for its dtype and shape; non-finite weights are refused.
+/// The critic of `spec` from the tensors `{layer}.weight` (`[out, in]`) and `{layer}.bias` of
+/// each of its [`Critic::layer_names`], each checked for its dtype and shape; non-finite
+/// weights are refused.
 fn read_weights(
-    sizes: &[usize],
+    spec: &CriticSpec,
     tensors: &SafeTensors<'_>,
     errors: &Errors,
-) -> Result<Mlp, CheckpointError> {
-    let mut net = Mlp::zeros(sizes);
-    for (l, layer) in net.layers().to_vec().into_iter().enumerate() {
+) -> Result<Critic, CheckpointError> {
+    let mut net = Critic::zeros(spec);
+    let layers = net.layers().to_vec();
+    for (layer_name, layer) in net.layer_names().into_iter().zip(layers) {
         for (name, shape, range) in [
             (
-                format!("layers.{l}.weight"),
+                format!("{layer_name}.weight"),
                 vec![layer.fan_out, layer.fan_in],
                 layer.weight.clone(),
             ),
             (
-                format!("layers.{l}.bias"),
+                format!("{layer_name}.bias"),
                 vec![layer.fan_out],
                 layer.bias.clone(),
             ),
@@ -400,7 +442,7 @@ fn read_weights(
                 .data()
                 .chunks_exact(4)
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]));
-            let dst = &mut net.params[range];
+            let dst = &mut net.params_mut()[range];
             if shape.len() == 2 {
                 // Stored [out, in]; held [in, out] for the forward pass.
                 for (i, v) in values.enumerate() {
@@ -414,7 +456,7 @@ fn read_weights(
             }
         }
     }
-    if net.params.iter().any(|p| !p.is_finite()) {
+    if net.params().iter().any(|p| !p.is_finite()) {
         return Err(errors.corrupt("weights contain NaN or infinity"));
     }
     Ok(net)
@@ -447,6 +489,7 @@ fn upgrade_v1(v: &serde_json::Value) -> Result<AgentMeta, String> {
         crate_version: field("crate_version")?.as_str().unwrap_or_default().into(),
         episode: field("episode")?.as_u64().ok_or("episode is not a count")?,
         sizes: serde_json::from_value(field("sizes")?.clone()).map_err(|e| e.to_string())?,
+        critic: mlp_kind(),
         config: field("config")?
             .as_str()
             .ok_or("config is not a string")?

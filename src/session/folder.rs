@@ -8,7 +8,7 @@ use anyhow::{Result, bail};
 
 use super::RunOptions;
 use crate::config::TrainConfig;
-use crate::learner::qnet::Mlp;
+use crate::learner::critic::Critic;
 use crate::run::{
     Agent, AgentChoice, AgentKind, BestAgent, RunDir, RunLock, RunState, RunSummary, STATE_FILE,
 };
@@ -54,7 +54,7 @@ pub(super) struct Best {
     success_rate: f64,
     statistic: f64,
     episode: u64,
-    net: crate::learner::qnet::Mlp,
+    net: crate::learner::critic::Critic,
     written: bool,
 }
 
@@ -98,7 +98,7 @@ impl<'a> Folder<'a> {
                 success_rate: b.success_rate,
                 statistic: b.statistic,
                 episode: b.episode,
-                params: (&b.net.params[..]).into(),
+                params: b.net.params().into(),
             }),
             finished: stopping.map(|r| serde_json::to_string(r).expect("a stop reason serialises")),
         };
@@ -172,7 +172,7 @@ impl<'a> Folder<'a> {
     }
 
     /// The checkpoints and CSVs as they stand after `episode`.
-    fn refresh(&mut self, latest: &crate::learner::qnet::Mlp, episode: u64) -> Result<()> {
+    fn refresh(&mut self, latest: &crate::learner::critic::Critic, episode: u64) -> Result<()> {
         self.last_refresh = Instant::now();
         self.dir.flush()?;
         self.save_agents(latest, episode)?;
@@ -189,7 +189,7 @@ impl<'a> Folder<'a> {
     /// an evaluator); returns the agent `agent/` now holds and which it is.
     fn save_agents(
         &mut self,
-        latest: &crate::learner::qnet::Mlp,
+        latest: &crate::learner::critic::Critic,
         episode: u64,
     ) -> Result<(Agent, AgentChoice)> {
         let root = self.dir.root.clone();
@@ -253,15 +253,15 @@ impl<'a> Folder<'a> {
 impl Best {
     /// The best agent a training state kept, as the folder carries it on.
     pub(super) fn restore(config: &TrainConfig, kept: &BestAgent<'_>) -> Result<Best> {
-        let mut net = Mlp::zeros(&config.critic_sizes()?);
-        if net.params.len() != kept.params.len() {
+        let mut net = Critic::zeros(&config.critic_spec()?);
+        if net.params().len() != kept.params.len() {
             bail!(
                 "the training state's best agent has {} parameters, expected {}",
                 kept.params.len(),
-                net.params.len()
+                net.params().len()
             );
         }
-        net.params.copy_from_slice(&kept.params);
+        net.params_mut().copy_from_slice(&kept.params);
         Ok(Best {
             success_rate: kept.success_rate,
             statistic: kept.statistic,

@@ -732,8 +732,16 @@ mod tests {
         (
             timeless.join("\n"),
             std::fs::read_to_string(root.join("evaluations.csv")).unwrap(),
-            Agent::load(&root.join("agent")).unwrap().net.params,
-            Agent::load(&root.join("agent-final")).unwrap().net.params,
+            Agent::load(&root.join("agent"))
+                .unwrap()
+                .net
+                .params()
+                .to_vec(),
+            Agent::load(&root.join("agent-final"))
+                .unwrap()
+                .net
+                .params()
+                .to_vec(),
         )
     }
 
@@ -966,7 +974,7 @@ mod tests {
         assert_eq!(kept.meta.episode, best.episode);
         let last = Agent::load(&root.join("agent-final")).unwrap();
         assert_eq!(last.meta.episode, 60);
-        assert_eq!(last.net.params, report.outcome.agent.params);
+        assert_eq!(last.net.params(), report.outcome.agent.params());
         std::fs::remove_dir_all(root).unwrap();
     }
 }

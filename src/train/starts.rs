@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{MAX_PRIORITIZED_STARTS, StartPrioritization, Statistic, TrainConfig};
 use crate::env::pick_place::{PickPlace, State};
 use crate::error::{CheckpointError, ConfigError};
-use crate::learner::qnet::Mlp;
+use crate::learner::critic::Critic;
 use crate::policy::{AgentView, Greedy, Policy as _};
 use crate::seed::{self, Stream};
 use crate::stochastic::{ActionSet, Objective, PolicyFigures, SolveError, StochasticSolver};
@@ -54,7 +54,7 @@ impl ExactGreedy {
     /// from each of `starts` within the step limit, its return discounted by `gamma`.
     pub fn figures(
         &self,
-        net: &Mlp,
+        net: &Critic,
         starts: &[State],
         gamma: Option<f64>,
     ) -> Result<Vec<PolicyFigures>, SolveError> {
@@ -104,13 +104,13 @@ impl ExactEvaluator {
         let starts: Vec<State> = ev.seeds().into_iter().map(|s| exact.start_of(s)).collect();
         // The tables are built once here, so that a task too large is a config error.
         exact
-            .figures(&Mlp::zeros(&config.critic_sizes()?), &starts, None)
+            .figures(&Critic::zeros(&config.critic_spec()?), &starts, None)
             .map_err(|e| too_large("evaluator.exact", e.to_string()))?;
         Ok(Some(ExactEvaluator { exact, starts }))
     }
 
     /// The greedy agent of `net` evaluated exactly from every start of the evaluator.
-    pub fn evaluate(&self, net: &Mlp, statistic: Statistic) -> ExactEvaluation {
+    pub fn evaluate(&self, net: &Critic, statistic: Statistic) -> ExactEvaluation {
         let figures = self
             .exact
             .figures(net, &self.starts, None)
@@ -227,7 +227,7 @@ impl StartPrioritizer {
     /// discount) and takes each start's regret: the objective's optimal value minus the agent's,
     /// at least 0 (a stationary optimum can fall a rounding or a truncation short of a policy
     /// within the horizon).
-    pub fn refresh(&mut self, net: &Mlp) {
+    pub fn refresh(&mut self, net: &Critic) {
         let figures = self
             .exact
             .figures(net, &self.pool, Some(self.discount))
@@ -326,8 +326,8 @@ mod tests {
         let mut p = StartPrioritizer::for_config(&c).unwrap().unwrap();
         assert_eq!(p.pool().len(), 12);
         assert_eq!(p.choose(), None, "no regrets before the first refresh");
-        let net = Mlp::new(
-            &c.critic_sizes().unwrap(),
+        let net = Critic::new(
+            &c.critic_spec().unwrap(),
             &mut seed::stream(5, Stream::Init),
         );
         p.refresh(&net);
@@ -357,7 +357,7 @@ mod tests {
     fn a_stored_state_restores_and_a_foreign_one_is_refused() {
         let c = config();
         let mut p = StartPrioritizer::for_config(&c).unwrap().unwrap();
-        let net = Mlp::zeros(&c.critic_sizes().unwrap());
+        let net = Critic::zeros(&c.critic_spec().unwrap());
         p.refresh(&net);
         let stored = p.stored().clone();
         let mut q = StartPrioritizer::for_config(&c).unwrap().unwrap();

@@ -16,6 +16,7 @@ use pickplace_rl::env::{Encoding, Env, Noise, PickPlace, RewardKind, State, Task
 use pickplace_rl::eval::{Timed, holdout_seeds, run_episode};
 use pickplace_rl::kernels::{self, Simd};
 use pickplace_rl::learner::bench::{ACTIONS, GREEDY_OBS, OBS, UpdateFixture};
+use pickplace_rl::learner::critic::Critic;
 use pickplace_rl::learner::qnet::Mlp;
 use pickplace_rl::policy::{Greedy, Policy};
 use pickplace_rl::seed;
@@ -125,10 +126,10 @@ fn decisions(repeats: u32) -> Result<Vec<Decision>> {
         let mut env =
             PickPlace::with_noise(task, RewardKind::Shaped, Encoding::OneHot, noise.clone())?;
         let seeds = holdout_seeds(None, episodes);
-        let net = Mlp::new(
+        let net = Critic::from(Mlp::new(
             &[env.obs_len(), 128, 128, task.num_actions()],
             &mut seed::stream(0, seed::Stream::Init),
-        );
+        ));
         let (us, _) = decision_time(&mut env, Greedy::new(&net, true), &seeds, repeats, |_| 0);
         out.push(Decision {
             task: name.clone(),
