@@ -368,6 +368,48 @@ pub struct TrainingOptions {
     /// Ours: start prioritisation by exact regret; absent: every start is a fresh draw of the
     /// reset law.
     pub start_prioritization: Option<StartPrioritization>,
+    /// Ours: a curriculum over the number of objects (issue 20 §3): training moves through
+    /// these smaller tasks before the env's own; absent: the env's task throughout.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub curriculum: Option<CurriculumConfig>,
+}
+
+/// `[training.curriculum]`: one run, one parameter set, that trains on `stages` in order and
+/// then on the env's own task (`env.objects`, `env.locations`, `training.max_steps_per_episode`)
+/// as its last stage. It moves to the next stage after an evaluation (the evaluator's starts on
+/// the current stage's task, its own step limit) whose success rate is at least `promote_at`;
+/// the stop criterion counts at the last stage only. The replay memory keeps every stage's
+/// transitions, padded to the env's locations. It needs the entity critic (whose parameters do
+/// not depend on N or M), action masking and an evaluator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CurriculumConfig {
+    /// The stages before the env's own task, smallest first: each a task (`objects`,
+    /// `locations` at most the env's) with its step limit.
+    pub stages: Vec<CurriculumStage>,
+    /// The evaluator success rate that moves training to the next stage, in (0, 1].
+    pub promote_at: f64,
+}
+
+impl Default for CurriculumConfig {
+    fn default() -> Self {
+        CurriculumConfig {
+            stages: Vec::new(),
+            promote_at: 0.99,
+        }
+    }
+}
+
+/// One stage of a curriculum.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CurriculumStage {
+    /// N.
+    pub objects: usize,
+    /// M.
+    pub locations: usize,
+    /// The stage's step limit T.
+    pub max_steps: u32,
 }
 
 /// Ours: start prioritisation by exact regret (Prioritized Level Replay, Jiang et al. 2021,
@@ -409,6 +451,7 @@ impl Default for TrainingOptions {
             save_agent_value: 500.0,
             verbose: false,
             start_prioritization: None,
+            curriculum: None,
         }
     }
 }
@@ -496,6 +539,8 @@ impl EvaluatorConfig {
 pub const MAX_WIDTH: usize = 16_384;
 /// Most hidden layers.
 pub const MAX_LAYERS: usize = 16;
+/// The most stages a curriculum lists before the env's own task.
+pub const MAX_CURRICULUM_STAGES: usize = 16;
 /// The widest layer of the entity critic (`agent.entity`): its φ runs over every distinct
 /// location of a batch, so it stays far below an MLP's width.
 pub const MAX_ENTITY_WIDTH: usize = 1024;
@@ -1121,6 +1166,101 @@ impl TrainConfig {
         Ok(self.agent.critic_spec(obs_len, self.env.num_actions()?))
     }
 
+    /// A curriculum's stages fit the env (its last stage) and its learner: the entity critic,
+    /// masking and an evaluator to promote by; no exact figures during training (they are of
+    /// one task).
+    fn check_curriculum(&self, c: &CurriculumConfig) -> Result<(), ConfigError> {
+        let field = "training.curriculum";
+        check(
+            self.agent.critic == CriticKind::Entity,
+            field,
+            "set",
+            "absent unless agent.critic = \"entity\" (one parameter set for every size)",
+        )?;
+        check(
+            self.agent.mask_invalid_actions,
+            "agent.mask_invalid_actions",
+            false,
+            "true with [training.curriculum] (a smaller stage has no moves past its locations)",
+        )?;
+        check(
+            self.evaluator.is_some(),
+            field,
+            "set",
+            "absent without an [evaluator] (stages are promoted by its success rate)",
+        )?;
+        check(
+            self.evaluator.as_ref().is_none_or(|e| !e.exact)
+                && self.training.start_prioritization.is_none(),
+            field,
+            "set",
+            "absent with evaluator.exact or [training.start_prioritization] (exact figures are \
+             of one task)",
+        )?;
+        check(!self.env.belief, field, "set", "absent with env.belief")?;
+        check(
+            (1..=MAX_CURRICULUM_STAGES).contains(&c.stages.len()),
+            "training.curriculum.stages",
+            c.stages.len(),
+            &format!("1 to {MAX_CURRICULUM_STAGES} stages before the env's own task"),
+        )?;
+        check(
+            c.promote_at > 0.0 && c.promote_at <= 1.0,
+            "training.curriculum.promote_at",
+            c.promote_at,
+            "a success rate in (0, 1]",
+        )?;
+        for (k, st) in c.stages.iter().enumerate() {
+            let task = Task::new(st.objects, st.locations)
+                .map_err(|e| ConfigError::Parse(format!("training.curriculum.stages[{k}]: {e}")))?;
+            check(
+                st.locations <= self.env.locations,
+                "training.curriculum.stages",
+                format!("stage {k} with {} locations", st.locations),
+                &format!(
+                    "stages of at most env.locations = {} locations",
+                    self.env.locations
+                ),
+            )?;
+            in_range(
+                "training.curriculum.stages.max_steps",
+                st.max_steps,
+                1,
+                MAX_STEPS,
+            )?;
+            self.env
+                .noise
+                .validate(task)
+                .map_err(|e| ConfigError::Parse(format!("training.curriculum.stages[{k}]: {e}")))?;
+        }
+        Ok(())
+    }
+
+    /// The curriculum environment of `c`: its stages, then the env's own task.
+    pub fn curriculum_env(
+        &self,
+        c: &CurriculumConfig,
+    ) -> Result<crate::env::curriculum::Curriculum, ConfigError> {
+        use crate::env::curriculum::{Curriculum, Stage};
+        let mut stages = Vec::with_capacity(c.stages.len() + 1);
+        for st in &c.stages {
+            let env = EnvConfig {
+                objects: st.objects,
+                locations: st.locations,
+                ..self.env.clone()
+            };
+            stages.push(Stage {
+                env: env.pick_place()?,
+                max_steps: st.max_steps,
+            });
+        }
+        stages.push(Stage {
+            env: self.env.pick_place()?,
+            max_steps: self.training.max_steps_per_episode,
+        });
+        Ok(Curriculum::new(stages))
+    }
+
     /// The entity critic's needs: the pick-place task observed through the entity encoding, no
     /// time feature (its rows are the locations' facts alone).
     fn check_critic(&self) -> Result<(), ConfigError> {
@@ -1166,6 +1306,9 @@ impl TrainConfig {
         )?;
         self.check_critic()?;
         self.training.validate()?;
+        if let Some(c) = &self.training.curriculum {
+            self.check_curriculum(c)?;
+        }
         if let Some(sp) = &self.training.start_prioritization {
             self.check_start_prioritization(sp)?;
         }

@@ -92,6 +92,16 @@ pub enum Event<'a> {
         /// The online critic.
         agent: &'a Critic,
     },
+    /// An evaluation of a curriculum's stage before its last (`training.curriculum`): it
+    /// decides promotion, and is not one of the run's evaluations.
+    StageEvaluation {
+        /// Its figures (of the stage's task and step limit).
+        record: &'a EvaluationRecord,
+        /// The stage evaluated (0 first).
+        stage: usize,
+    },
+    /// The curriculum moved to its next stage after an evaluation.
+    Promoted(Promotion),
     /// An episode boundary, after the episode's other events: the whole training state as it
     /// stands, from which [`resume`] continues exactly as this run does. Emitted after every
     /// episode but one that diverged (borrowed, so it costs nothing unless written).
@@ -101,6 +111,23 @@ pub enum Event<'a> {
         /// Why training stops here, if it does (the last boundary of the run).
         stopping: Option<&'a StopReason>,
     },
+}
+
+/// A curriculum's move to its next stage ([`Event::Promoted`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Promotion {
+    /// The episode after whose evaluation it moved.
+    pub episode: u64,
+    /// The new stage (0 first; the last is the env's own task).
+    pub stage: usize,
+    /// The new stage's N.
+    pub objects: usize,
+    /// The new stage's M.
+    pub locations: usize,
+    /// The new stage's step limit.
+    pub max_steps: u32,
+    /// The success rate of the evaluation that promoted it.
+    pub success_rate: f64,
 }
 
 /// A request to stop training at the next episode boundary, shared between the loop and
@@ -270,6 +297,8 @@ pub struct TrainSnapshot<'a> {
     pub last_evaluation: Option<EvaluationRecord>,
     /// The start prioritiser's generator and regrets, if the run has one.
     pub starts: Option<Cow<'a, StoredStarts>>,
+    /// The curriculum's stage (`training.curriculum`; 0 without one).
+    pub curriculum_stage: u32,
 }
 
 /// The replay buffer of a [`TrainSnapshot`]: the live buffer while a run is going (borrowed;
@@ -343,8 +372,12 @@ impl<E: GoalEnv> TrainState<E> {
         .with_view(view)
         .with_n_step(agent.num_steps_to_look_ahead, agent.discount_factor)
         .with_shaping(agent.potential_shaping);
+        let mut env = TimeLimit::new(env, config.training.max_steps_per_episode);
+        if let Some(c) = env.as_curriculum() {
+            env.max_steps = c.current().max_steps;
+        }
         TrainState {
-            env: TimeLimit::new(env, config.training.max_steps_per_episode),
+            env,
             last_finite: dqn.online.clone(),
             dqn,
             memory,
@@ -430,6 +463,27 @@ impl<E: GoalEnv> TrainState<E> {
         }
         if !(0.0..=1.0).contains(&snapshot.epsilon) {
             return Err(bad(format!("ε = {}, expected 0 to 1", snapshot.epsilon)));
+        }
+        // The curriculum's stage first: the generator restored is that stage's.
+        match state.env.as_curriculum() {
+            Some(c) => {
+                if !c.set_stage(snapshot.curriculum_stage as usize) {
+                    return Err(bad(format!(
+                        "curriculum stage {}, expected 0 to {} (its config's stages)",
+                        snapshot.curriculum_stage,
+                        c.stages() - 1
+                    )));
+                }
+                let max_steps = c.current().max_steps;
+                state.env.max_steps = max_steps;
+            }
+            None if snapshot.curriculum_stage != 0 => {
+                return Err(bad(format!(
+                    "curriculum stage {}, but its config has no [training.curriculum]",
+                    snapshot.curriculum_stage
+                )));
+            }
+            None => {}
         }
         match (state.env.generator(), snapshot.env) {
             (Some(rng), Some(saved)) => *rng = saved,
@@ -517,6 +571,7 @@ impl<E: GoalEnv> TrainState<E> {
             replay: SnapshotReplay::Live(&self.memory.replay),
             last_evaluation: self.last_evaluation.clone(),
             starts: self.starts.as_ref().map(|p| Cow::Borrowed(p.stored())),
+            curriculum_stage: self.env.as_curriculum().map_or(0, |c| c.stage() as u32),
         }
     }
 }
@@ -533,6 +588,10 @@ pub fn train<Err: From<ConfigError>>(
     config.validate()?;
     let starts = StartPrioritizer::for_config(config)?;
     let exact_evaluator = ExactEvaluator::for_config(config)?;
+    if let Some(c) = &config.training.curriculum {
+        let env = config.curriculum_env(c)?;
+        return train_env(config, TrainState::new(config, env), stop, on);
+    }
     crate::with_env!(config.env.build()?, |env| train_env(
         config,
         TrainState {
@@ -555,6 +614,10 @@ pub fn resume<Err: From<ConfigError> + From<CheckpointError>>(
     on: impl FnMut(Event<'_>) -> Result<(), Err>,
 ) -> Result<TrainOutcome, Err> {
     config.validate()?;
+    if let Some(c) = &config.training.curriculum {
+        let state = TrainState::restore(config, config.curriculum_env(c)?, snapshot)?;
+        return train_env(config, state, stop, on);
+    }
     crate::with_env!(config.env.build()?, |env| {
         let state = TrainState::restore(config, env, snapshot)?;
         train_env(config, state, stop, on)
@@ -597,7 +660,19 @@ pub fn train_env<E: GoalEnv + Clone + Send + Sync, Err>(
             record: &record,
             agent: &s.dqn.online,
         })?;
-        let evaluated = evaluate_if_due(config, &mut s, episode);
+        let mut evaluated = evaluate_if_due(config, &mut s, episode);
+        // A curriculum's evaluations before its last stage decide promotion alone: they are
+        // of a smaller task, so they neither stop the run, nor save or rank its agents.
+        let last_stage = s.env.as_curriculum().is_none_or(|c| c.at_last());
+        if !last_stage && let Some(rec) = evaluated.take() {
+            on(Event::StageEvaluation {
+                record: &rec,
+                stage: s.env.as_curriculum().map_or(0, |c| c.stage()),
+            })?;
+            if let Some(promotion) = promote(config, &mut s, &rec, episode) {
+                on(Event::Promoted(promotion))?;
+            }
+        }
         if let Some(rec) = &evaluated {
             on(Event::Evaluation {
                 record: rec,
@@ -606,13 +681,15 @@ pub fn train_env<E: GoalEnv + Clone + Send + Sync, Err>(
         }
         if let Some(value) = criterion_value(opts.save_agent_criteria, &record, evaluated.as_ref())
             && value >= opts.save_agent_value
+            && last_stage
         {
             on(Event::SaveAgent {
                 episode,
                 agent: &s.dqn.online,
             })?;
         }
-        let stopping = stop_reason(opts, &record, evaluated.as_ref(), episode, stop_flag);
+        let stopping = stop_reason(opts, &record, evaluated.as_ref(), episode, stop_flag)
+            .filter(|r| last_stage || !matches!(r, StopReason::Criterion { .. }));
         on(Event::Boundary {
             state: &s.snapshot(s.wall_before + started.elapsed()),
             stopping: stopping.as_ref(),
@@ -823,13 +900,40 @@ fn evaluate_if_due<E: GoalEnv + Clone + Send + Sync>(
         &s.env.env,
         || Greedy::with_view(net, view),
         &ev.seeds(),
-        config.training.max_steps_per_episode,
+        s.env.max_steps,
         crate::eval::threads(),
     );
     let statistic = summary.statistic(ev.evaluation_statistic_type);
     let rec = evaluation_record(episode, s.total_steps, &summary, statistic);
     s.last_evaluation = Some(rec.clone());
     Some(rec)
+}
+
+/// Moves a curriculum to its next stage if `rec` (an evaluation of its current stage after
+/// `episode`) reaches `promote_at`: the next stage's step limit applies from the next episode.
+fn promote<E: GoalEnv + Clone + Send + Sync>(
+    config: &TrainConfig,
+    s: &mut TrainState<E>,
+    rec: &EvaluationRecord,
+    episode: u64,
+) -> Option<Promotion> {
+    let promote_at = config.training.curriculum.as_ref()?.promote_at;
+    if rec.success_rate < promote_at {
+        return None;
+    }
+    let c = s.env.as_curriculum()?;
+    let stage = c.advance()?;
+    let current = c.current();
+    let (task, max_steps) = (current.env.task, current.max_steps);
+    s.env.max_steps = max_steps;
+    Some(Promotion {
+        episode,
+        stage,
+        objects: task.objects(),
+        locations: task.locations(),
+        max_steps,
+        success_rate: rec.success_rate,
+    })
 }
 
 /// Why training stops after `episode`, if it does: the stop criterion met, the last episode
@@ -943,6 +1047,77 @@ mod tests {
     use crate::config::{EvaluatorConfig, StartPrioritization};
     use crate::replay::prioritized::PrioritizedConfig;
 
+    /// The entity critic on (2,4) after a first stage on (1,3), promoted early (at 20 %
+    /// evaluator success) so that a short run sees both stages.
+    fn curriculum_config() -> TrainConfig {
+        use crate::config::{CriticKind, CurriculumConfig, CurriculumStage};
+        let mut c = small_config();
+        c.name = "curriculum".into();
+        c.env.objects = 2;
+        c.env.locations = 4;
+        c.env.encoding = crate::env::Encoding::Entity;
+        c.agent.critic = CriticKind::Entity;
+        c.agent.entity = Some(crate::config::EntityConfig {
+            embed: vec![16, 16],
+            head: vec![16],
+            ..Default::default()
+        });
+        c.training.max_episodes = 30;
+        c.training.stop_training_criteria = Criterion::None;
+        c.training.curriculum = Some(CurriculumConfig {
+            stages: vec![CurriculumStage {
+                objects: 1,
+                locations: 3,
+                max_steps: 10,
+            }],
+            promote_at: 0.2,
+        });
+        let ev = c.evaluator.as_mut().unwrap();
+        ev.evaluation_frequency = 3;
+        ev.num_episodes = 20;
+        c.validate().unwrap();
+        c
+    }
+
+    /// A curriculum trains its first stage on the smaller task and its step limit, moves on
+    /// after an evaluation at `promote_at` (reported as a promotion; the stage's evaluations are
+    /// not the run's), and its run's evaluations are of the env's own task after that.
+    #[test]
+    fn a_curriculum_moves_to_the_envs_task_after_a_good_evaluation() {
+        let config = curriculum_config();
+        let (lines, last, _) = records_and_last_state(&config, None);
+        let promoted = lines
+            .iter()
+            .position(|l| l.starts_with("promoted"))
+            .expect("promoted");
+        assert!(
+            lines[promoted].contains("objects: 2, locations: 4, max_steps: 20"),
+            "{}",
+            lines[promoted]
+        );
+        assert!(lines[..promoted].iter().any(|l| l.starts_with("stage 0")));
+        assert!(
+            !lines[..promoted]
+                .iter()
+                .any(|l| l.starts_with("EvaluationRecord"))
+        );
+        assert!(
+            lines[promoted..]
+                .iter()
+                .any(|l| l.starts_with("EvaluationRecord"))
+        );
+        assert_eq!(last.curriculum_stage, 1);
+        // An episode of the first stage lasts at most its 10 steps.
+        let steps: Vec<u32> = lines[..promoted]
+            .iter()
+            .filter_map(|l| l.split(" steps: ").nth(1)?.split(',').next()?.parse().ok())
+            .collect();
+        assert!(
+            !steps.is_empty() && steps.iter().all(|&t| t <= 10),
+            "{steps:?}"
+        );
+    }
+
     fn small_config() -> TrainConfig {
         let mut c = TrainConfig::preset("fast-1obj").unwrap();
         c.training.max_episodes = 30;
@@ -995,6 +1170,7 @@ mod tests {
                 Event::Boundary { state, stopping } => {
                     boundaries.push((state.episodes, stopping.cloned()))
                 }
+                Event::StageEvaluation { .. } | Event::Promoted(_) => unreachable!("no curriculum"),
             }
             Ok(())
         })
@@ -1067,6 +1243,10 @@ mod tests {
                 )),
                 Event::Evaluation { record, .. } => lines.push(format!("{record:?}")),
                 Event::SaveAgent { episode, .. } => lines.push(format!("save {episode}")),
+                Event::StageEvaluation { record, stage } => {
+                    lines.push(format!("stage {stage} {record:?}"))
+                }
+                Event::Promoted(p) => lines.push(format!("promoted {p:?}")),
                 Event::Boundary { state, stopping } => {
                     let bytes = postcard::to_allocvec(state).unwrap();
                     last = Some(postcard::from_bytes::<TrainSnapshot<'static>>(&bytes).unwrap());
@@ -1129,7 +1309,9 @@ mod tests {
             replay_probability: 0.7,
             refresh_every: 3,
         });
+        let curriculum = curriculum_config();
         for (config, n) in [
+            (curriculum, 14),
             (plain, 11),
             (her, 9),
             (bits, 13),

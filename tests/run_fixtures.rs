@@ -78,7 +78,7 @@ fn every_vintage_opens_and_reads() {
 }
 
 /// The training state this wave's first build wrote is of state format 1, which stored the
-/// replay memory's whole capacity; this build writes format 3 (its filled part, with
+/// replay memory's whole capacity; this build writes format 4 (its filled part, with
 /// priorities) and refuses format 1 with a message naming both formats — the run's agents and records still load.
 #[test]
 fn a_training_state_of_format_1_is_refused_naming_its_format() {
@@ -90,7 +90,7 @@ fn a_training_state_of_format_1_is_refused_naming_its_format() {
         .unwrap()
         .to_string();
     assert!(
-        e.contains("a training state of format 1; this build reads format 3"),
+        e.contains("a training state of format 1; this build reads format 4"),
         "{e}"
     );
     let e = format!(

@@ -15,6 +15,7 @@
 pub mod belief;
 pub mod bit_flip;
 pub mod check;
+pub mod curriculum;
 pub mod entities;
 pub mod noise;
 pub mod pick_place;
@@ -111,6 +112,12 @@ pub trait Env {
     /// drawing nothing (training replays the starts it prioritises this way); its first
     /// observation, or `None` (the default) for an environment that is not the lesson's task.
     fn reset_to(&mut self, _start: &pick_place::State) -> Option<Self::State> {
+        None
+    }
+
+    /// The curriculum this environment is (`training.curriculum`: the training loop moves it
+    /// on when the evaluator says so), or `None` (the default) for any other environment.
+    fn as_curriculum(&mut self) -> Option<&mut curriculum::Curriculum> {
         None
     }
 }
@@ -225,6 +232,9 @@ impl<E: Env> Env for TimeLimit<E> {
         let first = self.env.reset_to(start)?;
         self.elapsed = 0;
         Some(first)
+    }
+    fn as_curriculum(&mut self) -> Option<&mut curriculum::Curriculum> {
+        self.env.as_curriculum()
     }
 }
 

@@ -271,8 +271,10 @@ fn merge(into: &mut serde_json::Value, from: serde_json::Value) {
 
 /// Runs the evaluation `spec` asks for.
 pub fn evaluate(spec: &EvalSpec) -> Result<EvalReport> {
-    let agent = match &spec.who {
-        Who::Agent(path) => Some(Agent::load(path)?),
+    let agent = match (&spec.who, spec.task) {
+        (Who::Agent(path), None) => Some(Agent::load(path)?),
+        // Another size than its own: an entity agent's transfer.
+        (Who::Agent(path), Some((n, m))) => Some(Agent::load(path)?.on_task(n, m)?),
         _ => None,
     };
     if let Some(a) = agent

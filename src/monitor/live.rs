@@ -66,7 +66,10 @@ impl Observer for LiveRun {
                 }
                 self.feed.on_evaluation(record, frames);
             }
-            Event::SaveAgent { .. } | Event::Boundary { .. } => {}
+            Event::SaveAgent { .. }
+            | Event::Boundary { .. }
+            | Event::StageEvaluation { .. }
+            | Event::Promoted(_) => {}
         }
         Ok(())
     }

@@ -118,6 +118,41 @@ impl Agent {
         }
     }
 
+    /// The same agent on a task of `objects` objects on `locations` locations (transfer: an
+    /// entity critic's parameters do not depend on N or M, so it reads any size; issue 20 §4).
+    /// Its config becomes that task's, without the curriculum (its stages were of training);
+    /// the metadata keeps the checkpoint's episode and checksum. An error for an MLP agent,
+    /// whose input is tied to its task, or a task that is not one.
+    pub fn on_task(&self, objects: usize, locations: usize) -> Result<Agent, CheckpointError> {
+        let mismatch = |detail: String| CheckpointError::Mismatch {
+            path: "the agent".into(),
+            detail,
+        };
+        self.task()?;
+        let net = self.net.with_locations(locations).ok_or_else(|| {
+            mismatch(format!(
+                "its critic is {:?}, whose input is its own task's ({} objects on {} locations): \
+                 only an entity critic (agent.critic = \"entity\") reads other sizes",
+                self.meta.critic, self.config.env.objects, self.config.env.locations
+            ))
+        })?;
+        let mut config = self.config.clone();
+        config.env.objects = objects;
+        config.env.locations = locations;
+        config.training.curriculum = None;
+        config.validate().map_err(|e| {
+            mismatch(format!(
+                "on {objects} objects and {locations} locations: {e}"
+            ))
+        })?;
+        let meta = AgentMeta {
+            sizes: net.spec().summary(),
+            config: config.to_toml(),
+            ..self.meta.clone()
+        };
+        Ok(Agent { meta, config, net })
+    }
+
     /// The task it was trained on (PickPlace agents; bit-flip agents have no `Task`).
     pub fn env_config(&self) -> &EnvConfig {
         &self.config.env

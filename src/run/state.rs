@@ -18,11 +18,11 @@ use crate::train::TrainSnapshot;
 /// The training-state checkpoint of a run folder, from which `pickplace train --resume`
 /// continues.
 pub const STATE_FILE: &str = "training-state.bin";
-/// The training-state format this build writes and reads: 3, whose replay memory is its filled
+/// The training-state format this build writes and reads: 4, whose replay memory is its filled
 /// part as byte strings with the priorities of a prioritized memory
-/// ([`crate::replay::StoredReplay`]; format 2 had no priorities, format 1 stored the whole
-/// capacity).
-pub const STATE_FORMAT: u32 = 3;
+/// ([`crate::replay::StoredReplay`]) and which ends with the curriculum's stage (format 3 had
+/// no stage, format 2 no priorities, format 1 stored the whole capacity).
+pub const STATE_FORMAT: u32 = 4;
 /// The first bytes of a training-state file.
 const STATE_MAGIC: &[u8; 16] = b"pickplace-state\n";
 /// Magic, format, then the payload, then the SHA-256 of everything before it.

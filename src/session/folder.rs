@@ -140,6 +140,9 @@ impl<'a> Folder<'a> {
                     self.refresh(agent, record.episode)?;
                 }
             }
+            // A curriculum's stages before its last are not the run's task: their evaluations
+            // are not its records (the progress line shows them).
+            Event::StageEvaluation { .. } | Event::Promoted(_) => {}
             Event::SaveAgent { episode, agent } => {
                 Agent::new(self.config, agent.clone(), episode).save_whole(
                     &self

@@ -13,7 +13,8 @@ use pickplace_rl::report::XAxis;
 use pickplace_rl::stochastic::{PolicyKind, SolverLimits};
 
 /// `--objects N --locations M`: the task, for commands that run without a trained agent (with
-/// one, the agent's task is used and these flags are refused).
+/// one, the agent's task is used and these flags are refused, but for `eval --agent` of an
+/// entity agent, which they move to another size: transfer).
 #[derive(Args, Clone, Debug)]
 pub struct TaskArgs {
     /// Number of objects N (1..=8).

@@ -5,7 +5,7 @@
 use std::io::Write as _;
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use clap::Args;
 
 use crate::common::{SolverArgs, TaskArgs, choice};
@@ -94,14 +94,15 @@ pub struct EvalArgs {
 pub fn run(args: EvalArgs) -> Result<()> {
     let who = match (&args.agent, args.policy) {
         (Some(path), _) => {
-            args.task.refuse("--agent")?;
+            if args.task.objects.is_some() != args.task.locations.is_some() {
+                bail!("--objects and --locations go together with --agent (another task size)");
+            }
             Who::Agent(path.clone())
         }
         (None, Some(kind)) => Who::Policy(kind),
         (None, None) => Who::Planner(args.objective.unwrap_or_default()),
     };
     let task = match (&who, args.task.objects, args.task.locations) {
-        (Who::Agent(_), _, _) => None,
         (_, Some(n), Some(m)) => Some((n, m)),
         _ => None,
     };

@@ -104,6 +104,31 @@ impl Observer for Progress {
                     }
                 }
             }
+            Event::StageEvaluation { record: r, stage } => {
+                self.last_eval = format!(
+                    " | stage {} eval success {} %",
+                    stage + 1,
+                    percent(r.success_rate)
+                );
+            }
+            Event::Promoted(p) => {
+                if self.mode != ProgressMode::Quiet {
+                    let line = format!(
+                        "Curriculum: stage {} ({} objects on {} locations, T = {}) after episode \
+                         {} (evaluation success {} %)",
+                        p.stage + 1,
+                        p.objects,
+                        p.locations,
+                        p.max_steps,
+                        p.episode,
+                        percent(p.success_rate)
+                    );
+                    match &self.bar {
+                        Some(bar) => bar.println(line),
+                        None => eprintln!("{line}"),
+                    }
+                }
+            }
             Event::SaveAgent { .. } | Event::Boundary { .. } => {}
         }
         Ok(())
