@@ -1515,6 +1515,7 @@ pub const PRESET_FILES: &[(&str, &str)] = presets!(
     "risky-2obj",
     "pushy-2obj",
     "doubting-2obj",
+    "curriculum-8obj",
 );
 
 /// The TOML text of preset `name`.
