@@ -125,16 +125,30 @@ fn a_run_writes_its_folder_and_repeats_bit_for_bit() {
     assert_eq!(lines[3]["terminated"], true);
     assert_eq!(lines[3]["reward"], 2.0);
 
-    // Flags that do not apply with an agent are refused, never silently ignored.
-    for cmd in ["sim", "eval"] {
-        let wrong = pickplace(&[cmd, "--agent", a.to_str().unwrap(), "--objects", "2"]);
-        assert_eq!(wrong.status.code(), Some(2), "{cmd}");
-        let stderr = String::from_utf8_lossy(&wrong.stderr);
-        assert!(
-            stderr.contains("--objects 2 does not apply with --agent"),
-            "{cmd}: {stderr}"
-        );
-    }
+    // Flags that do not apply with an agent are refused, never silently ignored: `sim` takes
+    // no task with an agent; `eval` takes one (both flags) for an entity agent's transfer only.
+    let wrong = pickplace(&["sim", "--agent", a.to_str().unwrap(), "--objects", "2"]);
+    assert_eq!(wrong.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&wrong.stderr);
+    assert!(
+        stderr.contains("--objects 2 does not apply with --agent"),
+        "{stderr}"
+    );
+    let wrong = pickplace(&["eval", "--agent", a.to_str().unwrap(), "--objects", "2"]);
+    assert_eq!(wrong.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&wrong.stderr);
+    assert!(
+        stderr.contains("--objects and --locations go together"),
+        "{stderr}"
+    );
+    let flags = ["--objects", "2", "--locations", "5"];
+    let wrong = pickplace(&[&["eval", "--agent", a.to_str().unwrap()][..], &flags].concat());
+    assert_eq!(wrong.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&wrong.stderr);
+    assert!(
+        stderr.contains("its critic is \"mlp\"") && stderr.contains("only an entity critic"),
+        "{stderr}"
+    );
     let wrong = pickplace(&["eval", "--agent", a.to_str().unwrap(), "--reward", "sparse"]);
     assert_eq!(wrong.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&wrong.stderr).contains("cannot be used with"));

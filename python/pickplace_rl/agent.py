@@ -103,6 +103,14 @@ class Agent:
         return list(self._core.sizes)
 
     @property
+    def critic(self) -> str:
+        """The critic's kind: ``"mlp"``, or ``"entity"`` for the object-centric critic
+        (``agent.critic = "entity"``), whose ``sizes`` are its row's inputs, φ's widths, the
+        heads' hidden widths and its actions, and whose tensors are ``phi.{l}``, ``psi.{l}``
+        and ``rho.{l}``."""
+        return self._core.critic
+
+    @property
     def num_actions(self) -> int:
         return self.sizes[-1]
 

@@ -234,3 +234,25 @@ def test_sorted_and_relational_agents_read_every_observation_alike(tmp_path, enc
         bad[-1] = 1.0 - bad[-1]
         with pytest.raises(ValueError, match="not a relational encoding"):
             agent.q_values(bad)
+
+
+def test_an_entity_agent_loads_acts_and_names_its_critic(tmp_path):
+    """The object-centric critic from Python: ``fast-1obj`` with ``agent.critic = "entity"``
+    trains, ``load_agent`` reads its format-3 checkpoint (``critic`` says "entity"), and its
+    greedy actions solve every one of 200 held-out (1,3) starts in the optimal 4 steps, as
+    the MLP agent does."""
+    run = tmp_path / "entity"
+    train(
+        "fast-1obj",
+        seed=0,
+        out=run,
+        overrides={"env.encoding": "entity", "agent.critic": "entity"},
+    )
+    agent = load_agent(run)
+    assert agent.critic == "entity"
+    assert agent.sizes[0] == 3 * 12 and agent.sizes[-1] == 5
+    env = PickPlaceEnv(objects=1, locations=3, max_steps=20)
+    results = [rollout(agent, env, HOLDOUT_SEED_BASE + i) for i in range(200)]
+    assert all(s for _, _, s in results)
+    assert all(len(a) == 4 for a, _, _ in results)
+    assert load_agent(run.parent / "entity").critic == "entity"
