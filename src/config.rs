@@ -643,10 +643,7 @@ fn check_belief(task: Task, encoding: Encoding) -> Result<(), ConfigError> {
     check(
         !matches!(encoding, Encoding::Raw | Encoding::Entity),
         "env.encoding",
-        serde_json::to_value(encoding)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_owned))
-            .unwrap_or_default(),
+        encoding.name(),
         "\"one-hot\", \"one-hot-sorted\" or \"relational\" with env.belief (a belief is \
          encoded as each object's probabilities over the positions)",
     )?;
@@ -1276,10 +1273,7 @@ impl TrainConfig {
         check(
             self.env.encoding == Encoding::Entity,
             "env.encoding",
-            serde_json::to_value(self.env.encoding)
-                .ok()
-                .and_then(|v| v.as_str().map(str::to_owned))
-                .unwrap_or_default(),
+            self.env.encoding.name(),
             "\"entity\" with agent.critic = \"entity\"",
         )?;
         check(

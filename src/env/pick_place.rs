@@ -642,6 +642,11 @@ impl Encoding {
     pub const NAMES: [&'static str; 5] =
         ["raw", "one-hot", "one-hot-sorted", "relational", "entity"];
 
+    /// The name configs write it as (one of [`Encoding::NAMES`]).
+    pub fn name(self) -> &'static str {
+        Encoding::NAMES[self as usize]
+    }
+
     /// Length of the encoded observation for `task`.
     pub fn len(self, task: Task) -> usize {
         let (n, m) = (task.objects(), task.locations());
@@ -1515,6 +1520,9 @@ mod tests {
         Encoding::OneHot.encode(t, &swapped, &mut b);
         assert_eq!((&a, &b), (&out, &out));
         assert_eq!("one-hot-sorted".parse(), Ok(Encoding::OneHotSorted));
+        for name in Encoding::NAMES {
+            assert_eq!(name.parse::<Encoding>().unwrap().name(), name);
+        }
     }
 
     #[test]

@@ -115,17 +115,7 @@ pub struct OnnxModel {
 fn kind_name(agent: &Agent) -> String {
     match agent.config.env.kind {
         EnvKind::BitFlip => "bit-flip".into(),
-        EnvKind::PickPlace => encoding_name(agent.config.env.encoding).into(),
-    }
-}
-
-fn encoding_name(e: Encoding) -> &'static str {
-    match e {
-        Encoding::Raw => "raw",
-        Encoding::OneHot => "one-hot",
-        Encoding::OneHotSorted => "one-hot-sorted",
-        Encoding::Relational => "relational",
-        Encoding::Entity => "entity",
+        EnvKind::PickPlace => Encoding::name(agent.config.env.encoding).into(),
     }
 }
 
@@ -253,11 +243,11 @@ pub fn onnx_model(agent: &Agent, options: &OnnxOptions) -> Result<OnnxModel, Exp
             EnvKind::PickPlace if agent.config.env.belief => format!(
                 "the expected {} encoding of the agent's belief (env.belief; a state known \
                  exactly encodes as itself)",
-                encoding_name(agent.config.env.encoding)
+                Encoding::name(agent.config.env.encoding)
             ),
             EnvKind::PickPlace => format!(
                 "the agent's {} encoding of the state",
-                encoding_name(agent.config.env.encoding)
+                Encoding::name(agent.config.env.encoding)
             ),
         };
         let time = view.time_limit.map_or(String::new(), |limit| {
@@ -414,7 +404,7 @@ fn graph_doc(agent: &Agent, options: &OnnxOptions) -> String {
             "{} objects on {} locations, {} encoding",
             env.objects,
             env.locations,
-            encoding_name(env.encoding)
+            Encoding::name(env.encoding)
         ),
     };
     let input = if options.state_vector {
